@@ -1,0 +1,256 @@
+"""The ``lightspeed`` command line (DESIGN.md section 4).
+
+Every command takes ``--json`` and then prints one JSON object on stdout.  Commands that
+are not built yet say so and exit with status 2.  Scene files are read through
+:func:`lightspeed.compiler.blendfile.load_scene`, which runs Blender in a subprocess for
+``.blend`` files, so this module never imports bpy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+EXIT_OK = 0
+EXIT_ERROR = 1
+EXIT_NOT_BUILT = 2
+
+REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+class CommandError(Exception):
+    """A user-facing failure: printed as one line, exit status 1."""
+
+
+def _emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> None:
+    if getattr(args, "json", False):
+        print(json.dumps(result, indent=None, sort_keys=True, default=str))
+    else:
+        print(text)
+
+
+# --------------------------------------------------------------------------- export
+
+
+def _write_scene(snapshot: Any, out: str) -> None:
+    suffix = Path(out).suffix.lower()
+    if suffix in (".usd", ".usda", ".usdc"):
+        from .usd_io import write_usd
+
+        write_usd(snapshot, out)
+    elif suffix == ".lssnap":
+        snapshot.save(out)
+    else:
+        raise CommandError(f"{out}: unknown output type '{suffix}' (use .usd, .usda, "
+                           f".usdc or .lssnap)")
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    """SCENE (.blend, USD or .lssnap) to USD or a snapshot file."""
+    from .blendfile import load_scene
+
+    t0 = time.perf_counter()
+    snap = load_scene(args.scene, frame=args.frame)
+    t1 = time.perf_counter()
+    os.makedirs(os.path.dirname(os.path.abspath(args.output)), exist_ok=True)
+    _write_scene(snap, args.output)
+    t2 = time.perf_counter()
+    summary = snap.summary()
+    result = {"command": "export", "scene": args.scene, "output": args.output,
+              "summary": summary, "timings": {"load_s": t1 - t0, "write_s": t2 - t1}}
+    lines = [f"wrote {args.output}: {summary['instances']} instances, "
+             f"{summary['triangles']} triangles, {summary['lights']} lights, "
+             f"{len(summary['materials'])} materials ({t1 - t0:.2f} s load, "
+             f"{t2 - t1:.2f} s write)"]
+    lines += [f"warning: {d}" for d in snap.diagnostics]
+    _emit(args, result, "\n".join(lines))
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- demo
+
+
+def _build_demo_blend(out_dir: Path) -> Path:
+    """Build the bundled demo scene into OUT/demo.blend with Blender in a subprocess."""
+    script = REPO_ROOT / "blender_scenes" / "demo.py"
+    if not script.exists():
+        raise CommandError(f"the demo scene script {script} is missing; pass --scene FILE")
+    blend = out_dir / "demo.blend"
+    proc = subprocess.run([sys.executable, str(script), str(blend)], capture_output=True,
+                          text=True, timeout=600)
+    if proc.returncode != 0 or not blend.exists():
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+        raise CommandError("building the demo scene failed: " + " | ".join(tail))
+    return blend
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Export the demo scene, write its USD and a summary (bake/relight: later issues)."""
+    from .blendfile import load_scene
+
+    out_dir = Path(args.output)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    scene_path = Path(args.scene) if args.scene else _build_demo_blend(out_dir)
+    t1 = time.perf_counter()
+    snap = load_scene(str(scene_path))
+    t2 = time.perf_counter()
+    usd_path = out_dir / "demo.usda"
+    _write_scene(snap, str(usd_path))
+    snap_path = out_dir / "demo.lssnap"
+    snap.save(snap_path)
+    t3 = time.perf_counter()
+    summary = snap.summary()
+    result = {"command": "demo", "scene": str(scene_path), "usd": str(usd_path),
+              "snapshot": str(snap_path), "summary": summary,
+              "timings": {"build_s": t1 - t0, "export_s": t2 - t1, "write_s": t3 - t2},
+              "not_built_yet": ["bake", "relight"]}
+    (out_dir / "summary.json").write_text(json.dumps(result, indent=2, sort_keys=True))
+    text = (f"demo: {scene_path}\n"
+            f"  {summary['instances']} instances, {summary['triangles']} triangles, "
+            f"{summary['lights']} lights {summary['light_types']}, "
+            f"{len(summary['materials'])} materials, "
+            f"{summary['resolution'][0]}x{summary['resolution'][1]}\n"
+            f"  export {t2 - t1:.2f} s; wrote {usd_path}, {snap_path}, "
+            f"{out_dir / 'summary.json'}\n"
+            f"  bake and relight are not built yet")
+    _emit(args, result, text)
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- compare
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    """Error metrics of image A against reference B, and an optional heat map."""
+    from .imageio import read_image, write_image
+    from .metrics import compare_images, heatmap
+
+    a, b = read_image(args.a), read_image(args.b)
+    try:
+        result = compare_images(a, b)
+    except ValueError as exc:
+        raise CommandError(f"{args.a} vs {args.b}: {exc}") from exc
+    if args.heatmap:
+        write_image(args.heatmap, heatmap(a, b, args.heatmap_scale))
+        result["heatmap"] = args.heatmap
+    text = "  ".join(f"{k}={v:.6g}" if isinstance(v, float) else f"{k}={v}"
+                     for k, v in result.items())
+    _emit(args, {"command": "compare", "a": args.a, "b": args.b, **result}, text)
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- not built
+
+
+def _not_built(name: str, issue: int) -> Callable[[argparse.Namespace], int]:
+    def run(args: argparse.Namespace) -> int:
+        msg = f"lightspeed {name}: not built yet (tracked in issue {issue})"
+        if getattr(args, "json", False):
+            print(json.dumps({"command": name, "error": "not built yet", "issue": issue}))
+        else:
+            print(msg, file=sys.stderr)
+        return EXIT_NOT_BUILT
+
+    run.__doc__ = f"Placeholder for `lightspeed {name}` until issue {issue} lands."
+    return run
+
+
+# --------------------------------------------------------------------------- parser
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of the ``lightspeed`` command."""
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--json", action="store_true",
+                        help="print one machine-readable JSON object on stdout")
+    p = argparse.ArgumentParser(prog="lightspeed", description=(
+        "Lightspeed for Blender: automatic interactive lighting preview."))
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("demo", parents=[common], help="run the demo scene end to end")
+    s.add_argument("-o", "--output", default="out/demo", help="output directory")
+    s.add_argument("--scene", help="use this scene instead of the bundled demo scene")
+    s.set_defaults(func=cmd_demo)
+
+    s = sub.add_parser("export", parents=[common],
+                       help="export a .blend (or USD) to USD or a snapshot")
+    s.add_argument("scene", help=".blend, .usd/.usda/.usdc or .lssnap")
+    s.add_argument("-o", "--output", required=True, help="OUT.usd, .usda, .usdc or .lssnap")
+    s.add_argument("--frame", type=int, default=None, help="frame to export")
+    s.set_defaults(func=cmd_export)
+
+    s = sub.add_parser("bake", parents=[common], help="compile and bake a scene's caches")
+    s.add_argument("scene")
+    s.add_argument("-o", "--output", required=True, help="cache directory")
+    s.add_argument("--res", help="WxH")
+    s.add_argument("--spp", type=int)
+    s.add_argument("--shading-rate", type=float)
+    s.add_argument("--dynamic", action="append", default=[], help='"Mat.Node.Input"')
+    s.set_defaults(func=_not_built("bake", 4))
+
+    s = sub.add_parser("render", parents=[common], help="relight from a cache")
+    s.add_argument("cache")
+    s.add_argument("-o", "--output", required=True)
+    s.add_argument("--level", type=int, choices=range(4))
+    s.add_argument("--set", action="append", default=[], help='"Light.prop=value"')
+    s.add_argument("--backend", choices=("gl", "numpy"))
+    s.set_defaults(func=_not_built("render", 5))
+
+    s = sub.add_parser("reference", parents=[common], help="in-house reference hider")
+    s.add_argument("scene")
+    s.add_argument("-o", "--output", required=True)
+    s.set_defaults(func=_not_built("reference", 4))
+
+    s = sub.add_parser("cycles", parents=[common], help="Cycles with matched settings")
+    s.add_argument("scene")
+    s.add_argument("-o", "--output", required=True)
+    s.add_argument("--spp", type=int)
+    s.set_defaults(func=_not_built("cycles", 4))
+
+    s = sub.add_parser("compare", parents=[common], help="error metrics between images")
+    s.add_argument("a")
+    s.add_argument("b")
+    s.add_argument("--heatmap", help="write the 8-bit error heat map (PNG)")
+    s.add_argument("--heatmap-scale", type=float, default=10.0,
+                   help="error (percent of 8-bit max) shown as white")
+    s.set_defaults(func=cmd_compare)
+
+    s = sub.add_parser("bench", parents=[common], help="run time against error")
+    s.add_argument("scene")
+    s.add_argument("-o", "--output")
+    s.set_defaults(func=_not_built("bench", 7))
+
+    s = sub.add_parser("serve", parents=[common], help="the compiler service (loopback)")
+    s.set_defaults(func=_not_built("serve", 6))
+
+    s = sub.add_parser("info", parents=[common], help="cache statistics")
+    s.add_argument("cache")
+    s.set_defaults(func=_not_built("info", 4))
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``lightspeed`` console script."""
+    from .scene import SnapshotError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except (CommandError, SnapshotError, OSError) as exc:
+        msg = str(exc)
+        if getattr(args, "json", False):
+            print(json.dumps({"command": args.command, "error": msg}))
+        else:
+            print(f"lightspeed {args.command}: error: {msg}", file=sys.stderr)
+        return EXIT_ERROR
+
+
+if __name__ == "__main__":
+    sys.exit(main())

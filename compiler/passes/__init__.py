@@ -1,0 +1,1 @@
+"""Lightspeed compiler: passes."""
