@@ -1,0 +1,205 @@
+"""Visibility by rasterisation with moderngl: one pass per subpixel jitter.
+
+Each pass renders every camera-visible instance with one projection (a subpixel jitter,
+one lens position and one shutter time shared by the pass) into integer and float
+targets: instance index, triangle index, perspective-correct barycentrics and view depth.
+Transparency is handled by depth peeling: layer ``k`` keeps the nearest fragment behind
+layer ``k - 1``, so the caller can composite layers front to back until the opacity
+threshold is reached.  Scenes without transparent materials render one layer only.
+
+GL objects are owned by :class:`Rasterizer` and released by :meth:`Rasterizer.release`,
+never by a finaliser.  The description of what is uploaded (:class:`GeometryLayout`) is
+plain data, kept apart from the GL objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scene import SceneSnapshot
+from .camera import projection_matrix
+from .motion import interpolate
+
+_VERT = """
+#version 430
+uniform mat4 u_mvp;
+in vec3 in_pos;
+in vec2 in_bary;
+out vec2 v_bary;
+out float v_depth;
+uniform mat4 u_mv;
+void main() {
+    vec4 pv = u_mv * vec4(in_pos, 1.0);
+    v_depth = -pv.z;
+    v_bary = in_bary;
+    gl_Position = u_mvp * vec4(in_pos, 1.0);
+}
+"""
+
+_FRAG = """
+#version 430
+uniform uint u_instance;
+uniform int u_peel;
+uniform sampler2D u_prev_depth;
+in vec2 v_bary;
+in float v_depth;
+layout(location = 0) out uvec2 out_ids;
+layout(location = 1) out vec4 out_geo;
+void main() {
+    if (u_peel != 0) {
+        float prev = texelFetch(u_prev_depth, ivec2(gl_FragCoord.xy), 0).r;
+        // Strictly behind the previous layer (window depth, exact same pipeline).
+        if (gl_FragCoord.z <= prev) discard;
+    }
+    out_ids = uvec2(u_instance + 1u, uint(gl_PrimitiveID));
+    out_geo = vec4(v_bary, v_depth, gl_FragCoord.z);
+}
+"""
+
+
+@dataclass(frozen=True)
+class PassSample:
+    """One visibility pass: subpixel jitter in [0,1)^2, lens position, shutter time."""
+
+    jitter: tuple[float, float]
+    lens: tuple[float, float] = (0.0, 0.0)
+    time: float = 0.0
+
+
+@dataclass(frozen=True)
+class GeometryLayout:
+    """What is uploaded for rasterisation: which instances, with how many triangles."""
+
+    instances: tuple[str, ...]  # camera-visible instance names, index = id - 1
+    meshes: tuple[str, ...]
+    triangles: tuple[int, ...]
+
+
+@dataclass
+class Layer:
+    """One depth layer of a pass, per pixel; ``instance`` is 0 where nothing was hit."""
+
+    instance: np.ndarray  # (H, W) uint32: index into GeometryLayout.instances, plus one
+    triangle: np.ndarray  # (H, W) uint32
+    bary: np.ndarray  # (H, W, 2) float32: weights of the triangle's corners 1 and 2
+    depth: np.ndarray  # (H, W) float32: distance along the camera axis
+    window_depth: np.ndarray  # (H, W) float32
+
+
+class RasterError(RuntimeError):
+    """The GL context or a GL resource could not be made; the message says which."""
+
+
+class Rasterizer:
+    """Rasterises a snapshot's camera-visible instances for many passes."""
+
+    def __init__(self, ctx, scene: SceneSnapshot) -> None:
+        self.ctx = ctx
+        self.scene = scene
+        self.width = scene.render.width
+        self.height = scene.render.height
+        visible = [i for i in scene.instances if i.visible_camera]
+        self._by_name = {i.name: i for i in visible}
+        self.layout = GeometryLayout(
+            instances=tuple(i.name for i in visible),
+            meshes=tuple(i.mesh for i in visible),
+            triangles=tuple(scene.meshes[i.mesh].triangle_count for i in visible))
+        self._resources: list = []
+        try:
+            self._build()
+        except Exception:
+            self.release()
+            raise
+
+    def _keep(self, obj):
+        self._resources.append(obj)
+        return obj
+
+    def _build(self) -> None:
+        ctx = self.ctx
+        self.prog = self._keep(ctx.program(vertex_shader=_VERT, fragment_shader=_FRAG))
+        self.vaos: dict[str, object] = {}
+        for key in sorted(set(self.layout.meshes)):
+            mesh = self.scene.meshes[key]
+            # Unindexed: corner k of triangle t is vertex 3t+k, with barycentric tags.
+            pos = mesh.positions[mesh.triangles].reshape(-1, 3).astype("f4")
+            n = mesh.triangle_count
+            bary = np.tile(np.array([[0, 0], [1, 0], [0, 1]], "f4"), (n, 1))
+            vbo = self._keep(ctx.buffer(np.ascontiguousarray(pos).tobytes()))
+            bbo = self._keep(ctx.buffer(np.ascontiguousarray(bary).tobytes()))
+            self.vaos[key] = self._keep(ctx.vertex_array(
+                self.prog, [(vbo, "3f", "in_pos"), (bbo, "2f", "in_bary")]))
+        size = (self.width, self.height)
+        self.ids = self._keep(ctx.texture(size, 2, dtype="u4"))
+        self.geo = self._keep(ctx.texture(size, 4, dtype="f4"))
+        self.depth_rb = self._keep(ctx.depth_texture(size))
+        self.prev_depth = self._keep(ctx.texture(size, 1, dtype="f4"))
+        self.prev_depth.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.fbo = self._keep(ctx.framebuffer([self.ids, self.geo], self.depth_rb))
+
+    def release(self) -> None:
+        """Release every GL object this rasteriser made."""
+        for obj in reversed(self._resources):
+            obj.release()
+        self._resources.clear()
+
+    def render_pass(self, sample: PassSample, layers: int = 1) -> list[Layer]:
+        """Render one pass; ``layers > 1`` peels that many depth layers."""
+        import moderngl
+
+        cam = self.scene.camera
+        cam_m = interpolate(cam.motion_times, cam.motion_matrices, sample.time) \
+            if len(cam.motion_times) > 1 else cam.matrix_world
+        view = np.linalg.inv(cam_m)
+        # The pixel centre (i + 0.5) must see raster point i + jitter.
+        shift = (sample.jitter[0] - 0.5, sample.jitter[1] - 0.5)
+        proj = projection_matrix(cam, self.scene.render, jitter=shift, lens=sample.lens)
+        out: list[Layer] = []
+        ctx = self.ctx
+        for layer in range(layers):
+            self.fbo.use()
+            ctx.viewport = (0, 0, self.width, self.height)
+            self.fbo.clear(0.0, 0.0, 0.0, 0.0, depth=1.0)
+            ctx.enable(moderngl.DEPTH_TEST)
+            ctx.disable(moderngl.CULL_FACE)
+            self.prog["u_peel"].value = 1 if layer else 0
+            if layer:
+                self.prev_depth.use(0)
+                self.prog["u_prev_depth"].value = 0
+            for idx, name in enumerate(self.layout.instances):
+                inst = self._by_name[name]
+                model = interpolate(inst.motion_times, inst.motion_matrices, sample.time) \
+                    if inst.has_motion else inst.matrix_world
+                mv = view @ model
+                mvp = proj @ mv
+                self.prog["u_mv"].write(mv.T.astype("f4").tobytes())
+                self.prog["u_mvp"].write(mvp.T.astype("f4").tobytes())
+                self.prog["u_instance"].value = idx
+                self.vaos[self.layout.meshes[idx]].render(moderngl.TRIANGLES)
+            ids = np.frombuffer(self.ids.read(), dtype="u4").reshape(self.height, self.width, 2)
+            geo = np.frombuffer(self.geo.read(), dtype="f4").reshape(self.height, self.width, 4)
+            # GL rows are bottom-up; images here are top-down.
+            ids, geo = ids[::-1].copy(), geo[::-1].copy()
+            lay = Layer(ids[:, :, 0], ids[:, :, 1], geo[:, :, :2].copy(), geo[:, :, 2].copy(),
+                        geo[:, :, 3].copy())
+            out.append(lay)
+            if layer + 1 < layers:
+                if not np.any(lay.instance):
+                    break
+                # Where nothing was hit, nothing lies behind: keep far depth there.
+                wd = np.where(lay.instance > 0, lay.window_depth, 2.0).astype("f4")
+                self.prev_depth.write(np.ascontiguousarray(wd[::-1]).tobytes())
+        return out
+
+
+def create_context(require: int = 430):
+    """A standalone EGL context (llvmpipe on machines without a GPU)."""
+    import moderngl
+
+    try:
+        return moderngl.create_context(standalone=True, backend="egl", require=require)
+    except Exception as exc:  # moderngl raises plain Exception subclasses
+        raise RasterError(f"cannot create an OpenGL {require // 100}.{require % 100 // 10} "
+                          f"context through EGL: {exc}") from exc
