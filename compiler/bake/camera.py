@@ -130,19 +130,25 @@ def raster_to_view(vp: ViewPlane, render: RenderSettings, px: np.ndarray,
 
 
 def projection_matrix(cam: Camera, render: RenderSettings, jitter: tuple[float, float] = (0, 0),
-                      lens: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+                      lens: tuple[float, float] = (0.0, 0.0), margin: int = 0) -> np.ndarray:
     """OpenGL clip-from-camera matrix for one subpixel jitter and one lens position.
 
     ``jitter`` shifts the image by a fraction of a pixel (the sample lands where the pixel
     centre would be); ``lens`` is the eye's offset on the aperture (camera space), which
     shears the frustum so that the focal plane stays fixed.  NDC x and y map to the view
     plane, NDC y up; depth is standard OpenGL [-1, 1] between the clip distances.
+    ``margin`` widens the frustum by that many pixels on every side (a guard band, so
+    pixel filters near the border see samples outside the frame, as Cycles' do).
     """
     vp = view_plane(cam, render)
+    if margin:
+        mx = margin * vp.width / render.width
+        my = margin * vp.height / render.height
+        vp = ViewPlane(vp.left - mx, vp.right + mx, vp.bottom - my, vp.top + my)
     n, f = cam.clip_start, cam.clip_end
     # Shift the view plane by the jitter, in view-plane units.
-    jx = jitter[0] * vp.width / render.width
-    jy = -jitter[1] * vp.height / render.height
+    jx = jitter[0] * (vp.width / (render.width + 2 * margin))
+    jy = -jitter[1] * (vp.height / (render.height + 2 * margin))
     left, right = vp.left + jx, vp.right + jx
     bottom, top = vp.bottom + jy, vp.top + jy
     sx = 2.0 / (right - left)

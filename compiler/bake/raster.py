@@ -15,6 +15,7 @@ plain data, kept apart from the GL objects.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Iterator
 
 import numpy as np
 
@@ -95,11 +96,14 @@ class RasterError(RuntimeError):
 class Rasterizer:
     """Rasterises a snapshot's camera-visible instances for many passes."""
 
-    def __init__(self, ctx, scene: SceneSnapshot) -> None:
+    def __init__(self, ctx, scene: SceneSnapshot, margin: int = 0) -> None:
         self.ctx = ctx
         self.scene = scene
-        self.width = scene.render.width
-        self.height = scene.render.height
+        # Targets cover the image plus a guard band of ``margin`` pixels on every side;
+        # layer arrays are indexed [y + margin, x + margin].
+        self.margin = int(margin)
+        self.width = scene.render.width + 2 * self.margin
+        self.height = scene.render.height + 2 * self.margin
         visible = [i for i in scene.instances if i.visible_camera]
         self._by_name = {i.name: i for i in visible}
         self.layout = GeometryLayout(
@@ -146,7 +150,11 @@ class Rasterizer:
         self._resources.clear()
 
     def render_pass(self, sample: PassSample, layers: int = 1) -> list[Layer]:
-        """Render one pass; ``layers > 1`` peels that many depth layers."""
+        """Render one pass; ``layers > 1`` peels up to that many depth layers."""
+        return list(self.iter_layers(sample, layers))
+
+    def iter_layers(self, sample: PassSample, layers: int = 1) -> Iterator[Layer]:
+        """Depth layers of one pass, nearest first, peeled only as they are asked for."""
         import moderngl
 
         cam = self.scene.camera
@@ -155,8 +163,8 @@ class Rasterizer:
         view = np.linalg.inv(cam_m)
         # The pixel centre (i + 0.5) must see raster point i + jitter.
         shift = (sample.jitter[0] - 0.5, sample.jitter[1] - 0.5)
-        proj = projection_matrix(cam, self.scene.render, jitter=shift, lens=sample.lens)
-        out: list[Layer] = []
+        proj = projection_matrix(cam, self.scene.render, jitter=shift, lens=sample.lens,
+                                 margin=self.margin)
         ctx = self.ctx
         for layer in range(layers):
             self.fbo.use()
@@ -184,14 +192,13 @@ class Rasterizer:
             ids, geo = ids[::-1].copy(), geo[::-1].copy()
             lay = Layer(ids[:, :, 0], ids[:, :, 1], geo[:, :, :2].copy(), geo[:, :, 2].copy(),
                         geo[:, :, 3].copy())
-            out.append(lay)
+            yield lay
             if layer + 1 < layers:
                 if not np.any(lay.instance):
-                    break
+                    return
                 # Where nothing was hit, nothing lies behind: keep far depth there.
                 wd = np.where(lay.instance > 0, lay.window_depth, 2.0).astype("f4")
                 self.prev_depth.write(np.ascontiguousarray(wd[::-1]).tobytes())
-        return out
 
 
 def create_context(require: int = 430):
