@@ -146,6 +146,33 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- cycles
+
+
+def _parse_res(text: str | None) -> tuple[int, int] | None:
+    if not text:
+        return None
+    try:
+        w, h = text.lower().split("x")
+        return int(w), int(h)
+    except ValueError as exc:
+        raise CommandError(f"--res {text!r}: expected WxH, e.g. 960x540") from exc
+
+
+def cmd_cycles(args: argparse.Namespace) -> int:
+    """Render SCENE with Cycles, settings matched to Lightspeed (direct lighting)."""
+    from .cycles import CyclesError, render_cycles
+
+    try:
+        report = render_cycles(args.scene, args.output, spp=args.spp,
+                               res=_parse_res(args.res), seed=args.seed)
+    except CyclesError as exc:
+        raise CommandError(str(exc)) from exc
+    _emit(args, {"command": "cycles", **report},
+          f"wrote {report['output']}: {report['spp']} spp in {report['render_s']:.2f} s")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- not built
 
 
@@ -211,8 +238,10 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("cycles", parents=[common], help="Cycles with matched settings")
     s.add_argument("scene")
     s.add_argument("-o", "--output", required=True)
-    s.add_argument("--spp", type=int)
-    s.set_defaults(func=_not_built("cycles", 4))
+    s.add_argument("--spp", type=int, default=64)
+    s.add_argument("--res", help="WxH (default: the scene's)")
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(func=cmd_cycles)
 
     s = sub.add_parser("compare", parents=[common], help="error metrics between images")
     s.add_argument("a")

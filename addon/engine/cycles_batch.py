@@ -74,9 +74,13 @@ def main(argv: list[str] | None = None) -> int:
         return 3
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
     try:
-        bpy.ops.wm.open_mainfile(filepath=args.scene, load_ui=False, use_scripts=False)
+        if args.scene.lower().endswith((".usd", ".usda", ".usdc")):
+            bpy.ops.wm.read_factory_settings(use_empty=True)
+            bpy.ops.wm.usd_import(filepath=args.scene)
+        else:
+            bpy.ops.wm.open_mainfile(filepath=args.scene, load_ui=False, use_scripts=False)
     except RuntimeError as exc:
-        print(f"{args.scene}: cannot open as a .blend ({exc})", file=sys.stderr)
+        print(f"{args.scene}: cannot open ({exc})", file=sys.stderr)
         return 3
     res = None
     if args.res:

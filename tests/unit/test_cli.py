@@ -15,7 +15,6 @@ UNBUILT = {
     "bake": ["s.blend", "-o", "c"],
     "render": ["c", "-o", "x.exr"],
     "reference": ["s.blend", "-o", "x.exr"],
-    "cycles": ["s.blend", "-o", "x.exr"],
     "bench": ["s.blend"],
     "serve": [],
     "info": ["c"],
