@@ -128,6 +128,67 @@ def _microvertex_refs(bary: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.n
     return ij, wts
 
 
+class _Entries:
+    """Raw IFB entries keyed by shading-sample key, coalesced as they accumulate."""
+
+    def __init__(self, npix: int, coalesce: bool) -> None:
+        self.npix = npix
+        self.coalesce_enabled = coalesce
+        self.pix: list[np.ndarray] = []
+        self.key: list[np.ndarray] = []
+        self.w: list[np.ndarray] = []
+        self.pending = 0
+        self.raw = 0
+
+    def add(self, pix: np.ndarray, key: np.ndarray, w: np.ndarray) -> None:
+        self.pix.append(pix)
+        self.key.append(key)
+        self.w.append(w)
+        self.pending += len(pix)
+        self.raw += len(pix)
+        if self.coalesce_enabled and self.pending > 4_000_000:
+            self.coalesce()
+
+    def coalesce(self) -> None:
+        """Sum entries that share (pixel, key)."""
+        if not self.pix:
+            return
+        pix = np.concatenate(self.pix)
+        key = np.concatenate(self.key)
+        w = np.concatenate(self.w)
+        if self.coalesce_enabled and len(pix):
+            ukey, kid = np.unique(key, return_inverse=True)
+            comb = kid.astype(np.int64) * self.npix + pix
+            ucomb, inv = np.unique(comb, return_inverse=True)
+            w = np.stack([np.bincount(inv, weights=w[:, c], minlength=len(ucomb))
+                          for c in range(w.shape[1])], axis=1)
+            pix = ucomb % self.npix
+            key = ukey[ucomb // self.npix]
+        self.pix, self.key, self.w = [pix], [key], [w]
+        self.pending = 0
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        self.coalesce()
+        if not self.pix:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+        return self.pix[0], self.key[0], self.w[0]
+
+
+def _splat(flt, offs: np.ndarray, hx: np.ndarray, hy: np.ndarray, w: int, h: int):
+    """For each filter tap: (hit index, target pixel, filter weight) of reachable pixels."""
+    bx = np.floor(hx).astype(np.int64)
+    by = np.floor(hy).astype(np.int64)
+    for oy in offs:
+        py = by + oy
+        fy = flt.weight_1d(py + 0.5 - hy)
+        for ox in offs:
+            px = bx + ox
+            f = flt.weight_1d(px + 0.5 - hx) * fy
+            ok = np.nonzero((f > 0) & (px >= 0) & (px < w) & (py >= 0) & (py < h))[0]
+            if len(ok):
+                yield ok, (py * w + px)[ok], f[ok]
+
+
 def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
               opacity: OpacityFn | None = None,
               passes: list[PassSample] | None = None) -> Visibility:
@@ -141,27 +202,30 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     flt = pixel_filter(scene.render.filter_type, scene.render.filter_width)
     margin = int(math.ceil(flt.radius))
     w, h = scene.render.width, scene.render.height
+    npix = w * h
     if passes is None:
         passes = pass_samples(scene, plan_for(scene, options.spp, options.seed))
     layers_wanted = options.max_layers if opacity is not None else 1
+    diced = options.shading_rate > 0
     rast = Rasterizer(ctx, scene, margin=margin)
-    # Candidate pixel offsets a sample can reach: pixel p gets sample s when
-    # |p + 0.5 - x_s| <= radius in x and y.
+    # Pixel p gets sample s when |p + 0.5 - x_s| <= radius in x and y.
     reach = int(math.ceil(flt.radius + 0.5))
     offs = np.arange(-reach, reach + 1)
-    keys_all, wts_all, pix_all = [], [], []
-    bg_pix, bg_w = [], []
+    entries = _Entries(npix, coalesce=diced)
+    background = np.zeros((npix, 3))
+    # Rate 0: every hit is its own shading sample (descriptor kept per hit).
+    hit_inst, hit_tri, hit_bary = [], [], []
+    n_hits = 0
     norm = 0.0
     colored = False
-    hits_total = 0
     layers_used = 0
+    dice_cache: dict[int, int] = {}
     try:
         for ps in passes:
             gw, gh = rast.width, rast.height
-            # Sample positions in image raster coordinates (guard band: negative / >= w).
             sx = np.arange(gw) - margin + ps.jitter[0]
             sy = np.arange(gh) - margin + ps.jitter[1]
-            # Filter mass of one pass for an interior pixel (same for all: shared jitter).
+            # Filter mass of one pass for any pixel (the jitter is shared by the pass).
             fx = flt.weight_1d(offs + 0.5 - ps.jitter[0])
             fy = flt.weight_1d(offs + 0.5 - ps.jitter[1])
             norm += float(fx.sum() * fy.sum())
@@ -182,107 +246,100 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                     op = np.clip(np.nan_to_num(op, nan=1.0), 0.0, 1.0)
                     if op.ndim == 1:
                         op = np.repeat(op[:, None], 3, axis=1)
-                    if not np.allclose(op, op[:, :1]):
+                    if not colored and not np.allclose(op, op[:, :1]):
                         colored = True
                 else:
                     op = np.ones((len(ii), 3))
                 t_here = trans[yy, xx]
-                wlayer = t_here * op
+                lw = t_here * op
                 trans[yy, xx] = t_here * (1.0 - op)
-                keep = wlayer.max(axis=1) > 0
-                hits_total += int(keep.sum())
-                keys_all.append((ii[keep], tt[keep], bb[keep]))
-                wts_all.append(wlayer[keep])
-                pix_all.append((sx[xx[keep]], sy[yy[keep]]))
+                keep = lw.max(axis=1) > 0
+                ii, tt, bb, lw = ii[keep], tt[keep], bb[keep], lw[keep]
+                hx, hy = sx[xx[keep]], sy[yy[keep]]
+                if diced:
+                    n = _dice_for(scene, rast, ii, tt, options.shading_rate, dice_cache)
+                    ij, iw = _microvertex_refs(bb, n)
+                    keys = _pack_key(ii[:, None], tt[:, None], ij[..., 0].astype(np.int64),
+                                     ij[..., 1].astype(np.int64))
+                else:
+                    keys = (n_hits + np.arange(len(ii)))[:, None]
+                    iw = np.ones((len(ii), 1))
+                    hit_inst.append(ii), hit_tri.append(tt), hit_bary.append(bb)
+                n_hits += len(ii)
+                for sel, pid, f in _splat(flt, offs, hx, hy, w, h):
+                    for c in range(keys.shape[1]):
+                        entries.add(pid, keys[sel, c], lw[sel] * (f * iw[sel, c])[:, None])
                 done = 1.0 - trans.mean(axis=2) >= options.opacity_threshold
                 trans[done] = 0.0
                 if opacity is None or done[lay.instance > 0].all():
                     break
             # What no surface covers sees the background.
             yy, xx = np.nonzero(trans.max(axis=2) > 0)
-            bg_pix.append((sx[xx], sy[yy]))
-            bg_w.append(trans[yy, xx])
-        # ---- shading samples
-        inst = np.concatenate([k[0] for k in keys_all]) if keys_all else np.zeros(0, np.int64)
-        tri = np.concatenate([k[1] for k in keys_all]) if keys_all else np.zeros(0, np.int64)
-        bary = np.concatenate([k[2] for k in keys_all]) if keys_all else np.zeros((0, 2))
-        lw = np.concatenate(wts_all) if wts_all else np.zeros((0, 3))
-        hx = np.concatenate([p[0] for p in pix_all]) if pix_all else np.zeros(0)
-        hy = np.concatenate([p[1] for p in pix_all]) if pix_all else np.zeros(0)
-        if options.shading_rate > 0 and len(tri):
-            n = _dice_levels(scene, rast, inst, tri, options.shading_rate)
-            ij, iw = _microvertex_refs(bary, n)
-            # Micro-vertex key: (instance, triangle, level, i, j) packed, then made unique.
-            key = (((inst[:, None] * (1 << 27) + tri[:, None]) * (MAX_DICE + 1)
-                    + ij[..., 0].astype(np.int64)) * (MAX_DICE + 1)
-                   + ij[..., 1].astype(np.int64))
-            uniq, ref = np.unique(key.ravel(), return_inverse=True)
-            ref = ref.reshape(-1, 3)
-            first = np.zeros(len(uniq), dtype=np.int64)
-            first[ref.ravel()] = np.repeat(np.arange(len(tri)), 3)
-            fi = np.zeros(len(uniq), dtype=np.int64)
-            fi[ref.ravel()] = np.tile(np.arange(3), len(tri))
-            s_inst = inst[first]
-            s_tri = tri[first]
-            s_ij = ij[first, fi]
-            s_n = n[first].astype(np.float64)
-            s_bary = s_ij / s_n[:, None]
-            hit_refs, hit_w = ref, iw
-            _, first_tri = np.unique(inst * (1 << 27) + tri, return_index=True)
-            diced = int(np.sum((n[first_tri] + 1) * (n[first_tri] + 2) // 2))
-        else:
-            s_inst, s_tri, s_bary = inst, tri, bary
-            hit_refs = np.arange(len(tri))[:, None]
-            hit_w = np.ones((len(tri), 1))
-            diced = len(tri)
-        # ---- filter splat: every hit to the pixels its filter reaches
-        e_pix, e_smp, e_w = [], [], []
-        for oy in offs:
-            for ox in offs:
-                px = np.floor(hx).astype(np.int64) + ox
-                py = np.floor(hy).astype(np.int64) + oy
-                f = flt.weight(px + 0.5 - hx, py + 0.5 - hy)
-                ok = (f > 0) & (px >= 0) & (px < w) & (py >= 0) & (py < h)
-                if not ok.any():
-                    continue
-                pid = (py * w + px)[ok]
-                for c in range(hit_refs.shape[1]):
-                    e_pix.append(pid)
-                    e_smp.append(hit_refs[ok, c])
-                    e_w.append(lw[ok] * (f[ok] * hit_w[ok, c])[:, None])
-        pix = np.concatenate(e_pix) if e_pix else np.zeros(0, np.int64)
-        smp = np.concatenate(e_smp) if e_smp else np.zeros(0, np.int64)
-        wgt = np.concatenate(e_w) / norm if e_w else np.zeros((0, 3))
-        # ---- background
-        bx = np.concatenate([p[0] for p in bg_pix]) if bg_pix else np.zeros(0)
-        by = np.concatenate([p[1] for p in bg_pix]) if bg_pix else np.zeros(0)
-        bw = np.concatenate(bg_w) if bg_w else np.zeros((0, 3))
-        background = np.zeros((w * h, 3))
-        for oy in offs:
-            for ox in offs:
-                px = np.floor(bx).astype(np.int64) + ox
-                py = np.floor(by).astype(np.int64) + oy
-                f = flt.weight(px + 0.5 - bx, py + 0.5 - by)
-                ok = (f > 0) & (px >= 0) & (px < w) & (py >= 0) & (py < h)
-                pid = (py * w + px)[ok]
+            bw = trans[yy, xx]
+            for sel, pid, f in _splat(flt, offs, sx[xx], sy[yy], w, h):
                 for c in range(3):
-                    background[:, c] += np.bincount(pid, weights=bw[ok, c] * f[ok],
-                                                    minlength=w * h)
+                    background[:, c] += np.bincount(pid, weights=bw[sel, c] * f,
+                                                    minlength=npix)
+        pix, key, wgt = entries.arrays()
+        # Shading samples: the keys some entry uses, numbered densely.
+        ukey, smp = np.unique(key, return_inverse=True)
+        if diced:
+            s_inst, s_tri, s_i, s_j = _unpack_key(ukey)
+            s_n = np.array([dice_cache[int(k)] for k in s_inst * (1 << 27) + s_tri],
+                           dtype=np.float64)
+            s_bary = np.stack([s_i / s_n, s_j / s_n], axis=1)
+            _, first = np.unique(s_inst * (1 << 27) + s_tri, return_index=True)
+            nt = s_n[first].astype(np.int64)
+            diced_count = int(np.sum((nt + 1) * (nt + 2) // 2))
+        else:
+            all_inst = np.concatenate(hit_inst) if hit_inst else np.zeros(0, np.int64)
+            all_tri = np.concatenate(hit_tri) if hit_tri else np.zeros(0, np.int64)
+            all_bary = np.concatenate(hit_bary) if hit_bary else np.zeros((0, 2))
+            s_inst, s_tri, s_bary = all_inst[ukey], all_tri[ukey], all_bary[ukey]
+            diced_count = n_hits
+        wgt = wgt / norm
         background /= norm
     finally:
         rast.release()
-    subpixel = len(passes) * w * h
     if not colored:
-        wgt = wgt[:, 0].copy() if len(wgt) else np.zeros(0)
+        wgt = wgt[:, 0].copy()
         background = background[:, 0].copy()
     alpha = 1.0 - (background if background.ndim == 1 else background.mean(axis=1))
     return Visibility(
         width=w, height=h, instances=rast.layout.instances,
         sample_instance=s_inst.astype(np.int32), sample_triangle=s_tri.astype(np.int32),
         sample_bary=np.asarray(s_bary, dtype=np.float64),
-        entry_pixel=pix, entry_sample=smp, entry_weight=wgt,
+        entry_pixel=pix, entry_sample=smp.astype(np.int64), entry_weight=wgt,
         background_weight=background, alpha=alpha.reshape(h, w),
-        stats={"passes": len(passes), "subpixel_samples": subpixel, "hits": hits_total,
-               "layers": layers_used, "diced_samples": diced,
-               "shading_samples": int(len(s_tri)), "raw_entries": int(len(pix)),
+        stats={"passes": len(passes), "subpixel_samples": len(passes) * npix,
+               "hits": n_hits, "layers": layers_used, "diced_samples": diced_count,
+               "shading_samples": int(len(ukey)), "raw_entries": int(entries.raw),
                "filter": [flt.type, flt.width], "colored_weights": colored})
+
+
+_KEY_I = MAX_DICE + 1
+
+
+def _pack_key(inst, tri, i, j) -> np.ndarray:
+    """One int64 per micro-vertex: (instance, triangle, i, j)."""
+    return ((inst.astype(np.int64) * (1 << 27) + tri) * _KEY_I + i) * _KEY_I + j
+
+
+def _unpack_key(key: np.ndarray):
+    j = key % _KEY_I
+    rest = key // _KEY_I
+    i = rest % _KEY_I
+    rest //= _KEY_I
+    return rest // (1 << 27), rest % (1 << 27), i, j
+
+
+def _dice_for(scene, rast, inst, tri, rate, cache: dict[int, int]) -> np.ndarray:
+    """Dice levels of (instance, triangle) pairs, computed once per triangle."""
+    tk = inst * (1 << 27) + tri
+    uk, inv = np.unique(tk, return_inverse=True)
+    missing = [k for k in uk.tolist() if k not in cache]
+    if missing:
+        mk = np.asarray(missing, dtype=np.int64)
+        lv = _dice_levels(scene, rast, mk // (1 << 27), mk % (1 << 27), rate)
+        cache.update(zip(missing, lv.tolist()))
+    return np.array([cache[k] for k in uk.tolist()], dtype=np.int64)[inv]
