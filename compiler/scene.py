@@ -187,6 +187,7 @@ class Mesh:
     tangents: dict[str, np.ndarray] = field(default_factory=dict)  # (T, 3, 4): xyz, sign
     color_attributes: dict[str, Attribute] = field(default_factory=dict)
     active_color: str = ""
+    render_color: str = ""  # the render (default) colour attribute, as Cycles uses
     attributes: dict[str, Attribute] = field(default_factory=dict)
     texspace_location: tuple[float, float, float] = (0.0, 0.0, 0.0)
     texspace_size: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -238,6 +239,7 @@ class Instance:
     visible_diffuse: bool = True
     visible_glossy: bool = True
     holdout: bool = False
+    visible_transmission: bool = True
     is_instance: bool = False
     parent: str = ""  # instancer object for depsgraph instances
     pass_index: int = 0
@@ -362,6 +364,7 @@ class Image:
     file_format: str = ""
     packed_data: bytes | None = None  # the packed file, as Blender stores it
     pixels: np.ndarray | None = None  # (H, W, 4) float32 for generated images only
+    # (Blender's row order: row 0 is the bottom of the image)
 
 
 @dataclass
@@ -402,6 +405,17 @@ class Light:
     cast_shadow: bool = True
     diffuse_factor: float = 1.0
     specular_factor: float = 1.0
+    transmission_factor: float = 1.0
+    # Blender 4.x+ colour temperature: when on, the emitted colour is
+    # color * temperature_color (Blender's blackbody RGB for the temperature, scene linear).
+    use_temperature: bool = False
+    temperature: float = 6500.0  # kelvin
+    temperature_color: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    # Object ray visibility (Cycles): which BSDF components the light reaches directly.
+    visible_camera: bool = True
+    visible_diffuse: bool = True
+    visible_glossy: bool = True
+    visible_transmission: bool = True
     node_tree: NodeTree | None = None
     receivers: LinkSet | None = None  # light linking
     blockers: LinkSet | None = None  # shadow linking
