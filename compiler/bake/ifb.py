@@ -38,6 +38,11 @@ class IndirectFramebuffer:
     level_background: list[np.ndarray] = field(default_factory=list)
     prefix: list[int] = field(default_factory=list)  # samples each level needs
     order: np.ndarray | None = None  # ordered sample k = original sample order[k]
+    # Samples grouped (by material): group g owns ordered samples
+    # [group_offsets[g], group_offsets[g + 1]), of which level k needs the first
+    # group_prefix[g, k].
+    group_offsets: np.ndarray | None = None
+    group_prefix: np.ndarray | None = None
 
     @property
     def entries(self) -> int:
@@ -66,10 +71,12 @@ def coalesce(pixel: np.ndarray, sample: np.ndarray, weight: np.ndarray,
 
 
 def build_ifb(width: int, height: int, pixel: np.ndarray, sample: np.ndarray,
-              weight: np.ndarray, background: np.ndarray,
-              n_samples: int) -> IndirectFramebuffer:
+              weight: np.ndarray, background: np.ndarray, n_samples: int,
+              groups: np.ndarray | None = None, n_groups: int = 1) -> IndirectFramebuffer:
     """Coalesce, cull and order raw entries into an IFB (see the module docstring).
 
+    ``groups`` (per input sample, ``0 <= g < n_groups``) keeps samples of one group
+    (material) contiguous; within a group they are ordered by refinement level.
     Returns the IFB; ``ifb.order`` maps ordered shading samples to the input ones (the
     deep framebuffer is permuted with it).
     """
@@ -110,10 +117,18 @@ def build_ifb(width: int, height: int, pixel: np.ndarray, sample: np.ndarray,
     used[smp] = True
     first_level[used & (first_level == LEVELS)] = LEVELS - 1
     alive = np.nonzero(first_level < LEVELS)[0]
-    order = alive[np.lexsort((alive, first_level[alive]))]
+    grp = np.zeros(n_samples, dtype=np.int64) if groups is None else \
+        np.asarray(groups, dtype=np.int64)
+    order = alive[np.lexsort((alive, first_level[alive], grp[alive]))]
     remap = np.full(n_samples, -1, dtype=np.int64)
     remap[order] = np.arange(len(order))
     prefix = [int(np.sum(first_level[order] <= lvl)) for lvl in range(LEVELS)]
+    og = grp[order]
+    group_offsets = np.searchsorted(og, np.arange(n_groups + 1)).astype(np.int64)
+    group_prefix = np.array([[int(np.sum(first_level[order[group_offsets[g]:
+                                                          group_offsets[g + 1]]] <= lvl))
+                              for lvl in range(LEVELS)] for g in range(n_groups)],
+                            dtype=np.int64).reshape(n_groups, LEVELS)
     return IndirectFramebuffer(
         width=width, height=height, offsets=offsets,
         sample=remap[smp].astype(np.uint32), weight=w.astype(np.float32),
@@ -122,7 +137,8 @@ def build_ifb(width: int, height: int, pixel: np.ndarray, sample: np.ndarray,
                       for s in lv_samples],
         level_weight=[x.astype(np.float32) for x in lv_weights],
         level_background=[np.asarray(x, dtype=np.float32) for x in lv_bg],
-        prefix=prefix, order=order)
+        prefix=prefix, order=order, group_offsets=group_offsets,
+        group_prefix=group_prefix)
 
 
 def resolve(ifb: IndirectFramebuffer, colors: np.ndarray, background_color: np.ndarray,

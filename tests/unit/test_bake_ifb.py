@@ -62,3 +62,22 @@ def test_entries_sorted_by_weight_and_levels_need_prefixes() -> None:
         coarse = resolve(ifb, cols[ifb.order], np.ones(3), lvl)
         b = (4, 2, 1)[lvl]
         np.testing.assert_allclose(coarse[::b, ::b], full[::b, ::b], rtol=1e-6)
+
+
+def test_groups_stay_contiguous_and_each_level_needs_a_prefix_of_each_group() -> None:
+    rng = np.random.default_rng(4)
+    pix, smp, wt, bg = _raw(rng)
+    groups = rng.integers(0, 3, 40)
+    ifb = build_ifb(8, 6, pix, smp, wt, bg, 40, groups=groups, n_groups=3)
+    og = groups[ifb.order]
+    assert np.all(np.diff(og) >= 0)
+    assert ifb.group_offsets[-1] == len(ifb.order)
+    for lvl in range(LEVELS - 1):
+        for s in ifb.level_sample[lvl][ifb.level_sample[lvl] >= 0]:
+            g = og[s]
+            assert s < ifb.group_offsets[g] + ifb.group_prefix[g, lvl]
+    np.testing.assert_array_equal(ifb.group_prefix[:, -1], np.diff(ifb.group_offsets))
+    cols = rng.random((40, 3))
+    img = resolve(ifb, cols[ifb.order], np.zeros(3))
+    np.testing.assert_allclose(img, _direct(8, 6, pix, smp, wt, bg, cols, np.zeros(3)),
+                               rtol=1e-6)
