@@ -40,7 +40,10 @@ def compress_channels(values: Mapping[str, np.ndarray], order: list[str] | None 
     seen: dict[bytes, str] = {}
     for name in names:
         v = np.asarray(values[name])
-        v2 = v.reshape(len(v), -1) if v.ndim else v.reshape(1, 1)
+        if v.ndim == 0:
+            v2 = v.reshape(1, 1)
+        else:
+            v2 = v.reshape(len(v), int(np.prod(v.shape[1:], dtype=np.int64)))
         k = int(sizes[name]) if sizes and name in sizes else v2.shape[1]
         out.scalars_dynamic += k
         if len(v2) == 0 or np.all(v2 == v2[:1]):

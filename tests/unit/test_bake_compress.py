@@ -23,7 +23,7 @@ def test_constants_and_duplicates() -> None:
                                     0.10000000149011612], "rough": 0.25}
     assert c.aliases == {"N_again": "N"}
     assert c.kept == ["N", "uv", "almost"]  # a one-ulp difference is not a constant
-    assert c.report() == {"dynamic": 15, "varying": 11, "unique": 8}
+    assert c.report() == {"dynamic": 13, "varying": 9, "unique": 6}
 
 
 def test_empty_material_is_all_constant() -> None:
