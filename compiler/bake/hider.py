@@ -2,8 +2,10 @@
 
 For every pass (one jitter, lens position and shutter time) the rasteriser returns the
 depth layers under each pixel of an image with a guard band.  Layers are composited
-front to back with the static opacity of each hit (scalar or RGB) until the accumulated
-opacity reaches the threshold; what is left sees the background.  Each hit refers to
+front to back: a layer's weight is the transmittance reaching it (its shaded colour
+already carries the closure weights, as Cycles' transparent-closure mix does), and its
+static opacity (scalar or RGB: ``1 - transparency``) scales what passes on, until the
+accumulated opacity reaches the threshold; what is left sees the background.  Each hit refers to
 shading samples: itself when the shading rate is 0, otherwise the three micro-vertices
 of the micro-triangle it falls in (a triangle is diced into ``n`` segments per edge so
 that a segment spans about ``rate`` pixels), with interpolation weights.  Every
@@ -250,8 +252,12 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                         colored = True
                 else:
                     op = np.ones((len(ii), 3))
+                # The sample's colour already carries its closure weights (a Principled
+                # alpha mixes with a transparent closure, as in Cycles), so the layer is
+                # weighted by the transmittance that reaches it; what passes on is
+                # scaled by the layer's transparency.
                 t_here = trans[yy, xx]
-                lw = t_here * op
+                lw = t_here
                 trans[yy, xx] = t_here * (1.0 - op)
                 keep = lw.max(axis=1) > 0
                 ii, tt, bb, lw = ii[keep], tt[keep], bb[keep], lw[keep]

@@ -48,13 +48,15 @@ def test_half_transparent_front_shows_the_back_by_half(gl_ctx) -> None:
     opacity = lambda inst, tri, bary: np.where(inst == 0, 0.5, 1.0)  # noqa: E731
     v = run_hider(gl_ctx, scene, HiderOptions(spp=4), opacity=opacity)
     assert v.stats["layers"] == 2
-    np.testing.assert_allclose(_pixel_sums(v), 1.0, atol=1e-9)
     ifb = build_ifb(v.width, v.height, v.entry_pixel, v.entry_sample, v.entry_weight,
                     v.background_weight, len(v.sample_triangle))
     is_front = (np.asarray(v.instances)[v.sample_instance] == front.name).astype(float)
+    # Shaded colours carry their closure weights, so the front layer weighs 1 and the
+    # back layer the front's transmittance, 0.5 (well inside the front quad).
     img = resolve(ifb, np.repeat(is_front[ifb.order][:, None], 3, 1), np.zeros(3))
-    centre = img[15, 20, 0]  # well inside the front quad: half front, half back
-    assert centre == pytest.approx(0.5, abs=1e-6)  # IFB weights are float32
+    assert img[15, 20, 0] == pytest.approx(1.0, abs=1e-6)  # IFB weights are float32
+    img = resolve(ifb, np.repeat(1.0 - is_front[ifb.order][:, None], 3, 1), np.zeros(3))
+    assert img[15, 20, 0] == pytest.approx(0.5, abs=1e-6)
     rgb = lambda inst, tri, bary: np.where((inst == 0)[:, None], [0.2, 0.5, 1.0], 1.0)  # noqa
     v = run_hider(gl_ctx, scene, HiderOptions(spp=4), opacity=rgb)
     assert v.colored and v.entry_weight.shape[1] == 3
