@@ -5,11 +5,14 @@ weights ``(b1, b2)`` of corners 1 and 2.  Inputs are interpolated from the mesh'
 per-corner data and transformed to world space with the instance's transform at the
 frame (shading happens at the shutter centre, as the snapshot's ``matrix_world``).
 
-Names (the IR's ``geom`` inputs): ``P``, ``N`` (interpolated split normal), ``Ng``,
-``I`` (unit vector from the point toward the camera), ``backfacing``, ``uv:<map>``,
-``tangent:<map>`` (world, unit), ``tangent_sign:<map>``, ``generated``, ``object``
-(object-space position), ``color_attr:<name>``, ``attr:<name>``, ``object_location``,
-``object_color``, ``object_random``, ``object_pass_index``, ``object_index``.
+Names and types are the IR's ``geom`` inputs (``ir.GEOM_TYPES`` / ``ir.GEOM_PREFIXES``):
+``P``, ``N`` (interpolated split normal), ``Ng``, ``I`` (unit vector toward the
+camera), ``generated``, ``object``, ``camera`` (Cycles' camera space: +Z forward),
+``window`` (normalised screen position), ``parametric``, ``tangent`` (radial around the
+object's Z), ``backfacing``, ``pointiness`` and ``random_per_island`` (not computed:
+zeros), ``object_info:*``, ``uv:<map>`` (vec3, z = 0), ``tangent:<map>`` (world unit),
+``tangent_sign:<map>``, ``color_attr:<name>`` and ``attr:<name>`` (vec4).  An empty map
+or attribute name means the mesh's render UV map / render colour attribute.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
             alloc[name] = np.zeros((n, k) if k > 1 else n, dtype=dtype)
         return alloc[name]
 
+    view_m = np.linalg.inv(scene.camera.matrix_world)
     for idx in np.unique(sample_instance):
         sel = np.nonzero(sample_instance == idx)[0]
         inst = by_name[instances[idx]]
@@ -68,6 +72,7 @@ def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
         view = _normalize(np.broadcast_to(cam_axis, p_world.shape).copy()) if ortho \
             else _normalize(cam_pos - p_world)
         for name in names:
+            kind, _, arg = name.partition(":")
             if name == "P":
                 slot(name, 3)[sel] = p_world
             elif name == "object":
@@ -81,58 +86,91 @@ def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
                 slot(name, 3)[sel] = view
             elif name == "backfacing":
                 slot(name, 1)[sel] = (np.sum(ng * view, axis=1) < 0).astype(np.float32)
-            elif name == "generated":
+            elif name in ("pointiness", "random_per_island"):
+                slot(name, 1)  # not computed: Cycles-only mesh analysis
+            elif name == "parametric":
+                slot(name, 3)[sel] = np.stack([ws[:, 0], ws[:, 1], np.zeros(len(sel))], 1)
+            elif name == "camera":
+                pc = p_world @ view_m[:3, :3].T + view_m[:3, 3]
+                slot(name, 3)[sel] = pc * np.array([1.0, 1.0, -1.0])
+            elif name == "window":
+                slot(name, 3)[sel] = _window(scene, p_world)
+            elif name in ("generated", "tangent"):
                 src = mesh.orco if mesh.orco is not None else mesh.positions
                 orco = np.einsum("kc,kcd->kd", ws, src[mesh.triangles[tri]].astype(np.float64))
                 loc = np.asarray(mesh.texspace_location, dtype=np.float64)
-                size = np.where(np.asarray(mesh.texspace_size) == 0, 1e-12,
-                                np.asarray(mesh.texspace_size, dtype=np.float64))
-                slot(name, 3)[sel] = ((orco - loc) / size + 1.0) * 0.5
-            elif name.startswith(("uv:", "tangent:", "tangent_sign:")):
-                kind, _, uvname = name.partition(":")
-                uvname = uvname or mesh.render_uv or mesh.active_uv
+                size = np.asarray(mesh.texspace_size, dtype=np.float64)
+                size = np.where(size == 0, 1e-12, size)
+                gen = ((orco - loc) / size + 1.0) * 0.5
+                if name == "generated":
+                    slot(name, 3)[sel] = gen
+                else:
+                    # Radial tangent around the object's Z, as Cycles' default tangent.
+                    c = gen - 0.5
+                    t = np.stack([-c[:, 1], c[:, 0], np.zeros(len(sel))], 1) @ m[:3, :3].T
+                    slot(name, 3)[sel] = _normalize(t)
+            elif kind in ("uv", "tangent", "tangent_sign"):
+                uvname = arg or mesh.render_uv or mesh.active_uv
                 if kind == "uv":
                     data = mesh.uv_maps.get(uvname)
                     if data is None:
-                        # Cycles reads zeros for a missing UV map.
-                        slot(name, 2)
+                        slot(name, 3)  # Cycles reads zeros for a missing UV map
                         continue
-                    slot(name, 2)[sel] = np.einsum("kc,kcd->kd", ws, data[tri].astype(np.float64))
-                else:
-                    tg = mesh.tangents.get(uvname)
-                    if tg is None:
-                        raise GeometryError(
-                            f"object '{inst.object_name}': no tangents for UV map '{uvname}' "
-                            f"(needed by a normal map or anisotropic shader)")
-                    if kind == "tangent":
-                        t = np.einsum("kc,kcd->kd", ws, tg[tri, :, :3].astype(np.float64))
-                        slot(name, 3)[sel] = _normalize(t @ m[:3, :3].T)
-                    else:
-                        slot(name, 1)[sel] = np.sign(tg[tri, 0, 3])
-            elif name.startswith(("color_attr:", "attr:")):
-                kind, _, aname = name.partition(":")
-                table = mesh.color_attributes if kind == "color_attr" else mesh.attributes
-                if not aname:
-                    aname = mesh.active_color
-                at = table.get(aname) or mesh.attributes.get(aname) \
-                    or mesh.color_attributes.get(aname)
-                k = 4 if kind == "color_attr" else (at.data.shape[2] if at is not None else 1)
-                if at is None:
-                    slot(name, k)  # Cycles reads zeros for a missing attribute
+                    uv = np.einsum("kc,kcd->kd", ws, data[tri].astype(np.float64))
+                    slot(name, 3)[sel] = np.c_[uv, np.zeros(len(sel))]
                     continue
+                tg = mesh.tangents.get(uvname)
+                if tg is None:
+                    raise GeometryError(
+                        f"object '{inst.object_name}': no tangents for UV map '{uvname}' "
+                        f"(needed by a normal map or anisotropic shader)")
+                if kind == "tangent":
+                    t = np.einsum("kc,kcd->kd", ws, tg[tri, :, :3].astype(np.float64))
+                    slot(name, 3)[sel] = _normalize(t @ m[:3, :3].T)
+                else:
+                    slot(name, 1)[sel] = np.sign(tg[tri, 0, 3])
+            elif kind in ("color_attr", "attr"):
+                aname = arg or mesh.render_color or mesh.active_color
+                at = mesh.color_attributes.get(aname) or mesh.attributes.get(aname)
+                out4 = slot(name, 4)
+                if at is None:
+                    continue  # Cycles reads zeros for a missing attribute
                 v = np.einsum("kc,kcd->kd", ws, at.data[tri].astype(np.float64))
-                slot(name, at.data.shape[2])[sel] = v if at.data.shape[2] > 1 else v[:, 0]
-            elif name == "object_location":
+                k = min(v.shape[1], 4)
+                if k == 1:
+                    out4[sel, :3] = v[:, :1]  # a float attribute reads as grey
+                else:
+                    out4[sel, :k] = v[:, :k]
+                if v.shape[1] < 4:
+                    out4[sel, 3] = 1.0
+            elif name == "object_info:location":
                 slot(name, 3)[sel] = m[:3, 3]
-            elif name == "object_color":
-                slot(name, 4)[sel] = np.asarray(inst.color)
-            elif name == "object_random":
+            elif name == "object_info:color":
+                slot(name, 3)[sel] = np.asarray(inst.color[:3])
+            elif name == "object_info:alpha":
+                slot(name, 1)[sel] = inst.color[3]
+            elif name == "object_info:random":
                 slot(name, 1)[sel] = inst.random
-            elif name == "object_pass_index":
+            elif name in ("object_info:pass_index", "object_info:object_index"):
+                # Cycles' Object Index output is the object's pass index.
                 slot(name, 1)[sel] = inst.pass_index
-            elif name == "object_index":
-                slot(name, 1)[sel] = inst.object_id
+            elif name == "object_info:material_index":
+                mi = mesh.material_index[tri]
+                pidx = [scene.materials[mn].pass_index if mn in scene.materials else 0
+                        for mn in inst.materials] or [0]
+                slot(name, 1)[sel] = np.asarray(pidx)[np.clip(mi, 0, len(pidx) - 1)]
             else:
                 raise GeometryError(f"unknown geometry input '{name}'")
     out.update(alloc)
     return out
+
+
+def _window(scene: SceneSnapshot, p_world: np.ndarray) -> np.ndarray:
+    """Normalised screen coordinates ([0, 1], y up, z = 0) of world points."""
+    from .camera import projection_matrix
+
+    proj = projection_matrix(scene.camera, scene.render)
+    view = np.linalg.inv(scene.camera.matrix_world)
+    hom = np.c_[p_world, np.ones(len(p_world))] @ (proj @ view).T
+    ndc = hom[:, :2] / np.where(np.abs(hom[:, 3:4]) > 1e-30, hom[:, 3:4], 1e-30)
+    return np.c_[(ndc + 1.0) * 0.5, np.zeros(len(p_world))]
