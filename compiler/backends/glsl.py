@@ -1,0 +1,703 @@
+"""GLSL backend: dynamic programs and light programs as GLSL 4.30 compute code.
+
+The backend is a table, :data:`GLSL_OPS`, of op templates (format strings over the
+argument expressions, ``{T}`` the result type and the node's attributes; a few entries
+are callables); it must compute what :data:`numpy_backend.NUMPY_OPS` computes (the
+tests hold it to rtol 1e-4 on llvmpipe).  Constants are inlined as float32 literals so
+the GLSL compiler folds them.
+
+Surface and light code are generated separately and combined at load time:
+
+* :func:`generate_glsl` (one material's dynamic program + its channel layout) ->
+  :class:`GlslModule` with ``S_<m> prepare_<m>(uint i)`` (everything that does not
+  depend on the light, reading cached channels through ``ls_ch(i, k)``),
+  ``vec3 shade_<m>(S_<m> s, LightSample ls)`` (one light sample) and
+  ``vec3 emission_<m>(S_<m> s)``; material parameters are uniforms
+  (:class:`UniformInfo`).
+* :func:`generate_light_glsl` (one light program) -> :class:`GlslLightModule` with
+  ``LightSample light_<type>(vec3 P, vec2 u, int base)`` reading its parameters from the
+  light record at ``base`` through ``ls_light(k)``.
+* :func:`build_kernel` combines one surface with light modules into the compute kernel
+  (local size 256) that loops over lights and light samples; :class:`GlslKernel` knows
+  the buffer bindings and packs light records (:meth:`GlslKernel.pack_lights`).
+* :class:`GlslRunner` compiles a kernel with moderngl and runs it on a channel array
+  (tests and the CPU-side reference; the runtime builds its own pipeline on top).
+
+Buffers (std430 float arrays): binding 0 the cached channels, 1 the light records, 2 the
+output RGB (3 floats per sample), 3 the optional shadow terms ``[light * N + i]``.
+Channel storage is sample-major (``ch[i * C + k]``) by default.  Measured on llvmpipe
+(Mesa 22.3, 2 cores, 300k samples, one point light, a light-weight shader summing C
+cached scalars; median of 20 dispatches): C = 30: 26.5 ms sample-major vs 26.9 ms
+channel-major (``ch[k * N + i]``); C = 78: 28.0 vs 36.6 ms; C = 198: 62 vs 75 ms.  With
+a compute-heavy shader (55 scalars, 188 dynamic ops, 2 lights) both took 44 ms.  A GPU
+would rather coalesce channel-major, so ``storage="channel_major"`` stays available.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .. import ir
+from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
+from ..nodelib import LIBRARY, glsl_source
+from .numpy_backend import R2_STEP, LightInstance, light_dependent
+
+if TYPE_CHECKING:
+    from ..passes.split import ChannelLayout
+
+#: GLSL type of each IR type.
+GLSL_TYPES: dict[str, str] = {
+    FLOAT: "float", INT: "int", BOOL: "bool", STRING: "int",
+    VEC2: "vec2", VEC3: "vec3", VEC4: "vec4", COLOR: "vec3",
+}
+
+LOCAL_SIZE = 256
+STORAGES = ("sample_major", "channel_major")
+DEFAULT_STORAGE = "sample_major"  # measured faster on llvmpipe (module doc)
+
+
+class GlslError(ir.IRError):
+    """A program cannot be translated (an op without a GLSL template, a bad output)."""
+
+
+#: Conversions by (from, to) for the ``cast`` op.
+GLSL_CASTS: dict[tuple[str, str], str] = {
+    (FLOAT, INT): "int({0})",
+    (FLOAT, BOOL): "({0} != 0.0)",
+    (INT, FLOAT): "float({0})",
+    (INT, BOOL): "({0} != 0)",
+    (BOOL, FLOAT): "float({0})",
+    (BOOL, INT): "int({0})",
+    (FLOAT, FLOAT): "{0}",
+    (INT, INT): "{0}",
+    (BOOL, BOOL): "{0}",
+    (VEC3, COLOR): "{0}",
+    (COLOR, VEC3): "{0}",
+    **{(FLOAT, t): GLSL_TYPES[t] + "({0})" for t in ir.VECTOR_TYPES},
+}
+
+Template = str | Callable[[Node, Sequence[str]], str]
+
+GLSL_OPS: dict[str, Template] = {
+    "add": "({0} + {1})",
+    "sub": "({0} - {1})",
+    "mul": "({0} * {1})",
+    "div": "({0} / {1})",
+    "neg": "(-{0})",
+    "mod": "({0} - {1} * floor({0} / {1}))",
+    "fmod": "({0} - {1} * trunc({0} / {1}))",
+    "pow": "ls_pow({0}, {1})",
+    "min": "min({0}, {1})",
+    "max": "max({0}, {1})",
+    "abs": "abs({0})",
+    "floor": "floor({0})",
+    "ceil": "ceil({0})",
+    "fract": "({0} - floor({0}))",
+    "trunc": "trunc({0})",
+    "round": "floor({0} + 0.5)",
+    "sign": "sign({0})",
+    "sqrt": "sqrt({0})",
+    "inversesqrt": "(1.0 / sqrt({0}))",
+    "exp": "exp({0})",
+    "exp2": "exp2({0})",
+    "log": "log({0})",
+    "log2": "log2({0})",
+    "sin": "sin({0})",
+    "cos": "cos({0})",
+    "tan": "tan({0})",
+    # Mesa lowers asin/acos to a polynomial good to ~2e-4; atan is accurate (measured).
+    "asin": "atan({0}, sqrt((1.0 - {0}) * (1.0 + {0})))",
+    "acos": "atan(sqrt((1.0 - {0}) * (1.0 + {0})), {0})",
+    "atan": "atan({0})",
+    "atan2": "ls_atan2({0}, {1})",
+    "sinh": "sinh({0})",
+    "cosh": "cosh({0})",
+    "tanh": "tanh({0})",
+    "clamp": "min(max({0}, {1}), {2})",
+    "mix": "({0} * (1.0 - {2}) + {1} * {2})",
+    "smoothstep": "ls_smoothstep({0}, {1}, {2})",
+    "step": "step({0}, {1})",
+    "lt": "({0} < {1})",
+    "le": "({0} <= {1})",
+    "gt": "({0} > {1})",
+    "ge": "({0} >= {1})",
+    "eq": "({0} == {1})",
+    "ne": "({0} != {1})",
+    "and": "({0} && {1})",
+    "or": "({0} || {1})",
+    "xor": "({0} ^^ {1})",
+    "not": "(!{0})",
+    "select": "({0} ? {1} : {2})",
+    "construct": "{T}({args})",
+    "component": "{0}[{index}]",
+    "swizzle": "{0}.{mask}",
+    "cast": lambda n, a: GLSL_CASTS[(n.args[0].type, n.type)].format(*a),
+    "dot": "dot({0}, {1})",
+    "cross": "cross({0}, {1})",
+    "length": "length({0})",
+    "normalize": "normalize({0})",
+    "distance": "distance({0}, {1})",
+    "reflect": "reflect({0}, {1})",
+    "refract": "refract({0}, {1}, {2})",
+    "faceforward": "faceforward({0}, {1}, {2})",
+    "extract": "{0}_{index}",  # the lib call's output variables (see _Emitter)
+    "lib": "",  # a statement, emitted by _Emitter
+    # No "tex2d": the kernel binds no images, so texture lookups are cache-required.
+}
+
+# Helpers with the numpy semantics (C powf; GLSL's own pow and smoothstep are undefined
+# for x < 0 and for e0 >= e1).
+_HELPERS_SCALAR = """
+float ls_pow(float x, float y) {
+    if (y == 0.0) return 1.0;
+    if (x == 0.0) return y > 0.0 ? 0.0 : uintBitsToFloat(0x7f800000u);
+    float r = pow(abs(x), y);
+    if (x < 0.0) {
+        if (y != floor(y)) return uintBitsToFloat(0x7fc00000u);
+        if (mod(y, 2.0) == 1.0) r = -r;
+    }
+    return r;
+}
+float ls_atan2(float y, float x) {
+    // GLSL leaves atan(0, 0) undefined; C gives +-0 or +-pi by the zeros' signs.
+    if (x == 0.0 && y == 0.0) {
+        float r = (floatBitsToUint(x) >> 31) != 0u ? 3.14159274 : 0.0;
+        return (floatBitsToUint(y) >> 31) != 0u ? -r : r;
+    }
+    return atan(y, x);
+}
+float ls_smoothstep(float e0, float e1, float x) {
+    float t = min(max((x - e0) / (e1 - e0), 0.0), 1.0);
+    return t * t * (3.0 - 2.0 * t);
+}
+"""
+
+
+def _vector_helpers() -> str:
+    out = []
+    for n in (2, 3, 4):
+        t = f"vec{n}"
+        comps = "xyzw"[:n]
+        powc = ", ".join(f"ls_pow(x.{c}, y.{c})" for c in comps)
+        out.append(f"{t} ls_pow({t} x, {t} y) {{ return {t}({powc}); }}")
+        atanc = ", ".join(f"ls_atan2(y.{c}, x.{c})" for c in comps)
+        out.append(f"{t} ls_atan2({t} y, {t} x) {{ return {t}({atanc}); }}")
+        out.append(f"{t} ls_smoothstep({t} e0, {t} e1, {t} x) {{\n"
+                   f"    {t} t = min(max((x - e0) / (e1 - e0), 0.0), 1.0);\n"
+                   f"    return t * t * (3.0 - 2.0 * t);\n}}")
+    return "\n".join(out)
+
+
+HELPERS = _HELPERS_SCALAR + _vector_helpers() + "\n"
+
+
+def supports(node: Node) -> bool:
+    """True if ``node`` can run in generated GLSL (else it is cache-required)."""
+    if node.op == "lib":
+        func = LIBRARY.get(node.attr("func"))
+        return func is not None and func.gpu and bool(func.glsl.strip())
+    spec = ir.OPS.get(node.op)
+    return spec is not None and (spec.leaf or node.op in GLSL_OPS)
+
+
+# --------------------------------------------------------------------------- literals
+
+
+def float_literal(v: float) -> str:
+    """A GLSL literal that parses to exactly the float32 ``v``."""
+    f = np.float32(v)
+    if np.isnan(f):
+        return "uintBitsToFloat(0x7fc00000u)"
+    if np.isinf(f):
+        return "uintBitsToFloat(0x7f800000u)" if f > 0 else "uintBitsToFloat(0xff800000u)"
+    s = "%.9g" % float(f)
+    if not any(c in s for c in ".e"):
+        s += ".0"
+    return f"({s})" if s.startswith("-") else s
+
+
+def literal(value: Any, t: str) -> str:
+    """GLSL source of a constant of IR type ``t``."""
+    if t == FLOAT:
+        return float_literal(value)
+    if t == INT:
+        return f"({value})" if value < 0 else str(value)
+    if t == BOOL:
+        return "true" if value else "false"
+    if t == STRING:
+        return str(ir.string_id(value))
+    if ir.is_vector(t):
+        return f"{GLSL_TYPES[t]}({', '.join(float_literal(x) for x in value)})"
+    raise GlslError(f"no GLSL literal for type {t}")
+
+
+def identifier(name: str) -> str:
+    """A GLSL identifier made from an arbitrary name (letters, digits, underscores)."""
+    s = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    s = re.sub(r"__+", "_", s)  # double underscores are reserved in GLSL
+    return s if s and not s[0].isdigit() else f"n{s}"
+
+
+def _read(reader: Callable[[str], str], base: str, t: str) -> str:
+    """Expression reading a value of type ``t`` from consecutive floats at ``base``."""
+    size = ir.type_size(t)
+    parts = [reader(f"{base} + {k}" if k else base) for k in range(size)]
+    if ir.is_vector(t):
+        return f"{GLSL_TYPES[t]}({', '.join(parts)})"
+    conv = {FLOAT: "{0}", INT: "int({0})", STRING: "int({0})", BOOL: "({0} != 0.0)"}
+    return conv[t].format(parts[0])
+
+
+# --------------------------------------------------------------------------- emitter
+
+
+class _Emitter:
+    """SSA emission of nodes in topological order: one temporary per op node."""
+
+    def __init__(self, leaf: Callable[[Node], tuple[str, bool]], prefix: str):
+        self.leaf = leaf
+        self.prefix = prefix
+        self.lines: list[str] = []
+        self.expr: dict[Node, str] = {}
+        self.count = 0
+        self.libs: set[str] = set()
+
+    def _temp(self, t: str, e: str) -> str:
+        name = f"{self.prefix}{self.count}"
+        self.count += 1
+        self.lines.append(f"    {GLSL_TYPES[t]} {name} = {e};")
+        return name
+
+    def emit(self, nodes: Iterable[Node]) -> None:
+        for n in nodes:
+            if n in self.expr:
+                continue
+            spec = ir.OPS[n.op]
+            if n.op == "const":
+                self.expr[n] = literal(n.attr("value"), n.type)
+            elif spec.leaf:
+                e, bind = self.leaf(n)
+                self.expr[n] = self._temp(n.type, e) if bind else e
+            elif n.op == "lib":
+                self.expr[n] = self._lib(n)
+            else:
+                self.expr[n] = self._temp(n.type, self.apply(n))
+
+    def _lib(self, n: Node) -> str:
+        func = LIBRARY[n.attr("func")]
+        if not supports(n):
+            raise GlslError(f"library op '{func.name}' has no GPU implementation"
+                            f"{_where(n)}")
+        self.libs.add(func.name)
+        name = f"{self.prefix}{self.count}"
+        self.count += 1
+        outs = []
+        for k, (_, t) in enumerate(func.outputs):
+            self.lines.append(f"    {GLSL_TYPES[t]} {name}_{k};")
+            outs.append(f"{name}_{k}")
+        args = [self.expr[a] for a in n.args] + outs
+        self.lines.append(f"    {func.name}({', '.join(args)});")
+        return name
+
+    def apply(self, n: Node) -> str:
+        tmpl = GLSL_OPS.get(n.op)
+        if tmpl is None or n.op == "lib":
+            raise GlslError(f"GLSL backend has no op '{n.op}'{_where(n)} "
+                            f"(closures must be lowered; cache-required ops must be static)")
+        args = [self.expr[a] for a in n.args]
+        if ir.OPS[n.op].elementwise and ir.is_vector(n.type):
+            args = [f"{GLSL_TYPES[n.type]}({e})" if not ir.is_vector(a.type) else e
+                    for e, a in zip(args, n.args)]
+        if callable(tmpl):
+            return tmpl(n, args)
+        return tmpl.format(*args, T=GLSL_TYPES[n.type], args=", ".join(args), **dict(n.attrs))
+
+
+def _where(n: Node) -> str:
+    return f" (at {n.origin.label()})" if n.origin and n.origin.label() else ""
+
+
+# --------------------------------------------------------------------------- modules
+
+
+@dataclass(frozen=True)
+class UniformInfo:
+    """One material parameter of a surface module, as a GLSL uniform."""
+
+    param: str  # the IR parameter name ("Material.Node.Input")
+    glsl: str  # the uniform's name in the source
+    type: str  # IR type
+    default: Any
+
+
+@dataclass(frozen=True)
+class GlslModule:
+    """The GLSL of one material's dynamic program (see the module doc for its functions)."""
+
+    name: str
+    source: str
+    uniforms: tuple[UniformInfo, ...]
+    layout: "ChannelLayout"
+    lib_funcs: tuple[str, ...]
+    struct: str
+    prepare: str
+    shade: str
+    emission: str
+
+    @property
+    def lines(self) -> int:
+        """Number of source lines."""
+        return self.source.count("\n") + 1
+
+
+@dataclass(frozen=True)
+class LightParamInfo:
+    """Where one light parameter lives in a light record (offset after the header)."""
+
+    name: str
+    type: str
+    offset: int
+    default: Any
+
+
+@dataclass(frozen=True)
+class GlslLightModule:
+    """The GLSL of one light program: ``LightSample light_<type>(vec3 P, vec2 u, int base)``."""
+
+    light_type: str
+    function: str
+    source: str
+    params: tuple[LightParamInfo, ...]
+    size: int  # floats of parameters
+    program: Program
+    lib_funcs: tuple[str, ...]
+
+    def pack(self, values: Mapping[str, Any]) -> np.ndarray:
+        """This light's parameter floats, defaults where ``values`` lacks a name."""
+        out = np.zeros(self.size, np.float32)
+        for p in self.params:
+            v = values.get(p.name, p.default)
+            if p.type == STRING and isinstance(v, str):
+                v = ir.string_id(v)
+            out[p.offset:p.offset + ir.type_size(p.type)] = np.asarray(v, np.float32).reshape(-1)
+        return out
+
+
+DYNAMIC_LEAVES = {"const", "param", "channel", "light"}
+
+
+def generate_glsl(dynamic: Program, layout: "ChannelLayout",
+                  name: str | None = None) -> GlslModule:
+    """GLSL functions of a dynamic surface program over the cached channels ``layout``.
+
+    The program's outputs ``direct`` (per light sample), ``emission`` and ``P`` are used;
+    ``P`` feeds the light functions.  Material parameters become uniforms named after
+    the parameter.
+    """
+    m = identifier(name or dynamic.name or "surface")
+    for n in dynamic.nodes:
+        if ir.OPS[n.op].leaf and n.op not in DYNAMIC_LEAVES:
+            raise GlslError(f"'{n.op}' cannot appear in a dynamic program{_where(n)}")
+        if n.op == "param" and n.attr("kind") == "light":
+            raise GlslError(f"light parameter '{n.attr('name')}' inside a surface{_where(n)}")
+    uniforms: dict[str, UniformInfo] = {}
+    for k, (pname, node) in enumerate(sorted(dynamic.params().items())):
+        uniforms[pname] = UniformInfo(pname, f"u_{identifier(pname)}_{k}", node.type,
+                                      node.attr("default"))
+
+    def leaf(n: Node) -> tuple[str, bool]:
+        if n.op == "param":
+            return uniforms[n.attr("name")].glsl, False
+        if n.op == "channel":
+            ch = layout.channel(n.attr("name"))
+            return _read(lambda k: f"ls_ch(i, {k})", str(ch.offset), ch.type), True
+        if n.op == "light":
+            return f"ls.{n.attr('name')}", False
+        raise GlslError(f"unexpected leaf '{n.op}'{_where(n)}")
+
+    dep = light_dependent(dynamic)
+    outputs = {k: dynamic.output(k) for k in ("direct", "emission", "P")
+               if dynamic.has_output(k)}
+    for k in ("emission", "P"):
+        if k in outputs and outputs[k] in dep:
+            raise GlslError(f"output '{k}' of '{dynamic.name}' depends on the light")
+    prep = _Emitter(leaf, "p")
+    prep.emit(n for n in dynamic.nodes if n not in dep)
+    per = _Emitter(leaf, "t")
+    direct = outputs.get("direct")
+    if direct is not None:
+        # Values computed in prepare reach the per-light code through the struct.
+        fields: dict[Node, str] = {}
+        for n in ir.topo_order([direct]):
+            if n in dep:
+                for a in n.args:
+                    if a not in dep and a not in fields and a.op != "const" \
+                            and not prep.expr[a].startswith("u_"):
+                        fields[a] = f"f{len(fields)}"
+        if direct not in dep and direct.op != "const":
+            fields[direct] = f"f{len(fields)}"
+        per.expr.update({a: f"s.{f}" for a, f in fields.items()})
+        per.emit(n for n in ir.topo_order([direct])
+                 if n in dep or n.op in ("const", "param"))
+        direct_expr = per.expr[direct]
+    else:
+        fields = {}
+        direct_expr = "vec3(0.0)"
+    members = [f"    {GLSL_TYPES[a.type]} {f};" for a, f in fields.items()]
+    extra = {}
+    for k in ("emission", "P"):
+        if k in outputs:
+            extra[k] = f"o_{k}"
+            members.append(f"    vec3 o_{k};")
+    if not members:
+        members.append("    float unused;")
+    struct = f"S_{m}"
+    assigns = [f"    s.{f} = {prep.expr[a]};" for a, f in fields.items()]
+    assigns += [f"    s.{v} = {prep.expr[outputs[k]]};" for k, v in extra.items()]
+    src = [f"// surface {dynamic.name}: {len(dynamic.nodes)} IR nodes"]
+    src += [f"uniform {GLSL_TYPES[u.type]} {u.glsl};" for u in uniforms.values()]
+    src.append(f"struct {struct} {{\n" + "\n".join(members) + "\n};")
+    src.append(f"{struct} prepare_{m}(uint i) {{\n" + "\n".join(prep.lines)
+               + f"\n    {struct} s;\n" + "\n".join(assigns) + "\n    return s;\n}")
+    src.append(f"vec3 shade_{m}({struct} s, LightSample ls) {{\n" + "\n".join(per.lines)
+               + f"\n    return {direct_expr};\n}}")
+    em = "s.o_emission" if "emission" in extra else "vec3(0.0)"
+    src.append(f"vec3 emission_{m}({struct} s) {{ return {em}; }}")
+    pos = "s.o_P" if "P" in extra else "vec3(0.0)"
+    src.append(f"vec3 position_{m}({struct} s) {{ return {pos}; }}")
+    return GlslModule(m, "\n".join(src) + "\n", tuple(uniforms.values()), layout,
+                      tuple(sorted(prep.libs | per.libs)), struct, f"prepare_{m}",
+                      f"shade_{m}", f"emission_{m}")
+
+
+def generate_light_glsl(light: Program) -> GlslLightModule:
+    """``LightSample light_<type>(vec3 P, vec2 u, int base)`` for a light program."""
+    ltype = identifier(str(light.get_meta("light_type", light.name)).lower())
+    params = []
+    offset = 0
+    for pname, node in sorted(light.params().items()):
+        params.append(LightParamInfo(pname, node.type, offset, node.attr("default")))
+        offset += ir.type_size(node.type)
+    by_name = {p.name: p for p in params}
+
+    def leaf(n: Node) -> tuple[str, bool]:
+        if n.op == "param":
+            p = by_name[n.attr("name")]
+            return _read(lambda k: f"ls_light({k})", f"base + {p.offset}", p.type), True
+        if n.op == "geom":
+            if n.attr("name") != "P":
+                raise GlslError(f"light '{light.name}' reads geom '{n.attr('name')}'; "
+                                f"lights only see P")
+            return "P", False
+        if n.op == "light_sample":
+            return "u", False
+        raise GlslError(f"unexpected leaf '{n.op}' in light '{light.name}'{_where(n)}")
+
+    em = _Emitter(leaf, "l")
+    em.emit(light.nodes)
+    body = "\n".join(em.lines)
+    sets = "\n".join(f"    r.{k} = {em.expr[light.output(k)]};" for k in ir.LIGHT_OUTPUTS)
+    fn = f"light_{ltype}"
+    src = (f"LightSample {fn}(vec3 P, vec2 u, int base) {{\n{body}\n    LightSample r;\n"
+           f"{sets}\n    r.visibility = 1.0;\n    return r;\n}}\n")
+    return GlslLightModule(ltype, fn, src, tuple(params), offset, light,
+                           tuple(sorted(em.libs)))
+
+
+# --------------------------------------------------------------------------- kernel
+
+
+def _light_struct() -> str:
+    fields = dict(ir.LIGHT_OUTPUTS)
+    fields["visibility"] = FLOAT
+    body = "\n".join(f"    {GLSL_TYPES[t]} {k};" for k, t in fields.items())
+    return f"struct LightSample {{\n{body}\n}};\n"
+
+
+@dataclass(frozen=True)
+class GlslKernel:
+    """A complete compute shader: one surface module and the light types it can see.
+
+    Light records are ``[type index, samples, params...]`` padded to ``record_size``
+    floats; :meth:`pack_lights` builds them from :class:`LightInstance` objects.
+    """
+
+    source: str
+    surface: GlslModule
+    lights: tuple[GlslLightModule, ...]
+    record_size: int
+    storage: str
+    shadows: bool
+    local_size: int = LOCAL_SIZE
+
+    @property
+    def lines(self) -> int:
+        """Number of source lines."""
+        return self.source.count("\n") + 1
+
+    def light_index(self, light: LightInstance) -> int:
+        """The type index of a light instance (matched by its light program)."""
+        for k, m in enumerate(self.lights):
+            if m.program == light.program:
+                return k
+        raise GlslError(f"light '{light.name}' has a light program this kernel lacks")
+
+    def pack_lights(self, lights: Sequence[LightInstance]) -> np.ndarray:
+        """Light records for these lights, concatenated (float32)."""
+        out = np.zeros((max(len(lights), 1), self.record_size), np.float32)
+        for row, light in zip(out, lights):
+            k = self.light_index(light)
+            row[0] = k
+            row[1] = light.samples
+            vals = self.lights[k].pack(light.params)
+            row[2:2 + len(vals)] = vals
+        return out.reshape(-1)
+
+    def pack_channels(self, values: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+        """Channel values by name, packed in this kernel's storage order."""
+        return self.surface.layout.pack(values, n, self.storage)
+
+
+def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
+                 storage: str = DEFAULT_STORAGE, shadows: bool = False,
+                 local_size: int = LOCAL_SIZE) -> GlslKernel:
+    """Combine a surface module and light modules into one compute shader."""
+    if storage not in STORAGES:
+        raise GlslError(f"storage must be one of {STORAGES}")
+    record = 2 + max([m.size for m in lights] + [0])
+    record = (record + 3) // 4 * 4
+    nch = max(surface.layout.scalars, 1)
+    ch_index = "k * int(u_n) + int(i)" if storage == "channel_major" else f"int(i) * {nch} + k"
+    libs = sorted(set(surface.lib_funcs).union(*[m.lib_funcs for m in lights]))
+    dispatch = []
+    for k, m in enumerate(lights):
+        kw = "if" if k == 0 else "else if"
+        dispatch.append(f"                {kw} (type == {k}) ls = {m.function}(P, u, base + 2);")
+    vis = "shadow_data[l * int(u_n) + int(i)]" if shadows else "1.0"
+    shadow_decl = ("layout(std430, binding = 3) readonly buffer Shadow { float shadow_data[]; };\n"
+                   if shadows else "")
+    r2 = f"vec2({float_literal(R2_STEP[0])}, {float_literal(R2_STEP[1])})"
+    s = surface
+    src = f"""#version 430
+layout(local_size_x = {local_size}) in;
+layout(std430, binding = 0) readonly buffer Channels {{ float ch_data[]; }};
+layout(std430, binding = 1) readonly buffer Lights {{ float light_data[]; }};
+layout(std430, binding = 2) writeonly buffer Output {{ float out_rgb[]; }};
+{shadow_decl}uniform uint u_n;
+uniform int u_light_first;
+uniform int u_light_count;
+uniform int u_emission;
+float ls_ch(uint i, int k) {{ return ch_data[{ch_index}]; }}
+float ls_light(int k) {{ return light_data[k]; }}
+{_light_struct()}{HELPERS}{glsl_source(libs) if libs else ''}
+{''.join(m.source for m in lights)}
+{s.source}
+void main() {{
+    uint i = gl_GlobalInvocationID.x;
+    if (i >= u_n) return;
+    {s.struct} s = {s.prepare}(i);
+    vec3 P = position_{s.name}(s);
+    vec3 rgb = vec3(0.0);
+    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
+        int base = l * {record};
+        int type = int(light_data[base]);
+        int ns = int(light_data[base + 1]);
+        float vis = {vis};
+        vec3 acc = vec3(0.0);
+        for (int j = 0; j < ns; ++j) {{
+            vec2 u = vec2(0.5) + float(j) * {r2};
+            u = u - floor(u);
+            LightSample ls;
+{chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'}
+            ls.visibility = vis;
+            acc += {s.shade}(s, ls);
+        }}
+        rgb += acc / float(ns);
+    }}
+    if (u_emission != 0) rgb += {s.emission}(s);
+    out_rgb[3u * i] = rgb.x;
+    out_rgb[3u * i + 1u] = rgb.y;
+    out_rgb[3u * i + 2u] = rgb.z;
+}}
+"""
+    return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size)
+
+
+# --------------------------------------------------------------------------- runner
+
+
+@dataclass
+class GlslRunner:
+    """Compiles a :class:`GlslKernel` with moderngl and runs it; call :meth:`release`.
+
+    ``ctx`` is a moderngl context (OpenGL 4.3).  Buffers live for one :meth:`run` and are
+    released before it returns; the program lives until :meth:`release`.
+    """
+
+    ctx: Any
+    kernel: GlslKernel
+    _program: Any = field(default=None, init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self._program = self.ctx.compute_shader(self.kernel.source)
+
+    def __enter__(self) -> "GlslRunner":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.release()
+
+    def release(self) -> None:
+        """Release the GL program."""
+        if self._program is not None:
+            self._program.release()
+            self._program = None
+
+    def _set(self, name: str, value: Any) -> None:
+        if name in self._program:  # unused uniforms are optimised away
+            self._program[name].value = value
+
+    def run(self, channels: np.ndarray, n: int, lights: Sequence[LightInstance],
+            params: Mapping[str, Any] | None = None,
+            visibility: Sequence[np.ndarray | None] | None = None,
+            include_emission: bool = True,
+            light_range: tuple[int, int] | None = None) -> np.ndarray:
+        """RGB ``(n, 3)`` for packed ``channels`` (the kernel's storage order).
+
+        ``light_range = (first, count)`` shades only those lights (a light cache sums
+        the others once); emission is added when ``include_emission``.
+        """
+        first, count = light_range if light_range is not None else (0, len(lights))
+        params = params or {}
+        for u in self.kernel.surface.uniforms:
+            v = params.get(u.param, u.default)
+            if u.type == STRING and isinstance(v, str):
+                v = ir.string_id(v)
+            self._set(u.glsl, tuple(float(x) for x in v) if ir.is_vector(u.type) else v)
+        self._set("u_n", n)
+        self._set("u_light_first", first)
+        self._set("u_light_count", count)
+        self._set("u_emission", 1 if include_emission else 0)
+        data = [np.ascontiguousarray(channels, np.float32).reshape(-1),
+                self.kernel.pack_lights(lights), np.zeros(3 * n, np.float32)]
+        if self.kernel.shadows:
+            vis = np.ones((max(len(lights), 1), n), np.float32)
+            for k, v in enumerate(visibility or []):
+                if v is not None:
+                    vis[k] = v
+            data.append(vis.reshape(-1))
+        buffers = [self.ctx.buffer(d.tobytes() if d.size else b"\0" * 4) for d in data]
+        try:
+            for k, b in enumerate(buffers):
+                b.bind_to_storage_buffer(k)
+            groups = (n + self.kernel.local_size - 1) // self.kernel.local_size
+            self._program.run(group_x=max(groups, 1))
+            out = np.frombuffer(buffers[2].read(), np.float32).reshape(n, 3).copy()
+        finally:
+            for b in buffers:
+                b.release()
+        return out

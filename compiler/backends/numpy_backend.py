@@ -1,0 +1,502 @@
+"""numpy backend: the executable definition of the IR, vectorised over N samples.
+
+It evaluates static programs at bake time, dynamic programs as the CPU fallback of the
+relighting, and constants in the constant-folding pass (so folding can never disagree
+with evaluation).  The backend is one table, :data:`NUMPY_OPS`, mapping every IR op to a
+callable ``impl(args, node, env) -> array``; there is no per-op branching elsewhere.
+
+Values: float types are ``float32`` (``(N,)`` scalars, ``(N, k)`` vectors), ``int`` and
+``string`` are ``int32``, ``bool`` is ``bool``.  Constants and other per-program values
+have ``N = 1`` and broadcast.  Elementwise ops widen ``float`` arguments over a vector
+result (``(N,) -> (N, 1)``) before calling the table entry.
+
+Entry points: :func:`evaluate` (named outputs of a program), :func:`shade` (a surface
+program against lights: what the relighting computes per shading sample), :func:`fold`
+(one node over constant arguments, for the constant folder).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from .. import ir
+from ..ir import BOOL, COLOR, FLOAT, INT, STRING, TUPLE, VEC2, VEC3, VEC4, Node, Program
+from ..nodelib import LIBRARY
+
+#: numpy dtype of each IR type.
+DTYPES: dict[str, Any] = {
+    FLOAT: np.float32, INT: np.int32, BOOL: np.bool_, STRING: np.int32,
+    VEC2: np.float32, VEC3: np.float32, VEC4: np.float32, COLOR: np.float32,
+}
+
+#: Additive recurrence (R2 sequence) for light samples; shared with the GLSL kernel.
+R2_STEP = (0.7548776662466927, 0.5698402909980532)
+
+
+class EvaluationError(ir.IRError):
+    """The environment lacks something a program needs (a geometry input, an image...)."""
+
+
+@dataclass
+class Env:
+    """What leaves resolve to during one evaluation.
+
+    ``geom`` geometry inputs by name, ``params`` parameter values by name (defaults
+    otherwise), ``channels`` cached values by channel name, ``light`` the current light's
+    :data:`ir.LIGHT_INPUTS`, ``light_sample`` the ``(1, 2)`` or ``(N, 2)`` sample numbers,
+    ``images`` texture arrays ``(H, W, C)`` (row 0 at v = 0) by image id.
+    """
+
+    n: int = 1
+    geom: Mapping[str, Any] = field(default_factory=dict)
+    params: Mapping[str, Any] = field(default_factory=dict)
+    channels: Mapping[str, Any] = field(default_factory=dict)
+    light: Mapping[str, Any] = field(default_factory=dict)
+    light_sample: Any = None
+    images: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- values
+
+
+def as_value(x: Any, t: str) -> np.ndarray:
+    """``x`` as a backend value of type ``t``: shape ``(m,)`` or ``(m, k)``."""
+    a = np.asarray(x, dtype=DTYPES[t])
+    if ir.is_vector(t):
+        k = ir.TYPE_SIZE[t]
+        if a.ndim == 1:
+            if a.shape[0] != k:
+                raise EvaluationError(f"{t} value of shape {a.shape}")
+            a = a[None, :]
+        elif a.ndim != 2 or a.shape[1] != k:
+            raise EvaluationError(f"{t} value of shape {a.shape}")
+        return a
+    if a.ndim == 0:
+        return a.reshape(1)
+    if a.ndim != 1:
+        raise EvaluationError(f"{t} value of shape {a.shape}")
+    return a
+
+
+def const_array(value: Any, t: str) -> np.ndarray:
+    """A constant's value as a ``(1,)``/``(1, k)`` array (strings become their ids)."""
+    if t == STRING:
+        value = ir.string_id(value)
+    return as_value(value, t)
+
+
+def to_python(arr: np.ndarray, t: str) -> Any:
+    """Inverse of :func:`const_array` for one-element arrays (for folding)."""
+    a = np.asarray(arr)
+    if ir.is_vector(t):
+        return tuple(float(v) for v in a.reshape(-1, ir.TYPE_SIZE[t])[0])
+    v = a.reshape(-1)[0]
+    return {FLOAT: float, INT: int, BOOL: bool}[t](v)
+
+
+def full(arr: np.ndarray, n: int) -> np.ndarray:
+    """Broadcast a value to ``n`` samples (a fresh contiguous array)."""
+    shape = (n,) + arr.shape[1:]
+    return np.ascontiguousarray(np.broadcast_to(arr, shape))
+
+
+# --------------------------------------------------------------------------- the table
+
+Impl = Callable[[Sequence[np.ndarray], Node, Env], Any]
+
+
+def _u(f: Callable[[np.ndarray], np.ndarray]) -> Impl:
+    return lambda a, n, e: f(a[0])
+
+
+def _b(f: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Impl:
+    return lambda a, n, e: f(a[0], a[1])
+
+
+def _vec(a: np.ndarray) -> np.ndarray:
+    return a[..., None]
+
+
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.sum(a * b, axis=-1, dtype=np.float32)
+
+
+def _length(v: np.ndarray) -> np.ndarray:
+    return np.sqrt(_dot(v, v))
+
+
+def _refract(i: np.ndarray, n: np.ndarray, eta: np.ndarray) -> np.ndarray:
+    # GLSL's definition: zero vector on total internal reflection.
+    d = _dot(n, i)
+    k = np.float32(1) - eta * eta * (np.float32(1) - d * d)
+    r = eta[..., None] * i - (eta * d + np.sqrt(np.maximum(k, 0)))[..., None] * n
+    return np.where(_vec(k < 0), np.float32(0), r)
+
+
+def _param(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    name = n.attr("name")
+    v = e.params.get(name, n.attr("default"))
+    if n.type == STRING and isinstance(v, str):
+        v = ir.string_id(v)
+    return as_value(v, n.type)
+
+
+def _lookup(table: str) -> Impl:
+    def impl(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+        name = n.attr("name")
+        source = getattr(e, table)
+        if name not in source:
+            where = f" (needed by {n.origin.label()})" if n.origin else ""
+            raise EvaluationError(f"no {table} value '{name}' in the environment{where}")
+        return as_value(source[name], n.type)
+
+    return impl
+
+
+def _light_sample(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    if e.light_sample is None:
+        raise EvaluationError("light_sample used outside a light evaluation")
+    return as_value(e.light_sample, VEC2)
+
+
+def _construct(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    return np.stack(np.broadcast_arrays(*a), axis=-1).astype(np.float32)
+
+
+def _swizzle(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    return a[0][:, [ir._SWIZZLE_INDEX[c] for c in n.attr("mask")]]
+
+
+def _splat(k: int) -> Callable[[np.ndarray], np.ndarray]:
+    return lambda x: np.repeat(x[:, None], k, axis=1)
+
+
+#: Conversions by (from, to), used by the ``cast`` op.
+CASTS: dict[tuple[str, str], Callable[[np.ndarray], np.ndarray]] = {
+    (FLOAT, INT): lambda x: x.astype(np.int32),  # truncation, as GLSL int()
+    (FLOAT, BOOL): lambda x: x != 0,
+    (INT, FLOAT): lambda x: x.astype(np.float32),
+    (INT, BOOL): lambda x: x != 0,
+    (BOOL, FLOAT): lambda x: x.astype(np.float32),
+    (BOOL, INT): lambda x: x.astype(np.int32),
+    (FLOAT, FLOAT): lambda x: x,
+    (INT, INT): lambda x: x,
+    (BOOL, BOOL): lambda x: x,
+    (VEC3, COLOR): lambda x: x,
+    (COLOR, VEC3): lambda x: x,
+    **{(FLOAT, t): _splat(ir.TYPE_SIZE[t]) for t in ir.VECTOR_TYPES},
+}
+
+
+def _cast(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    return CASTS[(n.args[0].type, n.type)](a[0])
+
+
+def _select(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    cond = a[0]
+    if a[1].ndim == 2:
+        cond = cond[:, None]
+    return np.where(cond, a[1], a[2])
+
+
+def _lib(a: Sequence[np.ndarray], n: Node, e: Env) -> tuple[np.ndarray, ...]:
+    func = LIBRARY[n.attr("func")]
+    outs = func.numpy(*a)
+    if len(outs) != len(func.outputs):
+        raise EvaluationError(f"lib '{func.name}' returned {len(outs)} outputs, "
+                              f"declares {len(func.outputs)}")
+    return tuple(as_value(o, t) for o, (_, t) in zip(outs, func.outputs))
+
+
+def _extract(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    return a[0][n.attr("index")]  # type: ignore[index]
+
+
+# ----- textures
+
+
+def _wrap(i: np.ndarray, size: int, extension: str) -> tuple[np.ndarray, np.ndarray]:
+    """Texel index after the extension mode, and whether the texel is inside (CLIP)."""
+    inside = (i >= 0) & (i < size)
+    if extension == "REPEAT":
+        return np.mod(i, size), np.ones_like(inside)
+    if extension == "MIRROR":
+        period = np.mod(i, 2 * size)
+        return np.where(period < size, period, 2 * size - 1 - period), np.ones_like(inside)
+    return np.clip(i, 0, size - 1), inside if extension == "CLIP" else np.ones_like(inside)
+
+
+def _bspline_weights(t: np.ndarray) -> list[np.ndarray]:
+    # Uniform cubic B-spline (Cycles' "Cubic" interpolation).
+    return [(1 - t) ** 3 / 6, (3 * t**3 - 6 * t**2 + 4) / 6,
+            (-3 * t**3 + 3 * t**2 + 3 * t + 1) / 6, t**3 / 6]
+
+
+def _tex2d(a: Sequence[np.ndarray], n: Node, e: Env) -> np.ndarray:
+    image = n.attr("image")
+    if image not in e.images:
+        where = f" (at {n.origin.label()})" if n.origin else ""
+        raise EvaluationError(f"image '{image}' is not loaded{where}")
+    img = np.asarray(e.images[image], dtype=np.float32)
+    if img.ndim == 2:
+        img = img[..., None]
+    h, w, c = img.shape
+    if c < 4:  # grey -> RGB, missing alpha = 1
+        rgb = img[..., :3] if c >= 3 else np.repeat(img[..., :1], 3, axis=-1)
+        img = np.concatenate([rgb, np.ones((h, w, 1), np.float32)], axis=-1)
+    ext = n.attr("extension")
+    u = a[0][:, 0].astype(np.float64) * w
+    v = a[0][:, 1].astype(np.float64) * h
+
+    def fetch(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+        x, inx = _wrap(ix, w, ext)
+        y, iny = _wrap(iy, h, ext)
+        return img[y, x] * (inx & iny)[:, None]
+
+    interp = n.attr("interpolation")
+    if interp == "Closest":
+        out = fetch(np.floor(u).astype(np.int64), np.floor(v).astype(np.int64))
+    elif interp == "Linear":
+        x, y = u - 0.5, v - 0.5
+        x0, y0 = np.floor(x), np.floor(y)
+        fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+        x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+        out = ((1 - fy) * ((1 - fx) * fetch(x0, y0) + fx * fetch(x0 + 1, y0))
+               + fy * ((1 - fx) * fetch(x0, y0 + 1) + fx * fetch(x0 + 1, y0 + 1)))
+    else:  # Cubic and Smart (no derivatives at bake time: cubic)
+        x, y = u - 0.5, v - 0.5
+        x0, y0 = np.floor(x), np.floor(y)
+        wx, wy = _bspline_weights(x - x0), _bspline_weights(y - y0)
+        x0, y0 = x0.astype(np.int64), y0.astype(np.int64)
+        out = np.zeros((len(u), 4))
+        for j in range(4):
+            for i in range(4):
+                out += (wx[i] * wy[j])[:, None] * fetch(x0 + i - 1, y0 + j - 1)
+    return out.astype(np.float32)
+
+
+NUMPY_OPS: dict[str, Impl] = {
+    # leaves
+    "const": lambda a, n, e: const_array(n.attr("value"), n.type),
+    "param": _param,
+    "geom": _lookup("geom"),
+    "channel": _lookup("channels"),
+    "light": _lookup("light"),
+    "light_sample": _light_sample,
+    # arithmetic
+    "add": _b(np.add),
+    "sub": _b(np.subtract),
+    "mul": _b(np.multiply),
+    "div": _b(np.divide),
+    "neg": _u(np.negative),
+    "mod": lambda a, n, e: a[0] - a[1] * np.floor(a[0] / a[1]),
+    "fmod": lambda a, n, e: a[0] - a[1] * np.trunc(a[0] / a[1]),
+    "pow": _b(np.power),
+    "min": _b(np.minimum),
+    "max": _b(np.maximum),
+    "abs": _u(np.abs),
+    "floor": _u(np.floor),
+    "ceil": _u(np.ceil),
+    "fract": lambda a, n, e: a[0] - np.floor(a[0]),
+    "trunc": _u(np.trunc),
+    "round": lambda a, n, e: np.floor(a[0] + np.float32(0.5)),
+    "sign": _u(np.sign),
+    "sqrt": _u(np.sqrt),
+    "inversesqrt": lambda a, n, e: np.float32(1) / np.sqrt(a[0]),
+    "exp": _u(np.exp),
+    "exp2": _u(np.exp2),
+    "log": _u(np.log),
+    "log2": _u(np.log2),
+    "sin": _u(np.sin),
+    "cos": _u(np.cos),
+    "tan": _u(np.tan),
+    "asin": _u(np.arcsin),
+    "acos": _u(np.arccos),
+    "atan": _u(np.arctan),
+    "atan2": _b(np.arctan2),
+    "sinh": _u(np.sinh),
+    "cosh": _u(np.cosh),
+    "tanh": _u(np.tanh),
+    "clamp": lambda a, n, e: np.minimum(np.maximum(a[0], a[1]), a[2]),
+    "mix": lambda a, n, e: a[0] * (np.float32(1) - a[2]) + a[1] * a[2],
+    "smoothstep": lambda a, n, e: _smoothstep(a[0], a[1], a[2]),
+    "step": lambda a, n, e: np.where(a[1] < a[0], np.float32(0), np.float32(1)),
+    # comparisons and logic
+    "lt": _b(np.less),
+    "le": _b(np.less_equal),
+    "gt": _b(np.greater),
+    "ge": _b(np.greater_equal),
+    "eq": _b(np.equal),
+    "ne": _b(np.not_equal),
+    "and": _b(np.logical_and),
+    "or": _b(np.logical_or),
+    "xor": _b(np.logical_xor),
+    "not": _u(np.logical_not),
+    "select": _select,
+    # vectors
+    "construct": _construct,
+    "component": lambda a, n, e: a[0][:, n.attr("index")],
+    "swizzle": _swizzle,
+    "cast": _cast,
+    "dot": _b(_dot),
+    "cross": lambda a, n, e: np.cross(*np.broadcast_arrays(a[0], a[1])).astype(np.float32),
+    "length": _u(_length),
+    "normalize": lambda a, n, e: a[0] / _length(a[0])[:, None],
+    "distance": lambda a, n, e: _length(a[0] - a[1]),
+    "reflect": lambda a, n, e: a[0] - np.float32(2) * _dot(a[1], a[0])[:, None] * a[1],
+    "refract": lambda a, n, e: _refract(a[0], a[1], a[2]),
+    "faceforward": lambda a, n, e: np.where(_vec(_dot(a[2], a[1]) < 0), a[0], -a[0]),
+    # textures and library ops
+    "tex2d": _tex2d,
+    "lib": _lib,
+    "extract": _extract,
+}
+
+
+def _smoothstep(e0: np.ndarray, e1: np.ndarray, x: np.ndarray) -> np.ndarray:
+    t = np.minimum(np.maximum((x - e0) / (e1 - e0), np.float32(0)), np.float32(1))
+    return t * t * (np.float32(3) - np.float32(2) * t)
+
+
+# --------------------------------------------------------------------------- evaluation
+
+
+def _apply(node: Node, args: Sequence[Any], env: Env) -> Any:
+    impl = NUMPY_OPS.get(node.op)
+    if impl is None:
+        if node.op in ir.CLOSURE_OPS:
+            raise EvaluationError(f"closure op '{node.op}' must be lowered before evaluation "
+                                  f"(closures.lower_surface)")
+        raise EvaluationError(f"numpy backend has no op '{node.op}'")
+    if ir.OPS[node.op].elementwise and ir.is_vector(node.type):
+        args = [_vec(x) if not ir.is_vector(a.type) else x for x, a in zip(args, node.args)]
+    out = impl(args, node, env)
+    if node.type == TUPLE:
+        return out
+    out = np.asarray(out)
+    if out.dtype != DTYPES[node.type]:
+        out = out.astype(DTYPES[node.type])
+    return out
+
+
+def run(nodes: Iterable[Node], env: Env, memo: dict[Node, Any]) -> dict[Node, Any]:
+    """Evaluate ``nodes`` (arguments first) into ``memo``; values already there are kept."""
+    with np.errstate(all="ignore"):  # IEEE results (inf, nan) are the IR's semantics
+        for node in nodes:
+            if node not in memo:
+                memo[node] = _apply(node, [memo[a] for a in node.args], env)
+    return memo
+
+
+def evaluate(program: Program, env: Env,
+             outputs: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+    """Evaluate the named outputs of ``program`` (all by default), each of length ``env.n``."""
+    names = list(outputs) if outputs is not None else list(program.output_names)
+    roots = [program.output(n) for n in names]
+    memo = run(ir.topo_order(roots), env, {})
+    return {n: full(memo[r], env.n) for n, r in zip(names, roots)}
+
+
+def fold(node: Node, args: Sequence[Node]) -> Node | None:
+    """``node`` over constant ``args`` folded to a constant, or None if not foldable.
+
+    Uses the same table as evaluation, at N = 1, so folding never disagrees with it.
+    """
+    if node.op not in NUMPY_OPS or ir.OPS[node.op].leaf or node.op == "tex2d" \
+            or node.type in (TUPLE, ir.CLOSURE):
+        return None
+    vals = [const_array(a.attr("value"), a.type) for a in args]
+    with np.errstate(all="ignore"):
+        out = _apply(node.with_args(args), vals, Env())
+    return ir.const(to_python(out, node.type), node.type, origin=node.origin)
+
+
+def fold_extract(node: Node, lib_args: Sequence[Node]) -> Node | None:
+    """An ``extract`` of a ``lib`` call whose arguments are all constants, folded."""
+    lib = node.args[0]
+    vals = [const_array(a.attr("value"), a.type) for a in lib_args]
+    with np.errstate(all="ignore"):
+        outs = _apply(lib.with_args(lib_args), vals, Env())
+    out = outs[node.attr("index")]
+    return ir.const(to_python(out, node.type), node.type, origin=node.origin)
+
+
+# --------------------------------------------------------------------------- shading
+
+
+@dataclass(frozen=True)
+class LightInstance:
+    """One light in a scene: its light program, parameter values and sample count."""
+
+    program: Program
+    params: Mapping[str, Any] = field(default_factory=dict)
+    samples: int = 1
+    name: str = ""
+
+
+def light_sample_uv(j: int) -> np.ndarray:
+    """Sample ``j``'s random numbers, ``fract(0.5 + j * R2_STEP)`` in float32 (as GLSL)."""
+    s = np.float32(0.5) + np.float32(j) * np.asarray(R2_STEP, dtype=np.float32)
+    return (s - np.floor(s)).astype(np.float32)[None, :]
+
+
+def light_dependent(program: Program) -> set[Node]:
+    """Nodes of ``program`` that depend on the ``light`` inputs."""
+    dep: set[Node] = set()
+    for n in program.nodes:
+        if n.op == "light" or any(a in dep for a in n.args):
+            dep.add(n)
+    return dep
+
+
+def evaluate_light(light: LightInstance, P: np.ndarray, j: int) -> dict[str, np.ndarray]:
+    """Light program outputs for sample ``j`` at positions ``P`` ``(N, 3)``."""
+    env = Env(n=len(P), geom={"P": P}, params=light.params, light_sample=light_sample_uv(j))
+    return evaluate(light.program, env)
+
+
+def shade(program: Program, env: Env, lights: Sequence[LightInstance],
+          visibility: Sequence[np.ndarray | None] | None = None,
+          include_emission: bool = True) -> np.ndarray:
+    """RGB ``(N, 3)`` of a lowered surface program (full or dynamic) against ``lights``.
+
+    ``emission + sum over lights of (sum over samples of direct) / samples``, where
+    ``direct`` is evaluated with the light inputs of each sample; ``visibility[i]`` is the
+    shadow term of light ``i`` per shading sample ``(N,)`` or per shading sample and light
+    sample ``(N, samples)`` (1 when absent).  This is exactly the
+    order of operations of the GLSL kernel.
+    """
+    n = env.n
+    total = np.zeros((n, 3), np.float32)
+    memo: dict[Node, Any] = {}
+    if program.has_output("direct") and lights:
+        direct = program.output("direct")
+        order = ir.topo_order([direct])
+        dep = light_dependent(program)
+        base = [x for x in order if x not in dep]
+        per_light = [x for x in order if x in dep]
+        run(base, env, memo)
+        P = evaluate(program, env, ["P"])["P"]
+        for i, light in enumerate(lights):
+            vis = None if visibility is None else visibility[i]
+            acc = np.zeros((n, 3), np.float32)
+            for j in range(light.samples):
+                lo = evaluate_light(light, P, j)
+                lin = {k: lo[k] for k in ir.LIGHT_INPUTS if k in lo}
+                # Visibility is per shading sample, or per shading and light sample.
+                v = None if vis is None else np.asarray(vis, np.float32)
+                lin["visibility"] = (np.ones(n, np.float32) if v is None
+                                     else (v[:, j] if v.ndim == 2 else v))
+                local = dict(memo)
+                run(per_light, Env(n, env.geom, env.params, env.channels, lin,
+                                   images=env.images), local)
+                acc = acc + full(local[direct], n)
+            total = total + acc / np.float32(light.samples)
+    if include_emission and program.has_output("emission"):
+        em = program.output("emission")
+        run(ir.topo_order([em]), env, memo)
+        total = total + full(memo[em], n)
+    return total

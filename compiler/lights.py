@@ -1,0 +1,211 @@
+"""Light shaders as IR: Blender's point, spot, area and sun lights (Cycles conventions).
+
+A light program maps its parameters (``param(kind="light")``, all dynamic), the shading
+position ``geom("P")`` and the sample's random numbers ``light_sample()`` to
+:data:`ir.LIGHT_OUTPUTS`: the unit direction ``L`` toward the sampled point, the
+``radiance`` arriving from it divided by the sample pdf (so that
+``BSDF * cos * radiance`` averaged over samples estimates the reflected light), the
+``distance`` and the light's diffuse/specular factors.  Light programs are not split
+(they are dynamic); both backends translate them directly, and the GLSL backend emits
+one ``light_<type>`` function per program.
+
+Conventions (Cycles, ``scene/light.cpp`` and ``kernel/light/*.h``): strength is
+``color * energy * 2**exposure`` (W, or W/m^2 for suns).  Point and spot lights are
+spheres of radiance ``strength / (4 pi^2 r^2)`` sampled uniformly in the visible cone, so
+that ``r -> 0`` gives ``strength / (4 pi d^2)`` (used exactly when ``radius == 0``).
+Spots multiply by ``smoothstep((cos - cos(size/2)) / ((1 - cos(size/2)) * blend))``.
+Area lights are one-sided rectangles or ellipses emitting along the light's -Z with
+radiance ``strength / (4 A)`` when normalized (Cycles' ``0.25 * invarea``), sampled
+uniformly by area.  Suns give ``strength * 2 / (1 + cos(angle/2))`` over a uniformly
+sampled cone (exactly ``strength`` for a zero angle).  Sample ``(0.5, 0.5)``, the first
+of the runtime's R2 sequence, is the light's centre.  Not modelled: area spread < 180
+degrees, non-uniformly scaled spots, soft falloff inside the sphere, light node trees.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from . import ir
+from .backends.numpy_backend import LightInstance
+from .ir import COLOR, FLOAT, VEC3, Node, Program
+
+PI = math.pi
+
+
+def _p(name: str, t: str, default: Any) -> Node:
+    return ir.param(name, t, default, kind="light")
+
+
+def _strength() -> Node:
+    energy = _p("energy", FLOAT, 10.0) * ir.exp2(_p("exposure", FLOAT, 0.0))
+    return _p("color", COLOR, (1.0, 1.0, 1.0)) * energy
+
+
+def _factors() -> dict[str, Node]:
+    return {"diffuse_factor": _p("diffuse_factor", FLOAT, 1.0),
+            "specular_factor": _p("specular_factor", FLOAT, 1.0)}
+
+
+def concentric_disk(u: Node) -> tuple[Node, Node]:
+    """Shirley-Chiu concentric map of ``u`` in [0,1)^2 to the unit disk (as Cycles)."""
+    a = 2.0 * ir.component(u, 0) - 1.0
+    b = 2.0 * ir.component(u, 1) - 1.0
+    wide = ir.gt(a * a, b * b)
+    r = ir.select(wide, a, b)
+    phi = ir.select(wide, (PI / 4) * (b / a), PI / 2 - (PI / 4) * (a / b))
+    centre = ir.and_(ir.eq(a, 0.0), ir.eq(b, 0.0))
+    x = ir.select(centre, ir.const(0.0), r * ir.cos(phi))
+    y = ir.select(centre, ir.const(0.0), r * ir.sin(phi))
+    return x, y
+
+
+def orthonormal_basis(n: Node) -> tuple[Node, Node]:
+    """Two unit vectors orthogonal to unit ``n`` (Duff et al. 2017, branchless)."""
+    nx, ny, nz = (ir.component(n, i) for i in range(3))
+    s = ir.select(ir.ge(nz, 0.0), ir.const(1.0), ir.const(-1.0))
+    a = -1.0 / (s + nz)
+    b = nx * ny * a
+    t = ir.vec3(1.0 + s * nx * nx * a, s * b, -s * nx)
+    bt = ir.vec3(b, s + ny * ny * a, -ny)
+    return t, bt
+
+
+def sample_cone(axis: Node, one_minus_cos: Node, u: Node) -> Node:
+    """Uniform direction in the cone around unit ``axis`` (Cycles' sample_uniform_cone)."""
+    x, y = concentric_disk(u)
+    r2 = x * x + y * y
+    cos_t = 1.0 - r2 * one_minus_cos
+    s = ir.sqrt(ir.maximum(one_minus_cos * (2.0 - one_minus_cos * r2), 0.0))
+    t, b = orthonormal_basis(axis)
+    return ir.normalize(t * (x * s) + b * (y * s) + axis * cos_t)
+
+
+def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
+    """Direction, radiance/pdf and distance of a sphere light sample, and d^2."""
+    to_light = _p("location", VEC3, (0.0, 0.0, 0.0)) - P
+    d2 = ir.dot(to_light, to_light)
+    d = ir.sqrt(d2)
+    axis = to_light / d
+    radius = _p("radius", FLOAT, 0.0)
+    r2 = radius * radius
+    x = ir.minimum(r2 / d2, 0.999999)  # inside the sphere: treat as touching it
+    omc = x / (1.0 + ir.sqrt(1.0 - x))  # 1 - cos(half angle), without cancellation
+    sphere = ir.gt(radius, 0.0)
+    L = ir.select(sphere, sample_cone(axis, omc, u), axis)
+    radiance = ir.select(sphere, strength * (omc / (2.0 * PI * r2)),
+                         strength * (1.0 / (4.0 * PI * d2)))
+    return L, radiance, d, d2
+
+
+@lru_cache(maxsize=None)
+def point_light() -> Program:
+    """Blender's point light (a sphere of radius ``radius``; a point when it is zero)."""
+    P, u = ir.geom("P"), ir.light_sample()
+    L, radiance, d, _ = _sphere(P, u, _strength())
+    return ir.light_program("POINT", L=L, radiance=radiance, distance=d, **_factors())
+
+
+@lru_cache(maxsize=None)
+def spot_light() -> Program:
+    """Blender's spot light: a point light with Cycles' smoothstep cone attenuation."""
+    P, u = ir.geom("P"), ir.light_sample()
+    L, radiance, d, _ = _sphere(P, u, _strength())
+    direction = _p("direction", VEC3, (0.0, 0.0, -1.0))
+    cos_half = ir.cos(0.5 * _p("spot_size", FLOAT, math.radians(45.0)))
+    smooth = ir.maximum((1.0 - cos_half) * _p("spot_blend", FLOAT, 0.15), 1e-30)
+    t = ir.saturate((ir.dot(-L, direction) - cos_half) / smooth)
+    attenuation = t * t * (3.0 - 2.0 * t)
+    return ir.light_program("SPOT", L=L, radiance=radiance * attenuation, distance=d,
+                            **_factors())
+
+
+@lru_cache(maxsize=None)
+def area_light() -> Program:
+    """Blender's area light (rectangle, or ellipse when ``ellipse`` > 0.5), one-sided."""
+    P, u = ir.geom("P"), ir.light_sample()
+    size = _p("size", FLOAT, 0.25)
+    size_y = _p("size_y", FLOAT, 0.25)
+    ellipse = ir.gt(_p("ellipse", FLOAT, 0.0), 0.5)
+    dx, dy = concentric_disk(u)
+    lx = ir.select(ellipse, dx * (0.5 * size), (ir.component(u, 0) - 0.5) * size)
+    ly = ir.select(ellipse, dy * (0.5 * size_y), (ir.component(u, 1) - 0.5) * size_y)
+    point = (_p("location", VEC3, (0.0, 0.0, 0.0)) + _p("axis_u", VEC3, (1.0, 0.0, 0.0)) * lx
+             + _p("axis_v", VEC3, (0.0, 1.0, 0.0)) * ly)
+    to_light = point - P
+    t2 = ir.dot(to_light, to_light)
+    t = ir.sqrt(t2)
+    L = to_light / t
+    cos_l = ir.maximum(-ir.dot(L, _p("direction", VEC3, (0.0, 0.0, -1.0))), 0.0)
+    area = size * size_y * ir.select(ellipse, ir.const(PI / 4), ir.const(1.0))
+    scale = ir.select(ir.gt(_p("normalize", FLOAT, 1.0), 0.5), ir.const(1.0), area)
+    radiance = _strength() * (0.25 * cos_l / t2 * scale)
+    return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **_factors())
+
+
+@lru_cache(maxsize=None)
+def sun_light() -> Program:
+    """Blender's sun: irradiance ``strength`` from a cone of angular diameter ``angle``."""
+    u = ir.light_sample()
+    half = 0.5 * _p("angle", FLOAT, math.radians(0.526))
+    s = ir.sin(0.5 * half)
+    omc = 2.0 * s * s
+    axis = -_p("direction", VEC3, (0.0, 0.0, -1.0))
+    L = sample_cone(axis, omc, u)
+    radiance = _strength() * (2.0 / (1.0 + ir.cos(half)))
+    return ir.light_program("SUN", L=L, radiance=radiance, distance=ir.const(1e30),
+                            **_factors())
+
+
+LIGHT_BUILDERS = {"POINT": point_light, "SPOT": spot_light, "AREA": area_light,
+                  "SUN": sun_light}
+
+
+def light_program_for(light_type: str) -> Program:
+    """The light program of a Blender light type (``POINT``, ``SPOT``, ``AREA``, ``SUN``)."""
+    try:
+        return LIGHT_BUILDERS[light_type]()
+    except KeyError:
+        raise ir.IRError(f"unsupported light type '{light_type}'") from None
+
+
+def light_params(light: Any) -> dict[str, Any]:
+    """Parameter values of a :class:`compiler.scene.Light` for its light program."""
+    m = np.asarray(light.matrix_world, dtype=np.float64)
+    values: dict[str, Any] = {
+        "color": tuple(light.color), "energy": float(light.energy),
+        "exposure": float(getattr(light, "exposure", 0.0)),
+        "diffuse_factor": float(light.diffuse_factor),
+        "specular_factor": float(light.specular_factor),
+    }
+    if light.type != "SUN":
+        values["location"] = tuple(float(v) for v in m[:3, 3])
+    if light.type != "POINT":
+        values["direction"] = tuple(float(v) for v in light.direction)
+    if light.type in ("POINT", "SPOT"):
+        values["radius"] = float(light.radius)
+    if light.type == "SPOT":
+        values["spot_size"] = float(light.spot_size)
+        values["spot_blend"] = float(light.spot_blend)
+    if light.type == "AREA":
+        su, sv = np.linalg.norm(m[:3, 0]), np.linalg.norm(m[:3, 1])
+        square = light.shape in ("SQUARE", "DISK")
+        values.update(
+            axis_u=tuple(m[:3, 0] / max(su, 1e-30)), axis_v=tuple(m[:3, 1] / max(sv, 1e-30)),
+            size=float(light.size) * su,
+            size_y=float(light.size if square else light.size_y) * sv,
+            ellipse=1.0 if light.shape in ("DISK", "ELLIPSE") else 0.0,
+            normalize=1.0 if getattr(light, "normalize", True) else 0.0)
+    if light.type == "SUN":
+        values["angle"] = float(light.angle)
+    return values
+
+
+def light_instance(light: Any, samples: int | None = None) -> LightInstance:
+    """A snapshot light as a :class:`LightInstance` (area lights: 16 samples by default)."""
+    n = samples if samples is not None else (16 if light.type == "AREA" else 1)
+    return LightInstance(light_program_for(light.type), light_params(light), n, light.name)
