@@ -1,0 +1,410 @@
+"""The bake: a scene snapshot to deep and indirect framebuffers (paper sections 3-5).
+
+Steps, each timed:
+
+1. *compile*: every material a camera-visible triangle uses is lowered from its node tree
+   and specialized for the editable inputs (``program.compile_material``); lights get
+   their light programs;
+2. *visibility*: the hider rasterises the passes, compositing transparent layers with
+   each material's static opacity (evaluated at the hits with numpy), and dices or keeps
+   hits as shading samples;
+3. *IFB*: entries are coalesced, culled and ordered (grouped by material, each
+   refinement level a prefix of each group);
+4. *deep framebuffer*: each material's static program runs (numpy) over its samples,
+   and the channels the dynamic part reads are compressed (constants inlined, duplicates
+   merged) and packed;
+5. *shadow geometry*: the casters' triangles and their BVH.
+
+:class:`BakeResult` keeps everything in memory; ``cache_io`` writes and reads it.
+Nothing is computed that the scene does not use: opaque scenes peel one layer, static
+scenes sample no time, pinhole cameras no lens, materials without transparency skip the
+opacity evaluation, and shadow geometry is built only when some light casts shadows.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .. import ir
+from ..backends.numpy_backend import Env
+from ..passes.split import ChannelLayout, rebind_channels
+from ..program import CompiledMaterial, compile_material
+from ..scene import SceneSnapshot
+from .compress import Compression, compress_channels
+from .geometry import geometry_inputs
+from .hider import HiderOptions, Visibility, run_hider
+from .ifb import IndirectFramebuffer, build_ifb
+
+DEFAULT_MATERIAL = ""  # triangles with no material: Cycles' default grey diffuse
+
+Progress = Callable[[str, float], None]
+
+
+class BakeError(RuntimeError):
+    """The bake cannot go on; the message names the material, node or object."""
+
+
+@dataclass
+class BakeOptions:
+    """The knobs of a bake (their hash is part of the cache's identity)."""
+
+    spp: int = 16
+    shading_rate: float = 1.0
+    max_layers: int = 8
+    opacity_threshold: float = 0.996
+    seed: int = 0
+    dynamic: tuple[str, ...] = ()  # editable material inputs, "Material.Node.Input"
+    resolution: tuple[int, int] | None = None  # overrides the scene's (after percentage)
+    half_channels: bool = False  # store deep-framebuffer channels as float16
+
+    def to_json(self) -> dict[str, Any]:
+        """JSON-able form (for the manifest and the options hash)."""
+        d = asdict(self)
+        d["dynamic"] = sorted(self.dynamic)
+        d["resolution"] = list(self.resolution) if self.resolution else None
+        return d
+
+
+@dataclass
+class MaterialBake:
+    """One material's part of the bake."""
+
+    name: str
+    compiled: CompiledMaterial
+    dynamic: ir.Program  # the dynamic program after compression
+    layout: ChannelLayout  # the channels it still reads
+    compression: Compression
+    channels: np.ndarray  # (samples, layout.scalars) float32 (or float16), sample-major
+    start: int  # first ordered shading sample of this material
+    count: int
+    prefix: list[int]  # samples of this material each refinement level needs
+    opaque: bool
+    diagnostics: list[str] = field(default_factory=list)
+
+
+@dataclass
+class BakeResult:
+    """Everything a bake produced, in memory."""
+
+    scene: SceneSnapshot
+    options: BakeOptions
+    visibility_stats: dict[str, Any]
+    ifb: IndirectFramebuffer
+    materials: list[MaterialBake]
+    sample_instance: np.ndarray  # per ordered shading sample: instance index
+    sample_triangle: np.ndarray
+    sample_bary: np.ndarray
+    instances: tuple[str, ...]  # instance index -> name
+    background: tuple[float, float, float]
+    timings: dict[str, float] = field(default_factory=dict)
+    diagnostics: list[str] = field(default_factory=list)
+
+    @property
+    def width(self) -> int:
+        """Image width."""
+        return self.ifb.width
+
+    @property
+    def height(self) -> int:
+        """Image height."""
+        return self.ifb.height
+
+    def stats(self) -> dict[str, Any]:
+        """Figures 5 and 10: channels per material, samples and entries."""
+        vs = self.visibility_stats
+        return {
+            "resolution": [self.width, self.height],
+            "subpixel_samples": vs["subpixel_samples"],
+            "passes": vs["passes"],
+            "layers": vs["layers"],
+            "hits": vs["hits"],
+            "shading_samples_diced": vs["diced_samples"],
+            "shading_samples_kept": int(len(self.sample_triangle)),
+            "ifb_entries_raw": vs["raw_entries"],
+            "ifb_entries": self.ifb.entries,
+            "entries_per_subpixel": self.ifb.entries / max(vs["subpixel_samples"], 1),
+            "colored_weights": self.ifb.colored,
+            "level_prefix": list(self.ifb.prefix),
+            "materials": {m.name or "(default)": {
+                "samples": m.count, "opaque": m.opaque,
+                "channels_dynamic": m.compression.scalars_dynamic,
+                "channels_varying": m.compression.scalars_varying,
+                "channels_unique": m.compression.scalars_unique,
+                "dynamic_params": sorted(m.compiled.dynamic_params),
+                "ops_static": m.compiled.static.op_count(),
+                "ops_dynamic": m.dynamic.op_count(),
+            } for m in self.materials},
+        }
+
+
+# --------------------------------------------------------------------------- scene setup
+
+
+def with_resolution(scene: SceneSnapshot, res: tuple[int, int] | None) -> SceneSnapshot:
+    """A shallow copy of ``scene`` rendering at ``res`` (width, height) exactly."""
+    if not res:
+        return scene
+    import copy
+
+    out = copy.copy(scene)
+    out.render = copy.copy(scene.render)
+    out.render.resolution_x, out.render.resolution_y = int(res[0]), int(res[1])
+    out.render.resolution_percentage = 100
+    return out
+
+
+def instance_slots(scene: SceneSnapshot) -> dict[str, list[str]]:
+    """Per instance, the material of each slot ("" for none)."""
+    return {i.name: [m if m in scene.materials else DEFAULT_MATERIAL for m in i.materials]
+            or [DEFAULT_MATERIAL] for i in scene.instances}
+
+
+def sample_materials(scene: SceneSnapshot, instances: tuple[str, ...], inst_idx: np.ndarray,
+                     tri: np.ndarray, names: list[str]) -> np.ndarray:
+    """Index into ``names`` of the material of each (instance, triangle)."""
+    slots = instance_slots(scene)
+    lookup = {n: k for k, n in enumerate(names)}
+    out = np.zeros(len(tri), dtype=np.int64)
+    for k in np.unique(inst_idx):
+        sel = inst_idx == k
+        inst = scene.instance(instances[k])
+        mi = scene.meshes[inst.mesh].material_index[tri[sel]]
+        table = np.array([lookup[m] for m in slots[inst.name]], dtype=np.int64)
+        out[sel] = table[np.clip(mi, 0, len(table) - 1)]
+    return out
+
+
+def used_materials(scene: SceneSnapshot) -> list[str]:
+    """Materials some camera-visible triangle uses, sorted ("" is the default)."""
+    slots = instance_slots(scene)
+    used: set[str] = set()
+    for inst in scene.instances:
+        if not inst.visible_camera:
+            continue
+        mi = np.unique(scene.meshes[inst.mesh].material_index)
+        table = slots[inst.name]
+        used.update(table[int(np.clip(k, 0, len(table) - 1))] for k in mi)
+    return sorted(used)
+
+
+def compile_scene_materials(scene: SceneSnapshot, names: list[str], dynamic: tuple[str, ...]
+                            ) -> tuple[dict[str, CompiledMaterial], list[str]]:
+    """Lower and specialize each material; diagnostics name material and node."""
+    from ..frontends.blender_nodes import lower_material
+
+    out: dict[str, CompiledMaterial] = {}
+    diags: list[str] = []
+    for name in names:
+        editable = {d for d in dynamic if d.split(".", 1)[0] == name}
+        if name == DEFAULT_MATERIAL:
+            from ..frontends.blender_nodes import default_surface
+
+            prog, dg = default_surface("(default)"), []
+        else:
+            prog, dg = lower_material(scene, name, editable)
+        diags += [str(d) for d in dg]
+        try:
+            cm = compile_material(prog, dynamic=editable)
+        except ir.IRError as exc:
+            raise BakeError(f"material '{name}': {exc}") from exc
+        diags += list(cm.warnings)
+        out[name] = cm
+    return out, diags
+
+
+def _is_zero(node: ir.Node) -> bool:
+    if not ir.is_const(node):
+        return False
+    v = ir.const_value(node)
+    return all(float(x) == 0.0 for x in (v if isinstance(v, (tuple, list)) else (v,)))
+
+
+def material_is_opaque(cm: CompiledMaterial) -> bool:
+    """True when the material has no transparency at all (checked on the optimized IR)."""
+    prog = cm.optimized
+    return not prog.has_output("transparency") or _is_zero(prog.output("transparency"))
+
+
+def _geom_names(program: ir.Program) -> set[str]:
+    return {n.attr("name") for n in program.nodes if n.op == "geom"}
+
+
+def _images(program: ir.Program) -> set[str]:
+    return {n.attr("image") for n in program.nodes if n.op == "tex2d"}
+
+
+def load_images(scene: SceneSnapshot, names: set[str], cache: dict[str, np.ndarray]
+                ) -> dict[str, np.ndarray]:
+    """Texture arrays for ``tex2d`` (loaded once per bake)."""
+    from ..frontends.textures import load_image
+
+    for n in names - set(cache):
+        try:
+            cache[n] = load_image(scene, n)
+        except (OSError, FileNotFoundError) as exc:
+            raise BakeError(f"image '{n}': {exc}; fix the path or pack the image") from exc
+    return {n: cache[n] for n in names}
+
+
+def _transparency_program(cm: CompiledMaterial) -> ir.Program:
+    prog = cm.optimized.with_outputs([("transparency", cm.optimized.output("transparency"))])
+    dyn = [n for n in prog.nodes if n.op in ("param", "light") and
+           (n.op == "light" or n.attr("kind") == "light" or
+            n.attr("name") in cm.dynamic_params)]
+    if dyn:
+        raise BakeError(f"material '{cm.name}': its transparency depends on "
+                        f"{ir.node_label(dyn[0])}, which can change after the bake; "
+                        f"transparency must be static (do not mark it editable)")
+    return prog
+
+
+# --------------------------------------------------------------------------- bake
+
+
+def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
+         progress: Progress | None = None) -> BakeResult:
+    """Bake a scene (see the module docstring); ``ctx`` is a moderngl context (made here
+    through EGL when None and released again)."""
+    from .raster import create_context
+
+    options = options or BakeOptions()
+    scene = with_resolution(scene, options.resolution)
+    scene.validate()
+    own_ctx = ctx is None
+    if own_ctx:
+        ctx = create_context()
+    try:
+        return _bake(scene, options, ctx, progress or (lambda what, frac: None))
+    finally:
+        if own_ctx:
+            ctx.release()
+
+
+def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -> BakeResult:
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    progress("compile", 0.0)
+    names = used_materials(scene)
+    compiled, diagnostics = compile_scene_materials(scene, names, tuple(options.dynamic))
+    diagnostics = list(scene.diagnostics) + diagnostics
+    timings["compile_s"] = time.perf_counter() - t0
+
+    # ---- visibility
+    t1 = time.perf_counter()
+    progress("visibility", 0.1)
+    instances = tuple(i.name for i in scene.instances if i.visible_camera)
+    opaque = {n: material_is_opaque(compiled[n]) for n in names}
+    image_cache: dict[str, np.ndarray] = {}
+    opacity = None
+    if not all(opaque.values()):
+        tprog = {n: _transparency_program(compiled[n]) for n in names if not opaque[n]}
+
+        def opacity(inst_idx: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+            mat = sample_materials(scene, instances, inst_idx, tri, names)
+            out = np.ones((len(tri), 3))
+            for k in np.unique(mat):
+                name = names[k]
+                if opaque[name]:
+                    continue
+                sel = np.nonzero(mat == k)[0]
+                prog = tprog[name]
+                geom = geometry_inputs(scene, instances, inst_idx[sel], tri[sel], bary[sel],
+                                       _geom_names(prog))
+                env = Env(n=len(sel), geom=geom,
+                          images=load_images(scene, _images(prog), image_cache))
+                from ..backends.numpy_backend import evaluate, full
+
+                t = full(np.asarray(evaluate(prog, env)["transparency"], np.float64),
+                         len(sel)).reshape(len(sel), -1)
+                out[sel] = 1.0 - np.clip(t, 0.0, 1.0)
+            return out
+
+    vis: Visibility = run_hider(ctx, scene, HiderOptions(
+        spp=options.spp, shading_rate=options.shading_rate, max_layers=options.max_layers,
+        opacity_threshold=options.opacity_threshold, seed=options.seed), opacity=opacity)
+    timings["visibility_s"] = time.perf_counter() - t1
+
+    # ---- IFB
+    t2 = time.perf_counter()
+    progress("ifb", 0.5)
+    s_mat = sample_materials(scene, vis.instances, vis.sample_instance.astype(np.int64),
+                             vis.sample_triangle.astype(np.int64), names)
+    ifb = build_ifb(vis.width, vis.height, vis.entry_pixel, vis.entry_sample,
+                    vis.entry_weight, vis.background_weight, len(vis.sample_triangle),
+                    groups=s_mat, n_groups=len(names))
+    order = ifb.order
+    s_inst = vis.sample_instance[order]
+    s_tri = vis.sample_triangle[order]
+    s_bary = vis.sample_bary[order]
+    timings["ifb_s"] = time.perf_counter() - t2
+
+    # ---- deep framebuffer
+    t3 = time.perf_counter()
+    progress("deep framebuffer", 0.6)
+    mats: list[MaterialBake] = []
+    for g, name in enumerate(names):
+        cm = compiled[name]
+        a, b = int(ifb.group_offsets[g]), int(ifb.group_offsets[g + 1])
+        geom = geometry_inputs(scene, vis.instances, s_inst[a:b], s_tri[a:b], s_bary[a:b],
+                               _geom_names(cm.static))
+        env = Env(n=b - a, geom=geom, images=load_images(scene, _images(cm.static),
+                                                         image_cache))
+        values = cm.bake(env) if b > a else {c.name: np.zeros(0) for c in cm.layout.channels}
+        from ..backends.numpy_backend import full as _full
+
+        vals = {c.name: _full(np.asarray(values[c.name]), b - a) if b > a
+                else np.zeros((0, c.size)) for c in cm.layout.channels}
+        comp = compress_channels(vals, list(cm.layout.names),
+                                 {c.name: c.size for c in cm.layout.channels})
+        dyn, layout = rebind_channels(cm.dynamic, cm.layout, comp.constants, comp.aliases)
+        packed = layout.pack({n: vals[n] for n in layout.names}, b - a)
+        if options.half_channels:
+            packed = packed.astype(np.float16)
+        bad = ~np.isfinite(packed.astype(np.float32))
+        if bad.any():
+            row, col = np.argwhere(bad)[0]
+            chan = next(c.name for c in layout.channels if c.offset <= col < c.offset + c.size)
+            raise BakeError(f"material '{name}': cached channel '{chan}' is not finite at "
+                            f"{int(bad.any(axis=1).sum())} shading samples (NaN or Inf in a "
+                            f"texture or an input); fix the input")
+        mats.append(MaterialBake(
+            name=name, compiled=cm, dynamic=dyn, layout=layout, compression=comp,
+            channels=packed, start=a, count=b - a, prefix=[int(x) for x in ifb.group_prefix[g]],
+            opaque=opaque[name]))
+    timings["deep_framebuffer_s"] = time.perf_counter() - t3
+
+    background = world_background(scene, diagnostics)
+    timings["total_s"] = time.perf_counter() - t0
+    progress("done", 1.0)
+    return BakeResult(scene=scene, options=options, visibility_stats=vis.stats, ifb=ifb,
+                      materials=mats, sample_instance=s_inst, sample_triangle=s_tri,
+                      sample_bary=s_bary, instances=vis.instances, background=background,
+                      timings=timings, diagnostics=diagnostics)
+
+
+def world_background(scene: SceneSnapshot, diagnostics: list[str]) -> tuple[float, float, float]:
+    """The background colour camera rays see (a uniform world)."""
+    from ..frontends.blender_nodes import lower_world
+
+    prog, dg = lower_world(scene)
+    diagnostics += [str(d) for d in dg]
+    node = prog.output("surface")
+    col = node.args[0] if node.args else None
+    if col is not None and ir.is_const(col):
+        v = ir.const_value(col)
+        return (float(v[0]), float(v[1]), float(v[2]))
+    from ..backends.numpy_backend import evaluate
+
+    env = Env(n=1, geom={"I": np.array([[0.0, 0.0, -1.0]]), "P": np.zeros((1, 3)),
+                         "N": np.array([[0.0, 0.0, 1.0]])})
+    diagnostics.append(f"world '{scene.world.name if scene.world else ''}': a varying "
+                       f"background is approximated by one colour")
+    try:
+        v = np.asarray(evaluate(prog.with_outputs([("c", col)]), env)["c"]).reshape(-1)
+        return (float(v[0]), float(v[1]), float(v[2]))
+    except Exception:  # noqa: BLE001 - a world we cannot evaluate is shown black
+        return (0.0, 0.0, 0.0)

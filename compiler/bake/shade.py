@@ -1,0 +1,213 @@
+"""Shading a bake: ray-traced shadows, the in-house reference and the numpy preview.
+
+The *reference* shades every shading sample with the full, unspecialized lowered
+program of its material (geometry inputs recomputed, textures sampled), against every
+light sampled over its shape, with shadows ray-traced through the BVH for each light
+sample.  The *preview* (numpy twin of the runtime) evaluates the dynamic programs from
+the cached channels only.  Both gather through the same indirect framebuffer, so their
+difference measures exactly what specialization, caching and compression lose.
+
+Light linking: a light reaches only the objects its receiver set contains; shadow
+linking: only objects in its blocker set cast its shadows (``scene.LinkSet``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..backends import numpy_backend as nb
+from ..lights import light_instance
+from ..scene import Light, SceneSnapshot
+from .baker import BakeResult, _geom_names, _images, load_images
+from .bvh import BVH, build_bvh, occluded, shadow_geometry
+from .geometry import geometry_inputs
+from .ifb import LEVELS, resolve
+
+
+@dataclass
+class ShadowContext:
+    """Shadow geometry, its BVH, and per-object lookups for linking."""
+
+    bvh: BVH
+    object_ids: dict[str, int]  # object name -> object id (largest id wins for instances)
+    max_id: int
+
+
+def shadow_context(scene: SceneSnapshot) -> ShadowContext | None:
+    """The shadow BVH, or None when no light casts shadows (nothing to build)."""
+    if not any(lt.cast_shadow for lt in scene.lights):
+        return None
+    geom = shadow_geometry(scene)
+    ids = {i.object_name: i.object_id for i in scene.instances}
+    return ShadowContext(build_bvh(geom), ids, max((i.object_id for i in scene.instances),
+                                                   default=0))
+
+
+def blocker_mask(ctx: ShadowContext, scene: SceneSnapshot, light: Light) -> np.ndarray | None:
+    """Which object ids may block ``light`` (None: all casters)."""
+    if light.blockers is None:
+        return None
+    mask = np.zeros(ctx.max_id + 1, dtype=bool)
+    for inst in scene.instances:
+        mask[inst.object_id] = light.blockers.contains(inst.object_name)
+    return mask
+
+
+def receiver_mask(scene: SceneSnapshot, light: Light, instances: tuple[str, ...],
+                  sample_instance: np.ndarray) -> np.ndarray | None:
+    """Per shading sample, whether ``light`` reaches it (None: all)."""
+    if light.receivers is None:
+        return None
+    per_inst = np.array([light.receivers.contains(scene.instance(n).object_name)
+                         for n in instances], dtype=bool)
+    return per_inst[sample_instance]
+
+
+def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """Shadow ray origins: pushed off the surface along the geometric normal facing L."""
+    side = np.sign(np.sum(Ng * L, axis=1, keepdims=True))
+    side = np.where(side == 0, 1.0, side)
+    scale = 1e-5 * np.maximum(1.0, np.abs(P).max(axis=1, keepdims=True))
+    return P + Ng * side * scale
+
+
+def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Light,
+                     li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
+                     receive: np.ndarray | None) -> np.ndarray | None:
+    """Visibility ``(n, samples)`` of one light at points P (None when fully visible)."""
+    n = len(P)
+    if (ctx is None or not light.cast_shadow) and receive is None:
+        return None
+    vis = np.ones((n, li.samples), dtype=np.float32)
+    if ctx is not None and light.cast_shadow and n:
+        mask = blocker_mask(ctx, scene, light)
+        for j in range(li.samples):
+            lo = nb.evaluate_light(li, P.astype(np.float32), j)
+            L = nb.full(np.asarray(lo["L"], np.float64), n)
+            dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
+            dist = np.where(np.isfinite(dist), dist, 1e30)
+            o = ray_offset(P, Ng, L)
+            blocked = occluded(ctx.bvh, o.astype(np.float32), L.astype(np.float32),
+                               (dist * (1.0 - 1e-4)).astype(np.float32), blocker_mask=mask)
+            vis[blocked, j] = 0.0
+    if receive is not None:
+        vis[~receive] = 0.0
+    return vis
+
+
+def scene_lights(scene: SceneSnapshot, samples: int | None = None) -> list[nb.LightInstance]:
+    """Light instances of the scene's lights (light node trees applied)."""
+    from ..frontends.blender_nodes import lower_light_tree
+
+    out = []
+    for lt in scene.lights:
+        li = light_instance(lt, samples)
+        prog, extra, _ = lower_light_tree(scene, lt)
+        if extra or prog is not li.program:
+            li = nb.LightInstance(prog, {**li.params, **extra}, li.samples, li.name)
+        out.append(li)
+    return out
+
+
+def _colors(result: BakeResult, shade_one) -> np.ndarray:
+    n = len(result.sample_triangle)
+    cols = np.zeros((n, 3), dtype=np.float64)
+    for mb in result.materials:
+        if mb.count == 0:
+            continue
+        a, b = mb.start, mb.start + mb.count
+        cols[a:b] = shade_one(mb, a, b)
+    return cols
+
+
+def shading_points(result: BakeResult) -> dict[str, np.ndarray]:
+    """P and Ng of every ordered shading sample (for shadow rays)."""
+    return geometry_inputs(result.scene, result.instances, result.sample_instance,
+                           result.sample_triangle, result.sample_bary, {"P", "Ng"})
+
+
+def sample_visibility(result: BakeResult, lights: list[nb.LightInstance],
+                      ctx: ShadowContext | None = None,
+                      points: dict[str, np.ndarray] | None = None) -> list[np.ndarray | None]:
+    """Per light, ray-traced visibility of every shading sample and light sample."""
+    scene = result.scene
+    if ctx is None:
+        ctx = shadow_context(scene)
+    pts = points or shading_points(result)
+    by_name = {lt.name: lt for lt in scene.lights}
+    out = []
+    for li in lights:
+        lt = by_name[li.name]
+        recv = receiver_mask(scene, lt, result.instances, result.sample_instance)
+        out.append(light_visibility(ctx, scene, lt, li, pts["P"].astype(np.float64),
+                                    pts["Ng"].astype(np.float64), recv))
+    return out
+
+
+def reference_colors(result: BakeResult, lights: list[nb.LightInstance],
+                     visibility: list[np.ndarray | None]) -> np.ndarray:
+    """Full, unspecialized shading of every shading sample (the in-house reference)."""
+    scene = result.scene
+    images: dict[str, np.ndarray] = {}
+
+    def one(mb, a, b):
+        prog = mb.compiled.lowered
+        geom = geometry_inputs(scene, result.instances, result.sample_instance[a:b],
+                               result.sample_triangle[a:b], result.sample_bary[a:b],
+                               _geom_names(prog))
+        env = nb.Env(n=b - a, geom=geom, images=load_images(scene, _images(prog), images))
+        vis = [None if v is None else v[a:b] for v in visibility]
+        return nb.shade(prog, env, lights, vis)
+
+    return _colors(result, one)
+
+
+def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
+                   visibility: list[np.ndarray | None],
+                   params: dict | None = None, level: int = LEVELS - 1) -> np.ndarray:
+    """The dynamic programs over the cached channels (the numpy twin of the runtime).
+
+    Only the prefix of each material that ``level`` needs is shaded; the rest stays 0.
+    """
+    def one(mb, a, b):
+        m = mb.prefix[level] if level < LEVELS - 1 else mb.count
+        out = np.zeros((b - a, 3))
+        if m == 0:
+            return out
+        chans = mb.layout.unpack(mb.channels[:m].astype(np.float32))
+        env = nb.Env(n=m, channels=chans, params=params or {})
+        vis = [None if v is None else v[a:a + m] for v in visibility]
+        out[:m] = nb.shade(mb.dynamic, env, lights, vis)
+        return out
+
+    return _colors(result, one)
+
+
+def gather(result: BakeResult, colors: np.ndarray, level: int = LEVELS - 1) -> np.ndarray:
+    """RGBA image from per-sample colours through the IFB (alpha: coverage)."""
+    rgb = resolve(result.ifb, colors, np.asarray(result.background), level)
+    bg = result.ifb.background if level >= LEVELS - 1 else None
+    if bg is None:
+        from .ifb import LEVEL_BLOCKS
+
+        b = LEVEL_BLOCKS[level]
+        lb = result.ifb.level_background[level]
+        lb = lb if lb.ndim == 1 else lb.mean(axis=1)
+        bh, bw = -(-result.height // b), -(-result.width // b)
+        alpha = 1.0 - np.repeat(np.repeat(lb.reshape(bh, bw), b, 0), b, 1)[
+            :result.height, :result.width]
+    else:
+        bgw = bg if bg.ndim == 1 else bg.mean(axis=1)
+        alpha = (1.0 - bgw).reshape(result.height, result.width)
+    if not result.scene.render.film_transparent:
+        alpha = np.ones_like(alpha)
+    return np.concatenate([rgb, alpha[..., None]], axis=2).astype(np.float32)
+
+
+def render_reference(result: BakeResult, light_samples: int | None = None) -> np.ndarray:
+    """The in-house reference image of a bake (RGBA, float32)."""
+    lights = scene_lights(result.scene, light_samples)
+    vis = sample_visibility(result, lights)
+    return gather(result, reference_colors(result, lights, vis))
