@@ -38,6 +38,12 @@ class LibFunc:
     glsl_deps: tuple[str, ...] = ()
     gpu: bool = True
     doc: str = ""
+    # Added for the node library: the values each int setting parameter accepts (the
+    # frontend maps Blender's enum identifiers to them; tests iterate them), and the
+    # typical range of float parameters (tests draw random inputs from it; default
+    # [-10, 10]).  Both are documentation as well as test data.
+    settings: tuple[tuple[str, tuple[int, ...]], ...] = ()
+    ranges: tuple[tuple[str, float, float], ...] = ()
 
 
 LIBRARY: dict[str, LibFunc] = {}
