@@ -12,14 +12,18 @@ one ``light_<type>`` function per program.
 Conventions (Cycles, ``scene/light.cpp`` and ``kernel/light/*.h``): strength is
 ``color * energy * 2**exposure`` (W, or W/m^2 for suns).  Point and spot lights are
 spheres of radiance ``strength / (4 pi^2 r^2)`` sampled uniformly in the visible cone, so
-that ``r -> 0`` gives ``strength / (4 pi d^2)`` (used exactly when ``radius == 0``).
+that ``r -> 0`` gives ``strength / (4 pi d^2)`` (used exactly when ``radius == 0``); with
+Blender's soft falloff (the default) they are disks of that radiance facing the shading
+point instead.
 Spots multiply by ``smoothstep((cos - cos(size/2)) / ((1 - cos(size/2)) * blend))``.
 Area lights are one-sided rectangles or ellipses emitting along the light's -Z with
-radiance ``strength / (4 A)`` when normalized (Cycles' ``0.25 * invarea``), sampled
+radiance ``strength / (pi A)`` when normalized (measured against Cycles 5.0: a diffuse
+plane under a square area light matches to 0.1%; ``strength / 4`` would be pi/4 dark),
+sampled
 uniformly by area.  Suns give ``strength * 2 / (1 + cos(angle/2))`` over a uniformly
 sampled cone (exactly ``strength`` for a zero angle).  Sample ``(0.5, 0.5)``, the first
 of the runtime's R2 sequence, is the light's centre.  Not modelled: area spread < 180
-degrees, non-uniformly scaled spots, soft falloff inside the sphere, light node trees.
+degrees, non-uniformly scaled spots, shading points inside the light, light node trees.
 """
 
 from __future__ import annotations
@@ -86,7 +90,13 @@ def sample_cone(axis: Node, one_minus_cos: Node, u: Node) -> Node:
 
 
 def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
-    """Direction, radiance/pdf and distance of a sphere light sample, and d^2."""
+    """Direction, radiance/pdf and distance of a point/spot light sample, and d^2.
+
+    Blender's soft falloff (on by default) makes Cycles treat the light as a disk of the
+    same radius facing the shading point instead of a sphere (measured: irradiance
+    ``strength / (4 pi (d^2 + r^2))`` rather than ``/ (4 pi d^2)``), sampled uniformly
+    by area; without it, the sphere's visible cone is sampled uniformly.
+    """
     to_light = _p("location", VEC3, (0.0, 0.0, 0.0)) - P
     d2 = ir.dot(to_light, to_light)
     d = ir.sqrt(d2)
@@ -95,11 +105,25 @@ def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
     r2 = radius * radius
     x = ir.minimum(r2 / d2, 0.999999)  # inside the sphere: treat as touching it
     omc = x / (1.0 + ir.sqrt(1.0 - x))  # 1 - cos(half angle), without cancellation
-    sphere = ir.gt(radius, 0.0)
-    L = ir.select(sphere, sample_cone(axis, omc, u), axis)
-    radiance = ir.select(sphere, strength * (omc / (2.0 * PI * r2)),
+    has_radius = ir.gt(radius, 0.0)
+    # Sphere: uniform in the visible cone.
+    L_sphere = sample_cone(axis, omc, u)
+    rad_sphere = strength * (omc / (2.0 * PI * r2))
+    # Disk facing P (soft falloff): uniform by area; radiance/pdf = Le A cos / t^2 with
+    # Le = strength / (4 pi^2 r^2) and A = pi r^2.
+    dx, dy = concentric_disk(u)
+    t_axis, b_axis = orthonormal_basis(axis)
+    to_sample = to_light + (t_axis * dx + b_axis * dy) * radius
+    t2 = ir.dot(to_sample, to_sample)
+    t = ir.sqrt(t2)
+    L_disk = to_sample / t
+    rad_disk = strength * (ir.dot(L_disk, axis) / (4.0 * PI * t2))
+    soft = ir.gt(_p("soft_falloff", FLOAT, 1.0), 0.5)
+    L = ir.select(has_radius, ir.select(soft, L_disk, L_sphere), axis)
+    radiance = ir.select(has_radius, ir.select(soft, rad_disk, rad_sphere),
                          strength * (1.0 / (4.0 * PI * d2)))
-    return L, radiance, d, d2
+    dist = ir.select(ir.and_(has_radius, soft), t, d)
+    return L, radiance, dist, d2
 
 
 @lru_cache(maxsize=None)
@@ -143,7 +167,7 @@ def area_light() -> Program:
     cos_l = ir.maximum(-ir.dot(L, _p("direction", VEC3, (0.0, 0.0, -1.0))), 0.0)
     area = size * size_y * ir.select(ellipse, ir.const(PI / 4), ir.const(1.0))
     scale = ir.select(ir.gt(_p("normalize", FLOAT, 1.0), 0.5), ir.const(1.0), area)
-    radiance = _strength() * (0.25 * cos_l / t2 * scale)
+    radiance = _strength() * ((1.0 / PI) * cos_l / t2 * scale)
     return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **_factors())
 
 
@@ -161,8 +185,23 @@ def sun_light() -> Program:
                             **_factors())
 
 
+@lru_cache(maxsize=None)
+def world_light() -> Program:
+    """A uniform world (Cycles' background light) of radiance ``color``, sampled uniformly
+    over the sphere (pdf ``1 / 4 pi``); directions below a surface add nothing through
+    the closures' cosine."""
+    u = ir.light_sample()
+    z = 1.0 - 2.0 * ir.component(u, 0)
+    r = ir.sqrt(ir.maximum(1.0 - z * z, 0.0))
+    phi = (2.0 * PI) * ir.component(u, 1)
+    L = ir.vec3(r * ir.cos(phi), r * ir.sin(phi), z)
+    radiance = _p("color", COLOR, (0.0, 0.0, 0.0)) * (4.0 * PI)
+    return ir.light_program("WORLD", L=L, radiance=radiance, distance=ir.const(1e30),
+                            **_factors())
+
+
 LIGHT_BUILDERS = {"POINT": point_light, "SPOT": spot_light, "AREA": area_light,
-                  "SUN": sun_light}
+                  "SUN": sun_light, "WORLD": world_light}
 
 
 def light_program_for(light_type: str) -> Program:
@@ -188,6 +227,7 @@ def light_params(light: Any) -> dict[str, Any]:
         values["direction"] = tuple(float(v) for v in light.direction)
     if light.type in ("POINT", "SPOT"):
         values["radius"] = float(light.radius)
+        values["soft_falloff"] = 1.0 if getattr(light, "use_soft_falloff", True) else 0.0
     if light.type == "SPOT":
         values["spot_size"] = float(light.spot_size)
         values["spot_blend"] = float(light.spot_blend)

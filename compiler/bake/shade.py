@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..backends import numpy_backend as nb
-from ..lights import light_instance
+from ..lights import light_instance, light_program_for
 from ..scene import Light, SceneSnapshot
 from .baker import BakeResult, _geom_names, _images, load_images
 from .bvh import BVH, build_bvh, occluded, shadow_geometry
@@ -97,8 +97,25 @@ def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Lig
     return vis
 
 
-def scene_lights(scene: SceneSnapshot, samples: int | None = None) -> list[nb.LightInstance]:
-    """Light instances of the scene's lights (light node trees applied)."""
+WORLD_LIGHT = "World"  # the name the world light goes by among a bake's lights
+WORLD_SAMPLES = 64
+
+
+def world_light(background: tuple[float, float, float], samples: int = WORLD_SAMPLES
+                ) -> nb.LightInstance | None:
+    """The world as a light (Cycles lights surfaces with the background), or None when
+    the background is black."""
+    if max(background) <= 0.0:
+        return None
+    return nb.LightInstance(light_program_for("WORLD"), {"color": tuple(background)},
+                            samples, WORLD_LIGHT)
+
+
+def scene_lights(scene: SceneSnapshot, samples: int | None = None,
+                 background: tuple[float, float, float] | None = None,
+                 world_samples: int = WORLD_SAMPLES) -> list[nb.LightInstance]:
+    """Light instances of the scene's lights (light node trees applied), plus the world
+    when ``background`` is given and not black."""
     from ..frontends.blender_nodes import lower_light_tree
 
     out = []
@@ -108,6 +125,10 @@ def scene_lights(scene: SceneSnapshot, samples: int | None = None) -> list[nb.Li
         if extra or prog is not li.program:
             li = nb.LightInstance(prog, {**li.params, **extra}, li.samples, li.name)
         out.append(li)
+    if background is not None:
+        w = world_light(background, world_samples)
+        if w is not None:
+            out.append(w)
     return out
 
 
@@ -137,6 +158,7 @@ def sample_visibility(result: BakeResult, lights: list[nb.LightInstance],
         ctx = shadow_context(scene)
     pts = points or shading_points(result)
     by_name = {lt.name: lt for lt in scene.lights}
+    by_name.setdefault(WORLD_LIGHT, Light(WORLD_LIGHT, type="SUN"))
     out = []
     for li in lights:
         lt = by_name[li.name]
@@ -208,6 +230,6 @@ def gather(result: BakeResult, colors: np.ndarray, level: int = LEVELS - 1) -> n
 
 def render_reference(result: BakeResult, light_samples: int | None = None) -> np.ndarray:
     """The in-house reference image of a bake (RGBA, float32)."""
-    lights = scene_lights(result.scene, light_samples)
+    lights = scene_lights(result.scene, light_samples, result.background)
     vis = sample_visibility(result, lights)
     return gather(result, reference_colors(result, lights, vis))

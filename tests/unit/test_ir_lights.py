@@ -84,7 +84,7 @@ def test_area_light_far_field() -> None:
     d = np.array([0.0, 0.0, 5.0]) - P
     d2 = (d * d).sum(-1)
     cos_l = d[:, 2] / np.sqrt(d2)
-    np.testing.assert_allclose(s["radiance"][:, 0], 40.0 * 0.25 * cos_l / d2, rtol=1e-5)
+    np.testing.assert_allclose(s["radiance"][:, 0], 40.0 / math.pi * cos_l / d2, rtol=1e-5)
     unnorm = sample(lights.area_light(), {**params, "normalize": 0.0})
     np.testing.assert_allclose(unnorm["radiance"], s["radiance"] * 0.02, rtol=1e-5)
     disk = average(lights.area_light(), {**params, "ellipse": 1.0}, 64)
