@@ -173,6 +173,110 @@ def cmd_cycles(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- bake
+
+
+def _bake_options(args: argparse.Namespace):
+    from .bake.baker import BakeOptions
+
+    return BakeOptions(spp=args.spp, shading_rate=args.shading_rate, seed=args.seed,
+                       max_layers=args.max_layers,
+                       opacity_threshold=args.opacity_threshold,
+                       dynamic=tuple(args.dynamic or ()), resolution=_parse_res(args.res),
+                       half_channels=getattr(args, "half", False))
+
+
+def _progress(args: argparse.Namespace):
+    if getattr(args, "json", False):
+        return None
+    return lambda what, frac: print(f"  [{frac * 100:3.0f}%] {what}", file=sys.stderr)
+
+
+def cmd_bake(args: argparse.Namespace) -> int:
+    """Compile and bake SCENE into the cache directory CACHE."""
+    from .bake.baker import BakeError, bake
+    from .bake.cache_io import write_bake
+    from .blendfile import load_scene
+
+    t0 = time.perf_counter()
+    scene = load_scene(args.scene)
+    t1 = time.perf_counter()
+    try:
+        result = bake(scene, _bake_options(args), progress=_progress(args))
+    except BakeError as exc:
+        raise CommandError(str(exc)) from exc
+    result.timings["load_s"] = t1 - t0
+    t2 = time.perf_counter()
+    write_bake(result, args.output)
+    result.timings["write_s"] = time.perf_counter() - t2
+    st = result.stats()
+    out = {"command": "bake", "scene": args.scene, "cache": args.output, "stats": st,
+           "timings": result.timings, "diagnostics": result.diagnostics}
+    text = (f"baked {args.output}: {st['resolution'][0]}x{st['resolution'][1]}, "
+            f"{st['passes']} passes, {st['shading_samples_kept']} shading samples "
+            f"({st['shading_samples_diced']} diced), {st['ifb_entries']} IFB entries for "
+            f"{st['subpixel_samples']} subpixel samples, {len(st['materials'])} materials "
+            f"in {result.timings['total_s']:.2f} s")
+    text += "".join(f"\nwarning: {d}" for d in result.diagnostics)
+    _emit(args, out, text)
+    return EXIT_OK
+
+
+def cmd_reference(args: argparse.Namespace) -> int:
+    """The in-house reference: full shading of the same samples, ray-traced shadows."""
+    from .bake import shade
+    from .bake.baker import BakeError, bake
+    from .blendfile import load_scene
+    from .imageio import write_image
+
+    scene = load_scene(args.scene)
+    t0 = time.perf_counter()
+    try:
+        result = bake(scene, _bake_options(args), progress=_progress(args))
+    except BakeError as exc:
+        raise CommandError(str(exc)) from exc
+    t1 = time.perf_counter()
+    lights = shade.scene_lights(result.scene, args.light_samples, result.background,
+                                args.world_samples)
+    vis = shade.sample_visibility(result, lights)
+    t2 = time.perf_counter()
+    img = shade.gather(result, shade.reference_colors(result, lights, vis))
+    t3 = time.perf_counter()
+    write_image(args.output, img)
+    timings = {"visibility_s": t1 - t0, "shadows_s": t2 - t1, "shading_s": t3 - t2}
+    _emit(args, {"command": "reference", "output": args.output, "timings": timings,
+                 "stats": result.stats()},
+          f"wrote {args.output} ({img.shape[1]}x{img.shape[0]}) in {t3 - t0:.2f} s")
+    return EXIT_OK
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Statistics of a cache: compression (Figures 5, 10), what the scene needs, timings."""
+    from .bake.cache import CacheError, read_manifest
+
+    try:
+        m = read_manifest(args.cache)
+    except CacheError as exc:
+        raise CommandError(str(exc)) from exc
+    st = m.get("stats", {})
+    lines = [f"cache {args.cache}: {st.get('resolution')}, scene {m['scene_hash'][:12]}, "
+             f"options {m['options_hash'][:12]}",
+             f"  subpixel samples {st.get('subpixel_samples')} -> IFB entries "
+             f"{st.get('ifb_entries')} ({st.get('entries_per_subpixel', 0):.3f} per subpixel)",
+             f"  shading samples diced {st.get('shading_samples_diced')} -> kept "
+             f"{st.get('shading_samples_kept')}",
+             "  material                 samples  dynamic  varying  unique  ops(static/dyn)"]
+    for name, ms in st.get("materials", {}).items():
+        lines.append(f"  {name[:24]:24} {ms['samples']:8d} {ms['channels_dynamic']:8d} "
+                     f"{ms['channels_varying']:8d} {ms['channels_unique']:7d}  "
+                     f"{ms['ops_static']}/{ms['ops_dynamic']}")
+    lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in m.get("needs", {}).items()))
+    lines.append("  timings: " + ", ".join(f"{k}={v:.3f}" for k, v in m.get("timings", {})
+                                           .items()))
+    _emit(args, {"command": "info", "cache": args.cache, **m}, "\n".join(lines))
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- not built
 
 
@@ -213,14 +317,23 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--frame", type=int, default=None, help="frame to export")
     s.set_defaults(func=cmd_export)
 
-    s = sub.add_parser("bake", parents=[common], help="compile and bake a scene's caches")
+    sampling = argparse.ArgumentParser(add_help=False)
+    sampling.add_argument("--res", help="WxH (default: the scene's)")
+    sampling.add_argument("--spp", type=int, default=16, help="subpixel samples (passes)")
+    sampling.add_argument("--shading-rate", type=float, default=1.0,
+                          help="pixels per micro-polygon edge; 0: one sample per hit")
+    sampling.add_argument("--max-layers", type=int, default=8, help="transparency depth")
+    sampling.add_argument("--opacity-threshold", type=float, default=0.996)
+    sampling.add_argument("--seed", type=int, default=0)
+    sampling.add_argument("--dynamic", action="append", default=[],
+                          help='editable material input "Mat.Node.Input" (repeatable)')
+
+    s = sub.add_parser("bake", parents=[common, sampling],
+                       help="compile and bake a scene's caches")
     s.add_argument("scene")
     s.add_argument("-o", "--output", required=True, help="cache directory")
-    s.add_argument("--res", help="WxH")
-    s.add_argument("--spp", type=int)
-    s.add_argument("--shading-rate", type=float)
-    s.add_argument("--dynamic", action="append", default=[], help='"Mat.Node.Input"')
-    s.set_defaults(func=_not_built("bake", 4))
+    s.add_argument("--half", action="store_true", help="store channels as float16")
+    s.set_defaults(func=cmd_bake)
 
     s = sub.add_parser("render", parents=[common], help="relight from a cache")
     s.add_argument("cache")
@@ -230,10 +343,14 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--backend", choices=("gl", "numpy"))
     s.set_defaults(func=_not_built("render", 5))
 
-    s = sub.add_parser("reference", parents=[common], help="in-house reference hider")
+    s = sub.add_parser("reference", parents=[common, sampling],
+                       help="in-house reference hider")
     s.add_argument("scene")
-    s.add_argument("-o", "--output", required=True)
-    s.set_defaults(func=_not_built("reference", 4))
+    s.add_argument("-o", "--output", required=True, help="OUT.exr")
+    s.add_argument("--light-samples", type=int, default=64,
+                   help="samples over each light's shape")
+    s.add_argument("--world-samples", type=int, default=256)
+    s.set_defaults(func=cmd_reference)
 
     s = sub.add_parser("cycles", parents=[common], help="Cycles with matched settings")
     s.add_argument("scene")
@@ -261,7 +378,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("info", parents=[common], help="cache statistics")
     s.add_argument("cache")
-    s.set_defaults(func=_not_built("info", 4))
+    s.set_defaults(func=cmd_info)
     return p
 
 

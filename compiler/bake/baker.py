@@ -74,7 +74,9 @@ class MaterialBake:
     """One material's part of the bake."""
 
     name: str
-    compiled: CompiledMaterial
+    lowered: ir.Program  # the unspecialized lowered program (what the reference shades)
+    static: ir.Program  # the caching program
+    dynamic_params: frozenset[str]  # editable inputs that stayed dynamic
     dynamic: ir.Program  # the dynamic program after compression
     layout: ChannelLayout  # the channels it still reads
     compression: Compression
@@ -121,6 +123,8 @@ class BakeResult:
             "subpixel_samples": vs["subpixel_samples"],
             "passes": vs["passes"],
             "layers": vs["layers"],
+            "time_samples": bool(vs.get("uses_time", False)),
+            "lens_samples": bool(vs.get("uses_lens", False)),
             "hits": vs["hits"],
             "shading_samples_diced": vs["diced_samples"],
             "shading_samples_kept": int(len(self.sample_triangle)),
@@ -134,8 +138,8 @@ class BakeResult:
                 "channels_dynamic": m.compression.scalars_dynamic,
                 "channels_varying": m.compression.scalars_varying,
                 "channels_unique": m.compression.scalars_unique,
-                "dynamic_params": sorted(m.compiled.dynamic_params),
-                "ops_static": m.compiled.static.op_count(),
+                "dynamic_params": sorted(m.dynamic_params),
+                "ops_static": m.static.op_count(),
                 "ops_dynamic": m.dynamic.op_count(),
             } for m in self.materials},
         }
@@ -372,7 +376,9 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -
                             f"{int(bad.any(axis=1).sum())} shading samples (NaN or Inf in a "
                             f"texture or an input); fix the input")
         mats.append(MaterialBake(
-            name=name, compiled=cm, dynamic=dyn, layout=layout, compression=comp,
+            name=name, lowered=cm.lowered, static=cm.static,
+            dynamic_params=frozenset(cm.dynamic_params), dynamic=dyn, layout=layout,
+            compression=comp,
             channels=packed, start=a, count=b - a, prefix=[int(x) for x in ifb.group_prefix[g]],
             opaque=opaque[name]))
     timings["deep_framebuffer_s"] = time.perf_counter() - t3
@@ -401,8 +407,10 @@ def world_background(scene: SceneSnapshot, diagnostics: list[str]) -> tuple[floa
 
     env = Env(n=1, geom={"I": np.array([[0.0, 0.0, -1.0]]), "P": np.zeros((1, 3)),
                          "N": np.array([[0.0, 0.0, 1.0]])})
-    diagnostics.append(f"world '{scene.world.name if scene.world else ''}': a varying "
-                       f"background is approximated by one colour")
+    if any(n.op in ("geom", "tex2d") for n in ir.topo_order([col])):
+        diagnostics.append(f"world '{scene.world.name if scene.world else ''}': a varying "
+                           f"background (textures, directions) is approximated by one "
+                           f"colour")
     try:
         v = np.asarray(evaluate(prog.with_outputs([("c", col)]), env)["c"]).reshape(-1)
         return (float(v[0]), float(v[1]), float(v[2]))

@@ -151,9 +151,10 @@ def occluded(bvh: BVH, origin: np.ndarray, direction: np.ndarray, tmax: np.ndarr
             break
         sp[active] -= 1
         node = stack[active, sp[active]]
-        # Slab test.
-        lo = (bvh.bmin[node] - o[active]) * inv[active]
-        hi = (bvh.bmax[node] - o[active]) * inv[active]
+        # Slab test (0 * inf is NaN for rays parallel to a slab: treated as inside).
+        with np.errstate(invalid="ignore"):
+            lo = (bvh.bmin[node] - o[active]) * inv[active]
+            hi = (bvh.bmax[node] - o[active]) * inv[active]
         lo = np.where(np.isnan(lo), -np.inf, lo)
         hi = np.where(np.isnan(hi), np.inf, hi)
         tn = np.max(np.minimum(lo, hi), axis=1)

@@ -9,6 +9,8 @@ Layout of ``CACHE/``::
                            as OpenEXR through OpenImageIO
     arrays/*.npy           sample-shaped arrays (deep framebuffer channels, IFB lists)
     shaders/*.glsl         generated GLSL
+    docs/*.json            IR programs and other structured data
+    blobs/*                opaque files (the scene snapshot)
     graph.json             the computation graph
 
 A cache is written into a temporary sibling directory and renamed into place in one
@@ -44,6 +46,8 @@ class CacheContents:
     arrays: dict[str, np.ndarray] = field(default_factory=dict)
     images: dict[str, np.ndarray] = field(default_factory=dict)
     shaders: dict[str, str] = field(default_factory=dict)
+    docs: dict[str, Any] = field(default_factory=dict)
+    blobs: dict[str, bytes] = field(default_factory=dict)
     graph: dict[str, Any] = field(default_factory=dict)
 
 
@@ -67,7 +71,7 @@ def write_cache(path: str, contents: CacheContents) -> None:
                            dir=parent)
     try:
         files: dict[str, str] = {}
-        for sub in ("arrays", "images", "shaders"):
+        for sub in ("arrays", "images", "shaders", "docs", "blobs"):
             os.makedirs(os.path.join(tmp, sub))
         for name, a in contents.arrays.items():
             rel = f"arrays/{name}.npy"
@@ -81,6 +85,16 @@ def write_cache(path: str, contents: CacheContents) -> None:
             rel = f"shaders/{name}.glsl"
             with open(os.path.join(tmp, rel), "w") as f:
                 f.write(src)
+            files[rel] = ""
+        for name, doc in contents.docs.items():
+            rel = f"docs/{name}.json"
+            with open(os.path.join(tmp, rel), "w") as f:
+                json.dump(doc, f, separators=(",", ":"), default=_json_default)
+            files[rel] = ""
+        for name, data in contents.blobs.items():
+            rel = f"blobs/{name}"
+            with open(os.path.join(tmp, rel), "wb") as f:
+                f.write(data)
             files[rel] = ""
         with open(os.path.join(tmp, "graph.json"), "w") as f:
             json.dump(contents.graph, f, indent=1, sort_keys=True)
@@ -167,7 +181,13 @@ def read_cache(path: str, scene_hash: str | None = None,
         if _sha(full) != digest:
             raise CacheError(f"{path}: {rel} is damaged (checksum mismatch); bake again")
         name = os.path.splitext(os.path.basename(rel))[0]
-        if rel.startswith("arrays/"):
+        if rel.startswith("blobs/"):
+            with open(full, "rb") as f:
+                out.blobs[os.path.basename(rel)] = f.read()
+        elif rel.startswith("docs/"):
+            with open(full) as f:
+                out.docs[name] = json.load(f)
+        elif rel.startswith("arrays/"):
             out.arrays[name] = np.load(full, allow_pickle=False)
         elif rel.startswith("images/"):
             out.images[name] = read_image(full)

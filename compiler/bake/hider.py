@@ -207,6 +207,8 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     npix = w * h
     if passes is None:
         passes = pass_samples(scene, plan_for(scene, options.spp, options.seed))
+    uses_time = any(p.time != 0.0 for p in passes)
+    uses_lens = any(p.lens != (0.0, 0.0) for p in passes)
     layers_wanted = options.max_layers if opacity is not None else 1
     diced = options.shading_rate > 0
     rast = Rasterizer(ctx, scene, margin=margin)
@@ -320,7 +322,8 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
         stats={"passes": len(passes), "subpixel_samples": len(passes) * npix,
                "hits": n_hits, "layers": layers_used, "diced_samples": diced_count,
                "shading_samples": int(len(ukey)), "raw_entries": int(entries.raw),
-               "filter": [flt.type, flt.width], "colored_weights": colored})
+               "filter": [flt.type, flt.width], "colored_weights": colored,
+               "uses_time": uses_time, "uses_lens": uses_lens})
 
 
 _KEY_I = MAX_DICE + 1

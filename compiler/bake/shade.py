@@ -175,7 +175,7 @@ def reference_colors(result: BakeResult, lights: list[nb.LightInstance],
     images: dict[str, np.ndarray] = {}
 
     def one(mb, a, b):
-        prog = mb.compiled.lowered
+        prog = mb.lowered
         geom = geometry_inputs(scene, result.instances, result.sample_instance[a:b],
                                result.sample_triangle[a:b], result.sample_bary[a:b],
                                _geom_names(prog))

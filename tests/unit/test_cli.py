@@ -12,12 +12,9 @@ import pytest
 from lightspeed.compiler import cli
 
 UNBUILT = {
-    "bake": ["s.blend", "-o", "c"],
     "render": ["c", "-o", "x.exr"],
-    "reference": ["s.blend", "-o", "x.exr"],
     "bench": ["s.blend"],
     "serve": [],
-    "info": ["c"],
 }
 
 
