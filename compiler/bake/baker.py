@@ -60,6 +60,7 @@ class BakeOptions:
     dynamic: tuple[str, ...] = ()  # editable material inputs, "Material.Node.Input"
     resolution: tuple[int, int] | None = None  # overrides the scene's (after percentage)
     half_channels: bool = False  # store deep-framebuffer channels as float16
+    compress: bool = True  # cache compression (constants inlined, duplicates merged)
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form (for the manifest and the options hash)."""
@@ -364,7 +365,11 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -
                 else np.zeros((0, c.size)) for c in cm.layout.channels}
         comp = compress_channels(vals, list(cm.layout.names),
                                  {c.name: c.size for c in cm.layout.channels})
-        dyn, layout = rebind_channels(cm.dynamic, cm.layout, comp.constants, comp.aliases)
+        if options.compress:
+            dyn, layout = rebind_channels(cm.dynamic, cm.layout, comp.constants,
+                                          comp.aliases)
+        else:
+            dyn, layout = cm.dynamic, cm.layout
         packed = layout.pack({n: vals[n] for n in layout.names}, b - a)
         if options.half_channels:
             packed = packed.astype(np.float16)

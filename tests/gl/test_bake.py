@@ -1,0 +1,157 @@
+"""Bakes of small synthetic scenes: lossless compression, caches, bad input."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lightspeed.compiler.bake import shade
+from lightspeed.compiler.bake.baker import BakeError, BakeOptions, bake
+from lightspeed.compiler.bake.cache import CacheError
+from lightspeed.compiler.bake.cache_io import load_bake, write_bake
+from lightspeed.compiler.scene import (Camera, Image, Instance, Light, Link, Material, Mesh,
+                                       Node, NodeTree, RenderSettings, SceneSnapshot, Socket)
+
+
+def _principled(name: str, color, rough: float, alpha: float = 1.0, image: str = "") -> Material:
+    bsdf = Node("Principled BSDF", "ShaderNodeBsdfPrincipled", inputs=[
+        Socket("Base Color", "Base Color", "RGBA", (*color, 1.0)),
+        Socket("Roughness", "Roughness", "VALUE", rough),
+        Socket("Metallic", "Metallic", "VALUE", 0.0),
+        Socket("Alpha", "Alpha", "VALUE", alpha)],
+        outputs=[Socket("BSDF", "BSDF", "SHADER")])
+    out = Node("Material Output", "ShaderNodeOutputMaterial",
+               inputs=[Socket("Surface", "Surface", "SHADER", linked=True)])
+    nodes, links = [bsdf, out], [Link("Principled BSDF", "BSDF", "Material Output", "Surface")]
+    if image:
+        tex = Node("Tex", "ShaderNodeTexImage", image=image,
+                   inputs=[Socket("Vector", "Vector", "VECTOR", (0.0, 0.0, 0.0))],
+                   outputs=[Socket("Color", "Color", "RGBA"), Socket("Alpha", "Alpha", "VALUE")],
+                   settings={"interpolation": "Linear", "extension": "REPEAT",
+                             "projection": "FLAT"})
+        nodes.append(tex)
+        links.append(Link("Tex", "Color", "Principled BSDF", "Base Color"))
+        bsdf.inputs[0].linked = True
+    return Material(name, NodeTree(name, nodes, links))
+
+
+def _grid(n: int = 6, z: float = 0.0, size: float = 2.0) -> Mesh:
+    xs = np.linspace(-size, size, n)
+    gx, gy = np.meshgrid(xs, xs)
+    pos = np.stack([gx.ravel(), gy.ravel(), np.full(n * n, z)], 1).astype(np.float32)
+    tris = []
+    for j in range(n - 1):
+        for i in range(n - 1):
+            a = j * n + i
+            tris += [[a, a + 1, a + n + 1], [a, a + n + 1, a + n]]
+    tris = np.asarray(tris, np.int32)
+    normals = np.tile(np.float32([0, 0, 1]), (len(tris), 3, 1))
+    uv = ((pos[tris][:, :, :2] / size + 1) / 2).astype(np.float32)
+    return Mesh("grid", pos, tris, normals, np.zeros(len(tris), np.int32),
+                uv_maps={"UVMap": uv}, render_uv="UVMap", active_uv="UVMap")
+
+
+def _scene(alpha: float = 1.0, image: Image | None = None) -> SceneSnapshot:
+    cam = Camera(matrix_world=np.array([[1, 0, 0, 0], [0, 0.8, -0.6, -4], [0, 0.6, 0.8, 5],
+                                        [0, 0, 0, 1.0]]))
+    cube = np.eye(4)
+    cube[:3, :3] *= 0.4
+    cube[2, 3] = 0.6
+    mats = {"Floor": _principled("Floor", (0.6, 0.6, 0.6), 0.5,
+                                 image=image.name if image else ""),
+            "Box": _principled("Box", (0.8, 0.2, 0.1), 0.3, alpha=alpha)}
+    return SceneSnapshot(
+        render=RenderSettings(resolution_x=48, resolution_y=32),
+        camera=cam, meshes={"grid": _grid()}, materials=mats,
+        images={image.name: image} if image else {},
+        instances=[Instance("Floor", "Floor", "grid", 1, materials=["Floor"]),
+                   Instance("Box", "Box", "grid", 2, matrix_world=cube, materials=["Box"])],
+        lights=[Light("Key", type="POINT", energy=200.0, radius=0.2,
+                      matrix_world=np.array([[1, 0, 0, 1], [0, 1, 0, -1], [0, 0, 1, 3],
+                                             [0, 0, 0, 1.0]])),
+                Light("Sun", type="SUN", energy=2.0, angle=math.radians(3),
+                      matrix_world=np.array([[1, 0, 0, 0], [0, 0.9, -0.43, 0],
+                                             [0, 0.43, 0.9, 0], [0, 0, 0, 1.0]]))])
+
+
+def _preview(result) -> np.ndarray:
+    lights = shade.scene_lights(result.scene, 2, result.background, 4)
+    vis = shade.sample_visibility(result, lights)
+    return shade.gather(result, shade.preview_colors(result, lights, vis))
+
+
+def test_compression_is_lossless_and_survives_the_cache(gl_ctx, tmp_path) -> None:
+    scene = _scene()
+    packed = bake(scene, BakeOptions(spp=4), ctx=gl_ctx)
+    plain = bake(scene, BakeOptions(spp=4, compress=False), ctx=gl_ctx)
+    for m in packed.materials:
+        assert m.compression.scalars_unique <= m.compression.scalars_dynamic
+    assert sum(m.layout.scalars for m in packed.materials) < \
+        sum(m.layout.scalars for m in plain.materials)
+    a, b = _preview(packed), _preview(plain)
+    assert np.abs(a - b).max() <= 1e-6 * max(np.abs(b).max(), 1.0)
+    write_bake(packed, str(tmp_path / "c"))
+    back = load_bake(str(tmp_path / "c"))
+    assert np.array_equal(_preview(back), a)
+    with pytest.raises(CacheError, match="stale"):
+        load_bake(str(tmp_path / "c"), scene_hash="0" * 64)
+
+
+def test_transparency_composites_and_opaque_scenes_peel_nothing(gl_ctx) -> None:
+    opaque = bake(_scene(), BakeOptions(spp=4), ctx=gl_ctx)
+    assert opaque.visibility_stats["layers"] == 1
+    glass = bake(_scene(alpha=0.4), BakeOptions(spp=4), ctx=gl_ctx)
+    assert glass.visibility_stats["layers"] >= 2
+    assert not next(m for m in glass.materials if m.name == "Box").opaque
+
+
+def test_nan_in_a_texture_is_a_clear_error(gl_ctx) -> None:
+    px = np.full((4, 4, 4), 0.5, np.float32)
+    px[1, 2, 0] = np.nan
+    img = Image("Bad", source="GENERATED", colorspace="Linear Rec.709", pixels=px,
+                size=(4, 4))
+    with pytest.raises(BakeError, match="material 'Floor'.*not finite"):
+        bake(_scene(image=img), BakeOptions(spp=2), ctx=gl_ctx)
+
+
+def test_degenerate_triangles_bake_to_finite_images(gl_ctx) -> None:
+    scene = _scene()
+    mesh = scene.meshes["grid"]
+    mesh.positions[7] = mesh.positions[8]  # zero-area and sliver triangles
+    mesh.corner_normals[3] = 0.0  # zero normals
+    mesh.corner_normals[4] *= -1  # flipped normals
+    result = bake(scene, BakeOptions(spp=4), ctx=gl_ctx)
+    assert np.all(np.isfinite(_preview(result)))
+
+
+def test_a_bake_killed_while_writing_leaves_the_old_cache(gl_ctx, tmp_path) -> None:
+    path = str(tmp_path / "cache")
+    first = bake(_scene(), BakeOptions(spp=2), ctx=gl_ctx)
+    write_bake(first, path)
+    code = f"""
+import os
+from lightspeed.compiler.bake import cache as c
+from lightspeed.compiler.bake.cache_io import load_bake, write_bake
+r = load_bake({path!r})
+r.background = (0.5, 0.5, 0.5)
+def dying_checksum(path):
+    os.kill(os.getpid(), 9)  # every array is written, the manifest is not
+c._sha = dying_checksum
+write_bake(r, {path!r})
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120)
+    assert proc.returncode == -9, proc.stderr.decode()[-2000:]
+    back = load_bake(path, scene_hash=first.scene.content_hash())
+    assert back.background == first.background
+    assert any(n.startswith(".cache.partial-") for n in os.listdir(tmp_path))
+
+
+def test_editable_alpha_is_refused_with_the_material_named(gl_ctx) -> None:
+    with pytest.raises(BakeError, match="material 'Box': its transparency depends on"):
+        bake(_scene(alpha=0.5), BakeOptions(spp=2, dynamic=("Box.Principled BSDF.Alpha",)),
+             ctx=gl_ctx)
