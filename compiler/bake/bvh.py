@@ -12,6 +12,7 @@ visited rather than once per ray.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -30,6 +31,10 @@ class ShadowGeometry:
     e2: np.ndarray  # (T, 3) float32: v2 - v0
     object_id: np.ndarray  # (T,) int32
     object_names: dict[int, str]  # object id -> Blender object name
+    # Where each triangle comes from (for transparent shadows): scene.instances index and
+    # the triangle's index in its mesh.
+    instance: np.ndarray | None = None  # (T,) int32
+    triangle: np.ndarray | None = None  # (T,) int32
 
     @property
     def triangle_count(self) -> int:
@@ -56,9 +61,9 @@ class BVH:
 
 def shadow_geometry(scene: SceneSnapshot) -> ShadowGeometry:
     """Collect the triangles of every shadow-casting instance, in world space."""
-    v0s, e1s, e2s, ids = [], [], [], []
+    v0s, e1s, e2s, ids, insts, tris = [], [], [], [], [], []
     names: dict[int, str] = {}
-    for inst in scene.instances:
+    for k, inst in enumerate(scene.instances):
         names[inst.object_id] = inst.object_name
         if not inst.cast_shadow:
             continue
@@ -72,13 +77,17 @@ def shadow_geometry(scene: SceneSnapshot) -> ShadowGeometry:
         e1s.append(t[:, 1] - t[:, 0])
         e2s.append(t[:, 2] - t[:, 0])
         ids.append(np.full(mesh.triangle_count, inst.object_id, dtype=np.int32))
+        insts.append(np.full(mesh.triangle_count, k, dtype=np.int32))
+        tris.append(np.arange(mesh.triangle_count, dtype=np.int32))
     if not ids:
         z = np.zeros((0, 3), np.float32)
-        return ShadowGeometry(z, z, z, np.zeros(0, np.int32), names)
+        e = np.zeros(0, np.int32)
+        return ShadowGeometry(z, z, z, e, names, e, e)
     return ShadowGeometry(np.concatenate(v0s).astype(np.float32),
                           np.concatenate(e1s).astype(np.float32),
                           np.concatenate(e2s).astype(np.float32),
-                          np.concatenate(ids), names)
+                          np.concatenate(ids), names, np.concatenate(insts),
+                          np.concatenate(tris))
 
 
 def build_bvh(geom: ShadowGeometry) -> BVH:
@@ -120,18 +129,58 @@ def build_bvh(geom: ShadowGeometry) -> BVH:
         stack.append((li + 1, s + mid, e))
         stack.append((li, s, s + mid))
     geo = ShadowGeometry(geom.v0[order], geom.e1[order], geom.e2[order],
-                         geom.object_id[order], geom.object_names)
+                         geom.object_id[order], geom.object_names,
+                         None if geom.instance is None else geom.instance[order],
+                         None if geom.triangle is None else geom.triangle[order])
     return BVH(np.asarray(bmin, np.float32), np.asarray(bmax, np.float32),
                np.asarray(left, np.int32), np.asarray(right, np.int32),
                np.asarray(count, np.int32), geo)
 
 
+TransparencyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def transmittance(bvh: BVH, origin: np.ndarray, direction: np.ndarray, tmax: np.ndarray,
+                  blocker_mask: np.ndarray | None = None,
+                  transparent: np.ndarray | None = None,
+                  transparency: TransparencyFn | None = None,
+                  tmin: float = 0.0) -> np.ndarray:
+    """Fraction of light passing along each ray (0: blocked, 1: clear).
+
+    ``transparent`` marks BVH-order triangles whose material lets light through;
+    ``transparency(triangles, bary)`` gives their transparency at the hits, and the
+    ray's transmittance is the product over every transparent hit (Cycles' transparent
+    shadows); any other hit blocks.  Without them this is ``1 - occluded``.
+    """
+    hits: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    blocked = occluded(bvh, origin, direction, tmax, blocker_mask, tmin,
+                       passthrough=transparent, record=hits)
+    out = (~blocked).astype(np.float64)
+    if hits and transparency is not None:
+        rays = np.concatenate([h[0] for h in hits])
+        tri = np.concatenate([h[1] for h in hits])
+        uv = np.concatenate([h[2] for h in hits])
+        keep = ~blocked[rays]
+        rays, tri, uv = rays[keep], tri[keep], uv[keep]
+        if len(rays):
+            t = np.clip(np.asarray(transparency(tri, uv), dtype=np.float64), 0.0, 1.0)
+            logt = np.log(np.maximum(t, 1e-30))
+            acc = np.bincount(rays, weights=logt, minlength=len(out))
+            out *= np.exp(acc)
+            out[np.isin(np.arange(len(out)), rays[t <= 0.0])] = 0.0
+    return out
+
+
 def occluded(bvh: BVH, origin: np.ndarray, direction: np.ndarray, tmax: np.ndarray,
-             blocker_mask: np.ndarray | None = None, tmin: float = 0.0) -> np.ndarray:
+             blocker_mask: np.ndarray | None = None, tmin: float = 0.0,
+             passthrough: np.ndarray | None = None,
+             record: list | None = None) -> np.ndarray:
     """Whether each ray hits a triangle with ``tmin < t < tmax`` (any hit).
 
     ``blocker_mask`` is a bool array indexed by object id: only objects marked True may
     block (one light's shadow linking); ``None`` lets every shadow caster block.
+    ``passthrough`` (per BVH-order triangle) marks triangles that do not stop a ray;
+    their hits are appended to ``record`` as ``(rays, triangles, (u, v))``.
     """
     r = len(origin)
     hit = np.zeros(r, dtype=bool)
@@ -178,16 +227,22 @@ def occluded(bvh: BVH, origin: np.ndarray, direction: np.ndarray, tmax: np.ndarr
                 break
             rr = la[sel]
             tri = bvh.right[lnode[sel]] + k
-            h = _intersect(o[rr], d[rr], geo.v0[tri], geo.e1[tri], geo.e2[tri], tmin,
-                           tmax[rr])
+            h, u, v = _intersect(o[rr], d[rr], geo.v0[tri], geo.e1[tri], geo.e2[tri], tmin,
+                                 tmax[rr], with_uv=True)
             if blocker_mask is not None:
                 h &= blocker_mask[geo.object_id[tri]]
+            if passthrough is not None:
+                through = h & passthrough[tri]
+                if record is not None and through.any():
+                    record.append((rr[through], tri[through],
+                                   np.stack([u[through], v[through]], axis=1)))
+                h &= ~passthrough[tri]
             hit[rr[h]] = True
     return hit
 
 
-def _intersect(o, d, v0, e1, e2, tmin, tmax) -> np.ndarray:
-    """Möller–Trumbore, double-sided, vectorised."""
+def _intersect(o, d, v0, e1, e2, tmin, tmax, with_uv: bool = False):
+    """Möller–Trumbore, double-sided, vectorised (optionally with the hit's u, v)."""
     p = np.cross(d, e2)
     det = np.sum(e1 * p, axis=1)
     ok = np.abs(det) > 1e-12
@@ -197,4 +252,5 @@ def _intersect(o, d, v0, e1, e2, tmin, tmax) -> np.ndarray:
     q = np.cross(s, e1)
     v = np.sum(d * q, axis=1) * inv
     t = np.sum(e2 * q, axis=1) * inv
-    return ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > tmin) & (t < tmax)
+    h = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > tmin) & (t < tmax)
+    return (h, u, v) if with_uv else h

@@ -14,6 +14,7 @@ linking: only objects in its blocker set cast its shadows (``scene.LinkSet``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -21,28 +22,85 @@ from ..backends import numpy_backend as nb
 from ..lights import light_instance, light_program_for
 from ..scene import Light, SceneSnapshot
 from .baker import BakeResult, _geom_names, _images, load_images
-from .bvh import BVH, build_bvh, occluded, shadow_geometry
+from .bvh import BVH, build_bvh, shadow_geometry, transmittance
 from .geometry import geometry_inputs
 from .ifb import LEVELS, resolve
 
 
 @dataclass
 class ShadowContext:
-    """Shadow geometry, its BVH, and per-object lookups for linking."""
+    """Shadow geometry, its BVH, per-object lookups for linking, and transparency."""
 
     bvh: BVH
     object_ids: dict[str, int]  # object name -> object id (largest id wins for instances)
     max_id: int
+    transparent: np.ndarray | None = None  # per BVH triangle: lets light through
+    transparency: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
 
 
-def shadow_context(scene: SceneSnapshot) -> ShadowContext | None:
-    """The shadow BVH, or None when no light casts shadows (nothing to build)."""
-    if not any(lt.cast_shadow for lt in scene.lights):
+def shadow_context(scene: SceneSnapshot, result: BakeResult | None = None,
+                   world: bool = False) -> ShadowContext | None:
+    """The shadow BVH, or None when no light casts shadows (nothing to build).
+
+    With a bake ``result``, triangles of its transparent materials let light through,
+    attenuated by the material's transparency at the hit (Cycles' transparent shadows;
+    the mean over RGB, since visibility is one number per light sample).
+    """
+    if not world and not any(lt.cast_shadow for lt in scene.lights):
         return None
     geom = shadow_geometry(scene)
     ids = {i.object_name: i.object_id for i in scene.instances}
-    return ShadowContext(build_bvh(geom), ids, max((i.object_id for i in scene.instances),
-                                                   default=0))
+    ctx = ShadowContext(build_bvh(geom), ids, max((i.object_id for i in scene.instances),
+                                                  default=0))
+    if result is not None:
+        _add_transparency(ctx, scene, result)
+    return ctx
+
+
+def _add_transparency(ctx: ShadowContext, scene: SceneSnapshot, result: BakeResult) -> None:
+
+    see_through = {m.name: m for m in result.materials if not m.opaque}
+    g = ctx.bvh.geometry
+    if not see_through or g.instance is None or g.triangle_count == 0:
+        return
+    names = [m.name for m in result.materials]
+    all_instances = tuple(i.name for i in scene.instances)
+    known = set(names)
+    mat_of = np.full(g.triangle_count, -1, dtype=np.int64)
+    for k in np.unique(g.instance):
+        sel = g.instance == k
+        inst = scene.instances[int(k)]
+        slots = [m if m in known else None for m in (inst.materials or [""])]
+        if all(s is None for s in slots):
+            continue  # a material the camera never sees: its shadow is opaque
+        table = np.array([names.index(s) if s is not None else -1 for s in slots])
+        mi = scene.meshes[inst.mesh].material_index[g.triangle[sel]]
+        mat_of[sel] = table[np.clip(mi, 0, len(table) - 1)]
+    transparent = np.zeros(g.triangle_count, dtype=bool)
+    for k, name in enumerate(names):
+        if name in see_through:
+            transparent |= mat_of == k
+    if not transparent.any():
+        return
+    images: dict[str, np.ndarray] = {}
+
+    def transparency(tri: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(tri))
+        mats = mat_of[tri]
+        for k in np.unique(mats):
+            sel = np.nonzero(mats == k)[0]
+            mb = result.materials[int(k)]
+            prog = mb.lowered.with_outputs([("transparency", mb.lowered.output("transparency"))])
+            geom = geometry_inputs(scene, all_instances, g.instance[tri[sel]],
+                                   g.triangle[tri[sel]], uv[sel], _geom_names(prog))
+            env = nb.Env(n=len(sel), geom=geom, images=load_images(scene, _images(prog), images))
+            t = nb.full(np.asarray(nb.evaluate(prog, env)["transparency"], np.float64),
+                        len(sel)).reshape(len(sel), -1)
+            out[sel] = t.mean(axis=1)
+        return out
+
+    ctx.transparent = transparent
+    ctx.transparency = transparency
 
 
 def blocker_mask(ctx: ShadowContext, scene: SceneSnapshot, light: Light) -> np.ndarray | None:
@@ -78,7 +136,9 @@ def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Lig
                      receive: np.ndarray | None) -> np.ndarray | None:
     """Visibility ``(n, samples)`` of one light at points P (None when fully visible)."""
     n = len(P)
-    if (ctx is None or not light.cast_shadow) and receive is None:
+    if ctx is None or not light.cast_shadow:
+        ctx = None
+    if ctx is None and receive is None:
         return None
     vis = np.ones((n, li.samples), dtype=np.float32)
     if ctx is not None and light.cast_shadow and n:
@@ -89,9 +149,10 @@ def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Lig
             dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
             dist = np.where(np.isfinite(dist), dist, 1e30)
             o = ray_offset(P, Ng, L)
-            blocked = occluded(ctx.bvh, o.astype(np.float32), L.astype(np.float32),
-                               (dist * (1.0 - 1e-4)).astype(np.float32), blocker_mask=mask)
-            vis[blocked, j] = 0.0
+            vis[:, j] *= transmittance(ctx.bvh, o.astype(np.float32), L.astype(np.float32),
+                                       (dist * (1.0 - 1e-4)).astype(np.float32),
+                                       blocker_mask=mask, transparent=ctx.transparent,
+                                       transparency=ctx.transparency).astype(np.float32)
     if receive is not None:
         vis[~receive] = 0.0
     return vis
@@ -155,7 +216,7 @@ def sample_visibility(result: BakeResult, lights: list[nb.LightInstance],
     """Per light, ray-traced visibility of every shading sample and light sample."""
     scene = result.scene
     if ctx is None:
-        ctx = shadow_context(scene)
+        ctx = shadow_context(scene, result, world=any(li.name == WORLD_LIGHT for li in lights))
     pts = points or shading_points(result)
     by_name = {lt.name: lt for lt in scene.lights}
     by_name.setdefault(WORLD_LIGHT, Light(WORLD_LIGHT, type="SUN"))
