@@ -577,7 +577,9 @@ def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
     for k, m in enumerate(lights):
         kw = "if" if k == 0 else "else if"
         dispatch.append(f"                {kw} (type == {k}) ls = {m.function}(P, u, base + 2);")
-    vis = "shadow_data[l * int(u_n) + int(i)]" if shadows else "1.0"
+    # Visibility is stored per light sample: row (u_vis_first + samples of the lights
+    # before this one + j), one value per shading sample.
+    vis = "shadow_data[(vrow + j) * int(u_vis_stride) + int(i)]" if shadows else "1.0"
     shadow_decl = ("layout(std430, binding = 3) readonly buffer Shadow { float shadow_data[]; };\n"
                    if shadows else "")
     r2 = f"vec2({float_literal(R2_STEP[0])}, {float_literal(R2_STEP[1])})"
@@ -587,10 +589,16 @@ layout(local_size_x = {local_size}) in;
 layout(std430, binding = 0) readonly buffer Channels {{ float ch_data[]; }};
 layout(std430, binding = 1) readonly buffer Lights {{ float light_data[]; }};
 layout(std430, binding = 2) writeonly buffer Output {{ float out_rgb[]; }};
-{shadow_decl}uniform uint u_n;
+{shadow_decl}layout(std430, binding = 4) readonly buffer Base {{ float base_rgb[]; }};
+uniform uint u_n;
+uniform uint u_out_offset;  // first output (and base) sample this dispatch writes
 uniform int u_light_first;
 uniform int u_light_count;
+uniform int u_vis_first;
+uniform uint u_vis_stride;  // shading samples per row of the shadow buffer
 uniform int u_emission;
+uniform int u_use_base;     // out = base + u_scale * shading (light cache updates)
+uniform float u_scale;
 float ls_ch(uint i, int k) {{ return ch_data[{ch_index}]; }}
 float ls_light(int k) {{ return light_data[k]; }}
 {_light_struct()}{HELPERS}{glsl_source(libs) if libs else ''}
@@ -602,32 +610,56 @@ void main() {{
     {s.struct} s = {s.prepare}(i);
     vec3 P = position_{s.name}(s);
     vec3 rgb = vec3(0.0);
+    int vrow = u_vis_first;
     for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
         int base = l * {record};
         int type = int(light_data[base]);
         int ns = int(light_data[base + 1]);
-        float vis = {vis};
         vec3 acc = vec3(0.0);
         for (int j = 0; j < ns; ++j) {{
             vec2 u = vec2(0.5) + float(j) * {r2};
             u = u - floor(u);
             LightSample ls;
 {chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'}
-            ls.visibility = vis;
+            ls.visibility = {vis};
             acc += {s.shade}(s, ls);
         }}
+        vrow += ns;
         rgb += acc / float(ns);
     }}
     if (u_emission != 0) rgb += {s.emission}(s);
-    out_rgb[3u * i] = rgb.x;
-    out_rgb[3u * i + 1u] = rgb.y;
-    out_rgb[3u * i + 2u] = rgb.z;
+    uint o = u_out_offset + i;
+    if (u_use_base != 0) {{
+        rgb = vec3(base_rgb[3u * o], base_rgb[3u * o + 1u], base_rgb[3u * o + 2u]) + u_scale * rgb;
+    }}
+    out_rgb[3u * o] = rgb.x;
+    out_rgb[3u * o + 1u] = rgb.y;
+    out_rgb[3u * o + 2u] = rgb.z;
 }}
 """
     return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size)
 
 
 # --------------------------------------------------------------------------- runner
+
+
+def visibility_rows(lights: Sequence[LightInstance],
+                    visibility: Sequence[np.ndarray | None] | None, n: int) -> np.ndarray:
+    """The kernel's shadow buffer: one row per light sample, ``(sum samples, n)``.
+
+    ``visibility[k]`` is ``(n,)`` (one value for every sample of light ``k``),
+    ``(n, samples)`` (per light sample) or None (fully visible).
+    """
+    rows = np.ones((max(sum(li.samples for li in lights), 1), n), np.float32)
+    r = 0
+    for k, li in enumerate(lights):
+        v = None if visibility is None or k >= len(visibility) else visibility[k]
+        if v is not None:
+            v = np.asarray(v, np.float32)
+            rows[r:r + li.samples] = v.T if v.ndim == 2 else v[None, :]
+        r += li.samples
+    return rows
+
 
 
 @dataclass
@@ -679,21 +711,25 @@ class GlslRunner:
                 v = ir.string_id(v)
             self._set(u.glsl, tuple(float(x) for x in v) if ir.is_vector(u.type) else v)
         self._set("u_n", n)
+        self._set("u_out_offset", 0)
         self._set("u_light_first", first)
         self._set("u_light_count", count)
+        self._set("u_vis_first", sum(li.samples for li in lights[:first]))
+        self._set("u_vis_stride", n)
         self._set("u_emission", 1 if include_emission else 0)
+        self._set("u_use_base", 0)
+        self._set("u_scale", 1.0)
         data = [np.ascontiguousarray(channels, np.float32).reshape(-1),
                 self.kernel.pack_lights(lights), np.zeros(3 * n, np.float32)]
         if self.kernel.shadows:
-            vis = np.ones((max(len(lights), 1), n), np.float32)
-            for k, v in enumerate(visibility or []):
-                if v is not None:
-                    vis[k] = v
-            data.append(vis.reshape(-1))
+            data.append(visibility_rows(lights, visibility, n).reshape(-1))
         buffers = [self.ctx.buffer(d.tobytes() if d.size else b"\0" * 4) for d in data]
+        dummy = self.ctx.buffer(b"\0" * 12)
+        buffers.append(dummy)
         try:
-            for k, b in enumerate(buffers):
+            for k, b in enumerate(buffers[:-1]):
                 b.bind_to_storage_buffer(k)
+            dummy.bind_to_storage_buffer(4)
             groups = (n + self.kernel.local_size - 1) // self.kernel.local_size
             self._program.run(group_x=max(groups, 1))
             out = np.frombuffer(buffers[2].read(), np.float32).reshape(n, 3).copy()
