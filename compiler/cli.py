@@ -277,6 +277,57 @@ def cmd_info(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- render
+
+
+def _parse_set(text: str) -> tuple[str, str, object]:
+    """``"Light.prop=value"`` or ``"Material.Node.Input=value"`` -> (owner, prop, value)."""
+    if "=" not in text:
+        raise CommandError(f"--set {text!r}: expected NAME.PROPERTY=VALUE")
+    lhs, value = text.split("=", 1)
+    if "." not in lhs:
+        raise CommandError(f"--set {text!r}: expected NAME.PROPERTY=VALUE")
+    owner, prop = lhs.rsplit(".", 1)
+    parts = [p.strip() for p in value.split(",")]
+    try:
+        val: object = float(parts[0]) if len(parts) == 1 else tuple(float(p) for p in parts)
+    except ValueError:
+        val = value.strip()
+    return owner, prop, val
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    """Relight a cache with edits and write one refinement level."""
+    from lightspeed.runtime.session import NeedsRebake, Session, SessionError
+
+    from .bake.cache import CacheError
+    from .imageio import write_image
+
+    try:
+        session = Session(args.cache, backend=args.backend, light_samples=args.light_samples)
+    except CacheError as exc:
+        raise CommandError(str(exc)) from exc
+    try:
+        for text in args.set:
+            owner, prop, val = _parse_set(text)
+            if owner in session.lights or "." not in owner:  # lights: "Name.prop"
+                session.set_light(owner, **{prop: val})
+            else:
+                session.set_material_input(f"{owner}.{prop}", val)
+        result = session.render(args.level)
+    except (SessionError, NeedsRebake) as exc:
+        raise CommandError(str(exc)) from exc
+    finally:
+        session.release()
+    write_image(args.output, result.image)
+    _emit(args, {"command": "render", "output": args.output, "level": result.level,
+                 "backend": args.backend, "timings": result.timings,
+                 "stats": session.stats},
+          f"wrote {args.output} (level {result.level}, {args.backend}) in "
+          f"{result.timings['total_s'] * 1000:.1f} ms")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- not built
 
 
@@ -338,10 +389,14 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("render", parents=[common], help="relight from a cache")
     s.add_argument("cache")
     s.add_argument("-o", "--output", required=True)
-    s.add_argument("--level", type=int, choices=range(4))
-    s.add_argument("--set", action="append", default=[], help='"Light.prop=value"')
-    s.add_argument("--backend", choices=("gl", "numpy"))
-    s.set_defaults(func=_not_built("render", 5))
+    s.add_argument("--level", type=int, choices=range(4), default=3,
+                   help="0: 4x4 blocks, 1: 2x2, 2: one entry per pixel, 3: full")
+    s.add_argument("--set", action="append", default=[],
+                   help='"Light.prop=value" or "Material.Node.Input=value" (repeatable)')
+    s.add_argument("--backend", choices=("gl", "numpy"), default="gl")
+    s.add_argument("--light-samples", type=int, default=None,
+                   help="samples over each light's shape (default: 1, area lights 16)")
+    s.set_defaults(func=cmd_render)
 
     s = sub.add_parser("reference", parents=[common, sampling],
                        help="in-house reference hider")

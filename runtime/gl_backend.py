@@ -144,15 +144,29 @@ class GLBackend:
     # ------------------------------------------------------------------ shadows
 
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive) -> np.ndarray | None:
-        """Visibility of one light at every sample (GPU tracer when present)."""
-        try:
-            from .shadow_rays import GpuShadowTracer  # noqa: F401
-        except ImportError:
-            GpuShadowTracer = None  # noqa: N806
-        if GpuShadowTracer is None or shadow_ctx is None or shadow_ctx.transparent is not None:
+        """Visibility ``(n, samples)`` of one light at every shading sample.
+
+        Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
+        unless some material casts transparent shadows, which only the numpy tracer
+        evaluates so far.
+        """
+        if shadow_ctx is None or not st.light.cast_shadow or shadow_ctx.transparent is not None:
             return bshade.light_visibility(shadow_ctx, self.bake.scene, st.light, st.instance,
                                            points["P"].astype(np.float64),
                                            points["Ng"].astype(np.float64), receive)
-        return bshade.light_visibility(shadow_ctx, self.bake.scene, st.light, st.instance,
-                                       points["P"].astype(np.float64),
-                                       points["Ng"].astype(np.float64), receive)
+        from .shadow_rays import GpuShadowTracer
+
+        if self._tracer is None:
+            self._tracer = GpuShadowTracer(self.ctx, shadow_ctx.bvh)
+            self._points = (np.ascontiguousarray(points["P"], np.float32),
+                            np.ascontiguousarray(points["Ng"], np.float32))
+        module = glsl.generate_light_glsl(st.instance.program)
+        record = module.pack(st.instance.params)
+        mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
+        res = self._tracer.light_visibility(module, record, st.instance.samples,
+                                            self._points[0], self._points[1],
+                                            blocker_mask=mask, receiver_mask=receive)
+        try:
+            return np.ascontiguousarray(res.read().T)
+        finally:
+            res.release()

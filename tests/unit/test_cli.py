@@ -12,7 +12,6 @@ import pytest
 from lightspeed.compiler import cli
 
 UNBUILT = {
-    "render": ["c", "-o", "x.exr"],
     "bench": ["s.blend"],
     "serve": [],
 }

@@ -1,0 +1,558 @@
+"""The GPU shadow-ray tracer (runtime.shadow_rays) against the numpy definition.
+
+Raw rays are compared with :func:`compiler.bake.bvh.occluded`; light visibility with
+:func:`compiler.bake.shade.light_visibility` on the same light samples.
+
+Agreement criterion.  Both tracers run the same float32 operations in the same order
+(the shader marks them ``precise``), so flags are expected to be equal; what may still
+differ is the last bit of a few operations (llvmpipe flushes denormals, and for lights
+the GLSL light functions' sin/cos/sqrt/normalize are not numpy's bit for bit, so the
+light direction ``L`` may differ by an ulp or so).  Such a difference can flip only a
+ray that passes within rounding distance of a triangle edge, or whose hit lies within
+rounding distance of tmax or tmin.  So each comparison requires >= 99.99% agreement,
+and every disagreeing ray is checked, against every triangle in float64, to graze:
+its plane hit lies within ``GRAZE`` (relative to the scene's and the ray's scale) of an
+edge of a triangle, or at a distance within ``GRAZE`` of tmin/tmax.  The criterion is
+itself tested: 8-ulp changes to rays aimed at edges flip only rays it accepts, while
+origins moved by 1e-3 flip rays it rejects.  The agreement measured on llvmpipe is in
+fact 100% on every case here (``-s`` prints the figures); a GPU whose division or
+transcendental functions round differently may need the tolerance.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from lightspeed.compiler import lights
+from lightspeed.compiler import scene as sc
+from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends import numpy_backend as nb
+from lightspeed.compiler.bake import bvh as bv
+from lightspeed.compiler.bake import shade
+from lightspeed.runtime.shadow_rays import (STACK_DEPTH, GpuShadowTracer, ShadowRayError,
+                                            light_source, rays_source)
+
+pytestmark = pytest.mark.gl
+
+MIN_AGREEMENT = 0.9999
+GRAZE = 1e-5
+
+
+# --------------------------------------------------------------------------- geometry
+
+
+def soup(rng: np.random.Generator, t: int, ids: int = 5) -> bv.ShadowGeometry:
+    """Random triangles in [-1, 1]^3, edges ~0.2, random object ids."""
+    v0 = rng.uniform(-1, 1, (t, 3)).astype(np.float32)
+    e1 = (rng.normal(size=(t, 3)) * 0.2).astype(np.float32)
+    e2 = (rng.normal(size=(t, 3)) * 0.2).astype(np.float32)
+    return bv.ShadowGeometry(v0, e1, e2, rng.integers(0, ids, t).astype(np.int32), {})
+
+
+def _mesh(name: str, pos: np.ndarray, tris: np.ndarray) -> sc.Mesh:
+    t = len(tris)
+    return sc.Mesh(name, pos.astype(np.float32), tris.astype(np.int32),
+                   np.zeros((t, 3, 3), np.float32), np.zeros(t, np.int32))
+
+
+def grid_mesh(n: int, half: float) -> sc.Mesh:
+    """An n x n quad grid over [-half, half]^2 at z = 0."""
+    xs = np.linspace(-half, half, n + 1)
+    gx, gy = np.meshgrid(xs, xs, indexing="xy")
+    pos = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")
+    a = (j * (n + 1) + i).ravel()
+    quads = np.stack([a, a + 1, a + n + 2, a + n + 1], axis=1)
+    return _mesh("Grid", pos, np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]]))
+
+
+def box_mesh() -> sc.Mesh:
+    """The unit cube [0, 1]^3, outward winding."""
+    pos = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], float)
+    faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2),
+             (1, 3, 7, 5)]
+    tris = [t for a, b, c, d in faces for t in ((a, b, c), (a, c, d))]
+    return _mesh("Box", pos, np.array(tris))
+
+
+def sphere_mesh(nu: int = 20, nv: int = 10) -> sc.Mesh:
+    """A UV sphere of radius 1 at the origin."""
+    th = np.linspace(0, math.pi, nv + 1)
+    ph = np.linspace(0, 2 * math.pi, nu, endpoint=False)
+    t, p = np.meshgrid(th, ph, indexing="ij")
+    pos = np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], -1).reshape(-1, 3)
+    tris = []
+    for a in range(nv):
+        for b in range(nu):
+            i0, i1 = a * nu + b, a * nu + (b + 1) % nu
+            j0, j1 = i0 + nu, i1 + nu
+            tris += [(i0, j0, j1), (i0, j1, i1)]
+    tris = np.array(tris)
+    v = pos[tris]
+    keep = np.linalg.norm(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0]), axis=1) > 1e-9
+    return _mesh("Sphere", pos, tris[keep])  # drop the poles' degenerate triangles
+
+
+def _matrix(loc, scale=(1.0, 1.0, 1.0), rot_z: float = 0.0) -> np.ndarray:
+    c, s = math.cos(rot_z), math.sin(rot_z)
+    m = np.eye(4)
+    m[:3, :3] = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ np.diag(scale)
+    m[:3, 3] = loc
+    return m
+
+
+def toy_scene() -> sc.SceneSnapshot:
+    """A ground plane, two boxes and two spheres (object ids with gaps)."""
+    meshes = {"Grid": grid_mesh(12, 4.0), "Box": box_mesh(), "Sphere": sphere_mesh()}
+    inst = [
+        sc.Instance("Ground", "Ground", "Grid", 1),
+        sc.Instance("Box1", "Box1", "Box", 3, _matrix((-1.5, -1.0, 0.0), (1.0, 1.2, 1.5), 0.3)),
+        sc.Instance("Box2", "Box2", "Box", 4, _matrix((1.0, 0.5, 0.0), (0.8, 0.8, 0.8))),
+        sc.Instance("Ball", "Ball", "Sphere", 6, _matrix((0.2, -1.8, 0.7), (0.7,) * 3)),
+        sc.Instance("Ball2", "Ball2", "Sphere", 7, _matrix((1.4, 0.9, 1.3), (0.5,) * 3)),
+    ]
+    return sc.SceneSnapshot(meshes=meshes, instances=inst)
+
+
+def scene_points(scene: sc.SceneSnapshot, rng: np.random.Generator, n: int):
+    """Random shading points on the scene's triangles: P, Ng (float32), instance index."""
+    ps, ns, idx = [], [], []
+    counts = rng.multinomial(n, [0.4] + [0.15] * (len(scene.instances) - 1))
+    for k, (inst, c) in enumerate(zip(scene.instances, counts)):
+        mesh = scene.meshes[inst.mesh]
+        m = inst.matrix_world
+        v = (mesh.positions.astype(np.float64) @ m[:3, :3].T + m[:3, 3])[mesh.triangles]
+        tri = rng.integers(0, len(v), c)
+        a, b = rng.random(c), rng.random(c)
+        flip = a + b > 1
+        a[flip], b[flip] = 1 - a[flip], 1 - b[flip]
+        e1, e2 = v[tri, 1] - v[tri, 0], v[tri, 2] - v[tri, 0]
+        ps.append(v[tri, 0] + a[:, None] * e1 + b[:, None] * e2)
+        ng = np.cross(e1, e2)
+        ns.append(ng / np.linalg.norm(ng, axis=1, keepdims=True))
+        idx.append(np.full(c, k))
+    return (np.concatenate(ps).astype(np.float32), np.concatenate(ns).astype(np.float32),
+            np.concatenate(idx))
+
+
+# --------------------------------------------------------------------------- grazing
+
+
+def grazing(geom: bv.ShadowGeometry, o: np.ndarray, d: np.ndarray, tmax: np.ndarray,
+            tmin: float = 0.0) -> np.ndarray:
+    """Per ray, whether it passes within rounding distance of a decision boundary.
+
+    For every triangle (float64): the ray's plane hit within ``GRAZE * scale`` of one of
+    the triangle's edges (inside or out) with t in range, or a hit inside the triangle
+    with t within ``GRAZE * scale`` of tmin or tmax; ``scale = max(1, |o|, t)``.
+    """
+    v0 = geom.v0.astype(np.float64)
+    e1, e2 = geom.e1.astype(np.float64), geom.e2.astype(np.float64)
+    corners = np.stack([v0, v0 + e1, v0 + e2], axis=1)
+    out = np.zeros(len(o), bool)
+    for r in range(len(o)):
+        oo, dd = o[r].astype(np.float64), d[r].astype(np.float64)
+        dd = dd / np.linalg.norm(dd)
+        tm = float(tmax[r]) * np.linalg.norm(d[r].astype(np.float64))
+        nrm = np.cross(e1, e2)
+        den = nrm @ dd
+        ok = np.abs(den) > 1e-12 * np.linalg.norm(nrm, axis=1)
+        t = np.where(ok, np.sum(nrm * (v0 - oo), axis=1) / np.where(ok, den, 1.0), np.nan)
+        x = oo + t[:, None] * dd
+        scale = GRAZE * np.maximum(np.maximum(1.0, np.linalg.norm(oo)), np.abs(t))
+        # Distance from x to each edge segment.
+        dist = np.full(len(v0), np.inf)
+        for a, b in ((0, 1), (1, 2), (2, 0)):
+            pa, ab = corners[:, a], corners[:, b] - corners[:, a]
+            s = np.clip(np.sum((x - pa) * ab, axis=1) / np.sum(ab * ab, axis=1), 0, 1)
+            dist = np.minimum(dist, np.linalg.norm(x - (pa + s[:, None] * ab), axis=1))
+        in_range = (t > tmin - scale) & (t < tm + scale)
+        near_edge = ok & (dist <= scale) & in_range
+        # Inside the triangle (barycentric) with t near tmin or tmax.
+        m = np.stack([e1, e2, np.cross(e1, e2)], axis=2)
+        with np.errstate(all="ignore"):
+            bary = np.linalg.solve(m, (x - v0)[:, :, None])[:, :, 0]
+        inside = ok & (bary[:, 0] >= 0) & (bary[:, 1] >= 0) & (bary[:, 0] + bary[:, 1] <= 1)
+        near_t = inside & ((np.abs(t - tm) <= scale) | (np.abs(t - tmin) <= scale))
+        out[r] = bool(np.any(near_edge | near_t))
+    return out
+
+
+def test_grazing_criterion_flags_edges_and_tmax():
+    """The tolerance check itself: edge and tmax grazers are flagged, clean rays not."""
+    v0 = np.float32([[0, 0, 0], [1, 1, 0]])
+    e1 = np.float32([[1, 0, 0], [-1, 0, 0]])
+    e2 = np.float32([[0, 1, 0], [0, -1, 0]])  # two triangles sharing the edge x + y = 1
+    geom = bv.ShadowGeometry(v0, e1, e2, np.zeros(2, np.int32), {})
+    o = np.float32([[0.5, 0.5 + 3e-6, 1], [0.25, 0.25, 1], [0.25, 0.25, 1], [0.25, 0.25, 1],
+                    [2.0, 2.0, 1]])
+    d = np.float32([[0, 0, -1], [0, 0, -1], [0, 0, -1], [0, 0, -2], [0, 0, -1]])
+    tmax = np.float32([5, 5, 1 + 2e-6, 0.5, 5])  # ray 3: t = 0.5 = tmax in d's units
+    assert grazing(geom, o, d, tmax).tolist() == [True, False, True, True, False]
+
+
+def test_grazing_criterion_accepts_rounding_and_rejects_bugs(soup_bvh):
+    """Rounding-sized changes to rays aimed at triangle edges flip only grazing rays; a
+    real error (origins off by 1e-3) flips rays that the criterion rejects."""
+    rng = np.random.default_rng(4)
+    geom = soup_bvh.geometry
+    r = 3000
+    tri = rng.integers(0, geom.triangle_count, r)
+    target = geom.v0[tri] + rng.random((r, 1)).astype(np.float32) * geom.e1[tri]  # on an edge
+    o = rng.uniform(-1.5, 1.5, (r, 3)).astype(np.float32)
+    d = (target - o).astype(np.float32)
+    tmax = np.full(r, 1.01, np.float32)  # just past the edge (t = 1)
+    ref = bv.occluded(soup_bvh, o, d, tmax)
+    # Directions off by 8 ulps (more than a GLSL light function's error).
+    ulp = (d * (1 + rng.choice([-8, 8], (r, 3)) * np.finfo(np.float32).eps)).astype(np.float32)
+    bad = np.nonzero(bv.occluded(soup_bvh, o, ulp, tmax) != ref)[0]
+    assert len(bad) > 10
+    assert grazing(geom, o[bad], d[bad], tmax[bad]).all()
+    # A bug-sized error on generic rays: flips that the criterion must reject.
+    r = 20000
+    o = rng.uniform(-1.5, 1.5, (r, 3)).astype(np.float32)
+    d = rng.normal(size=(r, 3)).astype(np.float32)
+    tmax = rng.uniform(0.0, 3.0, r).astype(np.float32)
+    ref = bv.occluded(soup_bvh, o, d, tmax)
+    moved = (o + rng.normal(size=(r, 3)) * 1e-3).astype(np.float32)
+    bad = np.nonzero(bv.occluded(soup_bvh, moved, d, tmax) != ref)[0]
+    assert len(bad) > 10
+    assert grazing(geom, o[bad], d[bad], tmax[bad]).mean() < 0.2
+
+
+def check_agreement(label: str, gpu: np.ndarray, ref: np.ndarray, graze_fn) -> float:
+    """Assert the agreement criterion (module doc); returns the agreement fraction."""
+    assert gpu.shape == ref.shape
+    bad = np.nonzero((gpu != ref).reshape(-1))[0]
+    agree = 1.0 - len(bad) / max(gpu.size, 1)
+    print(f"{label}: {gpu.size} rays, agreement {agree:.6%} ({len(bad)} differ)")
+    assert agree >= MIN_AGREEMENT, f"{label}: {len(bad)} of {gpu.size} rays differ"
+    if len(bad):
+        g = graze_fn(bad)
+        assert g.all(), f"{label}: rays {bad[~g][:10]} differ without grazing an edge"
+    return agree
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def soup_bvh() -> bv.BVH:
+    return bv.build_bvh(soup(np.random.default_rng(7), 3000))
+
+
+@pytest.fixture(scope="module")
+def soup_tracer(gl_ctx, soup_bvh):
+    tracer = GpuShadowTracer(gl_ctx, soup_bvh)
+    yield tracer
+    tracer.release()
+
+
+@pytest.fixture(scope="module")
+def toy():
+    scene = toy_scene()
+    return scene, shade.ShadowContext(bv.build_bvh(bv.shadow_geometry(scene)),
+                                      {i.object_name: i.object_id for i in scene.instances},
+                                      max(i.object_id for i in scene.instances))
+
+
+@pytest.fixture(scope="module")
+def toy_tracer(gl_ctx, toy):
+    tracer = GpuShadowTracer(gl_ctx, toy[1].bvh)
+    yield tracer
+    tracer.release()
+
+
+# --------------------------------------------------------------------------- raw rays
+
+
+def _compare_rays(tracer, bvh, o, d, tmax, label, mask=None, tmin=0.0):
+    gpu = tracer.trace_rays(o, d, tmax, blocker_mask=mask, tmin=tmin)
+    ref = bv.occluded(bvh, o, d, tmax, blocker_mask=mask, tmin=tmin)
+    assert 0.05 < ref.mean() < 0.95, "a meaningful test needs hits and misses"
+    tm = np.broadcast_to(np.asarray(tmax, np.float32), (len(o),))
+    check_agreement(label, gpu, ref, lambda b: grazing(bvh.geometry, o[b], d[b], tm[b], tmin))
+    return gpu
+
+
+def test_random_soup_rays(soup_tracer, soup_bvh):
+    rng = np.random.default_rng(1)
+    r = 60000
+    o = rng.uniform(-1.5, 1.5, (r, 3)).astype(np.float32)
+    d = rng.normal(size=(r, 3)).astype(np.float32)
+    tmax = rng.uniform(0.0, 3.0, r).astype(np.float32)
+    _compare_rays(soup_tracer, soup_bvh, o, d, tmax, "soup")
+
+
+def test_random_soup_rays_blockers_tmin_scalar_tmax(soup_tracer, soup_bvh):
+    rng = np.random.default_rng(2)
+    r = 30000
+    o = rng.uniform(-1.5, 1.5, (r, 3)).astype(np.float32)
+    d = (rng.normal(size=(r, 3)) * rng.uniform(0.1, 10, (r, 1))).astype(np.float32)
+    mask = np.array([True, False, True, False, True, False])  # longer than the ids: fine
+    _compare_rays(soup_tracer, soup_bvh, o, d, np.float32(0.8), "soup, blockers, tmin",
+                  mask=mask, tmin=0.05)
+
+
+def test_scene_rays_axis_aligned_and_on_planes(toy_tracer, toy):
+    """Axis-aligned rays (0 * inf in the slab test), origins on box planes, rays in the
+    ground's plane (parallel to its triangles, grazing the boxes' bottom edges), rays
+    that end on a surface (t == tmax within rounding) and random rays."""
+    bvh = toy[1].bvh
+    rng = np.random.default_rng(3)
+    r = 8000
+    xy = rng.uniform(-4.5, 4.5, (r, 2))
+    down = np.concatenate([xy, np.full((r, 1), 3.0)], axis=1)
+    axes = np.eye(3)[rng.integers(0, 3, r)] * rng.choice([-1.0, 1.0], (r, 1))
+    side = rng.uniform(-3, 3, (r, 3))
+    side[: r // 2, 0] = -1.5  # exactly on Box1's corner x (and other node planes)
+    side[r // 2:, 2] = 0.8  # exactly on Box2's top
+    tgt = np.concatenate([xy, np.zeros((r, 1))], axis=1)  # ground points: t == tmax
+    sky = rng.uniform(-3, 3, (r, 3)) + [0, 0, 4]
+    rand_d = rng.normal(size=(r, 3))
+    flat = np.concatenate([xy, np.zeros((r, 1))], axis=1)
+    flat_d = np.concatenate([rng.normal(size=(r, 2)), np.zeros((r, 1))], axis=1)
+    o = np.concatenate([down, side, sky, sky, flat]).astype(np.float32)
+    d = np.concatenate([np.tile([0.0, 0.0, -1.0], (r, 1)), axes, tgt - sky, rand_d, flat_d])
+    d = d.astype(np.float32)
+    tmax = np.concatenate([np.full(r, 10.0), np.full(r, 10.0), np.ones(r),
+                           np.full(r, 20.0), np.full(r, 5.0)]).astype(np.float32)
+    _compare_rays(toy_tracer, bvh, o, d, tmax, "scene rays")
+
+
+def test_empty_bvh(gl_ctx):
+    empty = bv.build_bvh(bv.ShadowGeometry(np.zeros((0, 3), np.float32),
+                                           np.zeros((0, 3), np.float32),
+                                           np.zeros((0, 3), np.float32),
+                                           np.zeros(0, np.int32), {}))
+    tracer = GpuShadowTracer(gl_ctx, empty)
+    try:
+        o = np.zeros((10, 3), np.float32)
+        d = np.tile(np.float32([0, 0, 1]), (10, 1))
+        assert not tracer.trace_rays(o, d, 1.0).any()
+        assert len(tracer.trace_rays(o[:0], d[:0], 1.0)) == 0
+        mod = glsl.generate_light_glsl(lights.sun_light())
+        vis = tracer.light_visibility(mod, mod.pack({}), 2, o, d)
+        assert (vis.read() == 1.0).all()
+        vis.release()
+    finally:
+        tracer.release()
+
+
+def test_deep_bvh_is_refused(gl_ctx):
+    """A chain deeper than the traversal stack is refused on upload, not mid-trace."""
+    depth = STACK_DEPTH
+    n = 2 * depth + 1
+    left = np.full(n, -1, np.int32)
+    right = np.zeros(n, np.int32)
+    count = np.zeros(n, np.int32)
+    for k in range(depth):  # node 2k: inner, children 2k+1 (leaf) and 2k+2
+        left[2 * k], right[2 * k] = 2 * k + 1, 2 * k + 2
+        right[2 * k + 1], count[2 * k + 1] = 0, 1
+    count[n - 1] = 1
+    geom = soup(np.random.default_rng(0), 1)
+    bvh = bv.BVH(np.full((n, 3), -1, np.float32), np.ones((n, 3), np.float32), left, right,
+                 count, geom)
+    with pytest.raises(ShadowRayError, match="stack"):
+        GpuShadowTracer(gl_ctx, bvh)
+
+
+def test_size_errors(soup_tracer):
+    o = np.zeros((4, 3), np.float32)
+    with pytest.raises(ShadowRayError, match=r"expected \(4, 3\)"):
+        soup_tracer.trace_rays(o, np.zeros((5, 3), np.float32), 1.0)
+    with pytest.raises(ShadowRayError, match=r"expected \(\) or \(4,\)"):
+        soup_tracer.trace_rays(o, o, np.ones(3, np.float32))
+    with pytest.raises(ShadowRayError, match=r"at least \(5,\)"):
+        soup_tracer.trace_rays(o, o, 1.0, blocker_mask=np.ones(3, bool))
+    mod = glsl.generate_light_glsl(lights.point_light())
+    with pytest.raises(ShadowRayError, match=f"expects {mod.size}"):
+        soup_tracer.light_visibility(mod, np.zeros(mod.size + 1), 1, o, o)
+    with pytest.raises(ShadowRayError, match=r"expected \(4, 3\)"):
+        soup_tracer.light_visibility(mod, mod.pack({}), 1, o, o[:3])
+    with pytest.raises(ShadowRayError, match=r"expected \(4,\)"):
+        soup_tracer.light_visibility(mod, mod.pack({}), 1, o, o, receiver_mask=np.ones(3))
+    small = soup_tracer.ctx.buffer(reserve=12)
+    try:
+        with pytest.raises(ShadowRayError, match="expected 4"):
+            soup_tracer.light_visibility(mod, mod.pack({}), 1, small, small, n=4)
+        with pytest.raises(ShadowRayError, match="at least 8"):
+            soup_tracer.light_visibility(mod, mod.pack({}), 2, o, o, out=small)
+    finally:
+        small.release()
+
+
+# --------------------------------------------------------------------------- lights
+
+
+def _light(kind: str, **kw) -> sc.Light:
+    lt = sc.Light(kind, type=kind.split("_")[0], **kw)
+    return lt
+
+
+def _lights() -> dict[str, sc.Light]:
+    out = {}
+    m = _matrix((0.6, 0.4, 4.0))
+    out["POINT"] = _light("POINT", matrix_world=m, radius=0.5)
+    out["POINT_sphere"] = _light("POINT_sphere", matrix_world=_matrix((-2.0, 1.0, 3.0)),
+                                 radius=0.4, use_soft_falloff=False)
+    # A spot at (3, -3, 4) aimed at the origin (its -Z toward the scene).
+    aim = -np.array([3.0, -3.0, 4.0]) / np.linalg.norm([3.0, -3.0, 4.0])
+    z = -aim
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    ms = np.eye(4)
+    ms[:3, 0], ms[:3, 1], ms[:3, 2], ms[:3, 3] = x, np.cross(z, x), z, (3.0, -3.0, 4.0)
+    out["SPOT"] = _light("SPOT", matrix_world=ms, radius=0.3, spot_size=math.radians(60),
+                         spot_blend=0.3)
+    ma = _matrix((0.0, 0.5, 3.5), rot_z=0.4)
+    out["AREA_rect"] = _light("AREA_rect", matrix_world=ma, shape="RECTANGLE", size=2.0,
+                              size_y=1.0)
+    out["AREA_ellipse"] = _light("AREA_ellipse", matrix_world=ma, shape="ELLIPSE", size=1.5,
+                                 size_y=2.5)
+    ms2 = np.eye(4)
+    ms2[:3, :3] = ms[:3, :3]
+    out["SUN"] = _light("SUN", matrix_world=ms2, angle=math.radians(10.0))
+    return out
+
+
+LIGHTS = _lights()
+SAMPLES = 6
+
+
+def _numpy_rays(li, P, Ng, pairs):
+    """numpy's shadow rays (origin, direction, tmax) for (point, sample) pairs."""
+    o, d, t = [], [], []
+    for i, j in pairs:
+        lo = nb.evaluate_light(li, P[i:i + 1], int(j))
+        L = nb.full(np.asarray(lo["L"], np.float64), 1)
+        dist = float(nb.full(np.asarray(lo["distance"], np.float64), 1).reshape(-1)[0])
+        dist = dist if np.isfinite(dist) else 1e30
+        o.append(shade.ray_offset(P[i:i + 1].astype(np.float64),
+                                  Ng[i:i + 1].astype(np.float64), L)[0])
+        d.append(L[0])
+        t.append(dist * (1.0 - 1e-4))
+    return (np.asarray(o, np.float32), np.asarray(d, np.float32),
+            np.asarray(t, np.float32))
+
+
+def _compare_light(tracer, toy, lt: sc.Light, n: int, seed: int, label: str):
+    scene, ctx = toy
+    rng = np.random.default_rng(seed)
+    P, Ng, inst = scene_points(scene, rng, n)
+    li = lights.light_instance(lt, SAMPLES)
+    names = tuple(i.name for i in scene.instances)
+    recv = shade.receiver_mask(scene, lt, names, inst)
+    ref = shade.light_visibility(ctx, scene, lt, li, P.astype(np.float64),
+                                 Ng.astype(np.float64), recv).T
+    mod = glsl.generate_light_glsl(li.program)
+    vis = tracer.light_visibility(mod, mod.pack(li.params), li.samples, P, Ng,
+                                  blocker_mask=shade.blocker_mask(ctx, scene, lt),
+                                  receiver_mask=recv)
+    try:
+        gpu = vis.read()
+    finally:
+        vis.release()
+    assert gpu.shape == (SAMPLES, n) and gpu.dtype == np.float32
+    assert 0.02 < (ref == 0).mean() < 0.98, "a meaningful test needs shadowed and lit rays"
+
+    def graze(bad):
+        j, i = np.divmod(bad, n)
+        if recv is not None:
+            assert recv[i].all(), "points the light does not reach must agree exactly"
+        o, d, t = _numpy_rays(li, P, Ng, zip(i, j))
+        mask = shade.blocker_mask(ctx, scene, lt)
+        geom = ctx.bvh.geometry
+        if mask is not None:
+            keep = mask[geom.object_id]
+            geom = bv.ShadowGeometry(geom.v0[keep], geom.e1[keep], geom.e2[keep],
+                                     geom.object_id[keep], {})
+        return grazing(geom, o, d, t)
+
+    check_agreement(label, gpu, ref, graze)
+    return gpu, ref
+
+
+@pytest.mark.parametrize("name", list(LIGHTS))
+def test_light_visibility(toy_tracer, toy, name):
+    _compare_light(toy_tracer, toy, LIGHTS[name], 3000, 11, name)
+
+
+def test_light_visibility_blockers(toy_tracer, toy):
+    """Shadow linking: only Box1 and the big ball block this light."""
+    base = LIGHTS["POINT"]
+    lt = sc.Light("POINT_blockers", type="POINT", matrix_world=base.matrix_world, radius=0.5,
+                  blockers=sc.LinkSet("Blockers", include=["Box1", "Ball"]))
+    gpu, _ = _compare_light(toy_tracer, toy, lt, 3000, 12, "POINT blockers")
+    full, _ = _compare_light(toy_tracer, toy, base, 3000, 12, "POINT all blockers")
+    assert (gpu >= full).all() and (gpu > full).any()  # fewer blockers: more light
+
+
+def test_light_visibility_receivers(toy_tracer, toy):
+    """Light linking: the spot does not reach Box2 or the small ball; shadow linking
+    excludes the ground from blocking."""
+    base = LIGHTS["SPOT"]
+    lt = sc.Light("SPOT_linked", type="SPOT", matrix_world=base.matrix_world,
+                  radius=0.3, spot_size=base.spot_size, spot_blend=base.spot_blend,
+                  receivers=sc.LinkSet("Receivers", exclude=["Box2", "Ball2"]),
+                  blockers=sc.LinkSet("Blockers", exclude=["Ground"]))
+    gpu, ref = _compare_light(toy_tracer, toy, lt, 3000, 13, "SPOT receivers")
+    scene = toy[0]
+    _, _, inst = scene_points(scene, np.random.default_rng(13), 3000)
+    off = np.isin(inst, [2, 4])
+    assert off.any() and (gpu[:, off] == 0).all()
+
+
+def test_gl_buffers_and_program_cache(gl_ctx, toy_tracer, toy):
+    """P, Ng and the receiver mask as GL buffers, output into a caller's buffer at an
+    offset: equal to the numpy-array path; one program per light type."""
+    scene, _ = toy
+    rng = np.random.default_rng(21)
+    n = 1000
+    P, Ng, inst = scene_points(scene, rng, n)
+    recv = inst != 3
+    li = lights.light_instance(LIGHTS["AREA_rect"], 4)
+    mod = glsl.generate_light_glsl(li.program)
+    rec = mod.pack(li.params)
+    first = toy_tracer.light_visibility(mod, rec, 4, P, Ng, receiver_mask=recv)
+    expected = first.read()
+    first.release()
+    before = toy_tracer.programs
+    bufs = [gl_ctx.buffer(P.tobytes()), gl_ctx.buffer(Ng.tobytes()),
+            gl_ctx.buffer(recv.astype(np.uint32).tobytes()),
+            gl_ctx.buffer(np.full(10 + 4 * n + 5, 7.0, np.float32).tobytes())]
+    try:
+        res = toy_tracer.light_visibility(mod, rec, 4, bufs[0], bufs[1], receiver_mask=bufs[2],
+                                          out=bufs[3], out_offset=10)
+        assert not res.owned and res.offset == 10
+        np.testing.assert_array_equal(res.read(), expected)
+        raw = np.frombuffer(bufs[3].read(), np.float32)
+        assert (raw[:10] == 7.0).all() and (raw[-5:] == 7.0).all()  # nothing else written
+        res.release()  # not owned: the caller's buffer stays usable
+        assert bufs[3].size == (10 + 4 * n + 5) * 4
+    finally:
+        for b in bufs:
+            b.release()
+    assert toy_tracer.programs == before  # same light type: no new program
+    # A second light type adds one program; its source inlines the light function.
+    sun = glsl.generate_light_glsl(lights.sun_light())
+    assert sun.function in light_source(sun) and "light_" not in rays_source()
+    toy_tracer.light_program(sun)
+    toy_tracer.light_program(sun)
+    assert toy_tracer.programs <= before + 1
+
+
+def test_deterministic(toy_tracer, toy):
+    scene, _ = toy
+    P, Ng, _ = scene_points(scene, np.random.default_rng(5), 2000)
+    li = lights.light_instance(LIGHTS["POINT"], 3)
+    mod = glsl.generate_light_glsl(li.program)
+    runs = []
+    for _ in range(2):
+        v = toy_tracer.light_visibility(mod, mod.pack(li.params), 3, P, Ng)
+        runs.append(v.read())
+        v.release()
+    np.testing.assert_array_equal(runs[0], runs[1])
