@@ -6,10 +6,10 @@ its cached parameters match the light's current ones; otherwise the light's old
 contribution is subtracted and the new one added (unfreezing subtracts, freezing adds).
 
 fp32 subtract/add round-off accumulates.  Each update adds at most
-``eps32 * (|cache| + |old| + |new|)`` of error per value; the cache keeps that bound
+``u * (|cache| + |contribution|)`` of error per value (``u`` the unit round-off); the cache keeps that bound
 (``drift_bound``) and re-bases -- re-sums every cached light from scratch -- before the
 bound passes ``rebase_threshold`` relative to the cache's magnitude, so drift never
-becomes visible.  The sums are computed by callbacks, so the same class serves the
+becomes visible (default: half the 1e-5 bar).  The sums are computed by callbacks, so the same class serves the
 numpy and the GL backends.
 """
 
@@ -21,6 +21,7 @@ from typing import Callable, Hashable
 import numpy as np
 
 EPS32 = float(np.finfo(np.float32).eps)
+U32 = EPS32 / 2  # unit round-off: fl(a + b) = (a + b)(1 + d), |d| <= U32
 
 # contribution(level, light name, key) -> (S, 3) float32 colours of that light in that
 # configuration (zeros outside the level's prefix)
@@ -44,7 +45,7 @@ class LightCache:
 
     def __init__(self, levels: int, n: int, contribution: Contribution,
                  emission: Callable[[int], np.ndarray],
-                 rebase_threshold: float = 2e-6) -> None:
+                 rebase_threshold: float = 5e-6) -> None:
         self.levels = [LevelCache() for _ in range(levels)]
         self.n = n
         self.contribution = contribution
@@ -108,8 +109,8 @@ class LightCache:
     def _accumulate(self, lc: LevelCache, c: np.ndarray, sign: float) -> None:
         c = np.asarray(c, dtype=np.float32)
         # Round-off bound of this update: |cache| + |c| per value, largest value.
-        lc.drift += EPS32 * (float(np.abs(lc.colors).max(initial=0.0))
-                             + float(np.abs(c).max(initial=0.0)))
+        lc.drift += U32 * (float(np.abs(lc.colors).max(initial=0.0))
+                           + float(np.abs(c).max(initial=0.0)))
         lc.colors = (lc.colors + np.float32(sign) * c).astype(np.float32)
         lc.updates += 1
 
@@ -119,7 +120,7 @@ class LightCache:
         for name, key in wanted.items():
             acc += self.contribution(level, name, key)
         self.levels[level] = LevelCache(colors=acc.astype(np.float32), keys=dict(wanted),
-                                        base=True, drift=EPS32 * float(np.abs(acc).max(
+                                        base=True, drift=U32 * float(np.abs(acc).max(
                                             initial=0.0)), rebases=rebases)
 
 
