@@ -61,6 +61,7 @@ class BakeOptions:
     resolution: tuple[int, int] | None = None  # overrides the scene's (after percentage)
     half_channels: bool = False  # store deep-framebuffer channels as float16
     compress: bool = True  # cache compression (constants inlined, duplicates merged)
+    memory_budget_mb: float = 1024.0  # caches larger than this are cut into tiles
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form (for the manifest and the options hash)."""
@@ -105,6 +106,7 @@ class BakeResult:
     background: tuple[float, float, float]
     timings: dict[str, float] = field(default_factory=dict)
     diagnostics: list[str] = field(default_factory=list)
+    tiles: list = field(default_factory=list)  # tiles.Tile; one tile: not tiled
 
     @property
     def width(self) -> int:
@@ -134,6 +136,7 @@ class BakeResult:
             "entries_per_subpixel": self.ifb.entries / max(vs["subpixel_samples"], 1),
             "colored_weights": self.ifb.colored,
             "level_prefix": list(self.ifb.prefix),
+            "tiles": len(self.tiles),
             "materials": {m.name or "(default)": {
                 "samples": m.count, "opaque": m.opaque,
                 "channels_dynamic": m.compression.scalars_dynamic,
@@ -389,12 +392,18 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -
     timings["deep_framebuffer_s"] = time.perf_counter() - t3
 
     background = world_background(scene, diagnostics)
+    from .tiles import plan_tiles
+
+    per_sample = np.zeros(len(s_tri), dtype=np.int64)
+    for m in mats:
+        per_sample[m.start:m.start + m.count] = m.channels.itemsize * m.layout.scalars
+    tiles = plan_tiles(ifb, per_sample, int(options.memory_budget_mb * 2 ** 20))
     timings["total_s"] = time.perf_counter() - t0
     progress("done", 1.0)
     return BakeResult(scene=scene, options=options, visibility_stats=vis.stats, ifb=ifb,
                       materials=mats, sample_instance=s_inst, sample_triangle=s_tri,
                       sample_bary=s_bary, instances=vis.instances, background=background,
-                      timings=timings, diagnostics=diagnostics)
+                      timings=timings, diagnostics=diagnostics, tiles=tiles)
 
 
 def world_background(scene: SceneSnapshot, diagnostics: list[str]) -> tuple[float, float, float]:

@@ -82,6 +82,11 @@ def write_bake(result: BakeResult, path: str) -> None:
         arrays[f"level{k}_background"] = ifb.level_background[k]
     docs: dict[str, Any] = {}
     shaders: dict[str, str] = {}
+    if len(result.tiles) > 1:  # only oversized caches are tiled
+        for k, t in enumerate(result.tiles):
+            arrays[f"tile{k}_samples"] = t.samples
+    tiles = [{"rect": [t.x0, t.y0, t.x1, t.y1], "entries": t.entries,
+              "samples": int(len(t.samples))} for t in result.tiles]
     materials = []
     for k, m in enumerate(result.materials):
         arrays[f"dfb_{k}"] = m.channels
@@ -115,6 +120,7 @@ def write_bake(result: BakeResult, path: str) -> None:
         "materials": materials,
         "lights": [lt.name for lt in result.scene.lights],
         "ifb": {"entries": ifb.entries, "colored": ifb.colored, "prefix": ifb.prefix},
+        "tiles": tiles,
         "stats": result.stats(),
         "needs": needs(result),
         "timings": result.timings,
@@ -187,6 +193,12 @@ def load_bake(path: str, scene_hash: str | None = None,
                         sample_triangle=a["sample_triangle"], sample_bary=a["sample_bary"],
                         instances=tuple(m["instances"]), background=tuple(m["background"]),
                         timings=dict(m["timings"]), diagnostics=list(m["diagnostics"]))
+    from .tiles import Tile
+
+    tl = m.get("tiles", [])
+    result.tiles = [Tile(*t["rect"], a[f"tile{k}_samples"] if len(tl) > 1
+                         else np.arange(len(a["sample_triangle"])), t["entries"])
+                    for k, t in enumerate(tl)]
     result.manifest = m  # type: ignore[attr-defined]
     result.shaders = c.shaders  # type: ignore[attr-defined]
     result.graph = c.graph  # type: ignore[attr-defined]

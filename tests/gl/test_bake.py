@@ -93,3 +93,18 @@ def test_editable_alpha_is_refused_with_the_material_named(gl_ctx) -> None:
     with pytest.raises(BakeError, match="material 'Box': its transparency depends on"):
         bake(_scene(alpha=0.5), BakeOptions(spp=2, dynamic=("Box.Principled BSDF.Alpha",)),
              ctx=gl_ctx)
+
+
+def test_a_small_memory_budget_tiles_the_cache(gl_ctx, tmp_path) -> None:
+    from lightspeed.compiler.bake.tiles import resolve_tiled
+    from lightspeed.compiler.bake.ifb import resolve
+
+    result = bake(_scene(), BakeOptions(spp=4, memory_budget_mb=0.02), ctx=gl_ctx)
+    assert len(result.tiles) > 1 and result.stats()["tiles"] == len(result.tiles)
+    write_bake(result, str(tmp_path / "c"))
+    back = load_bake(str(tmp_path / "c"))
+    assert [t.samples.tolist() for t in back.tiles] == [t.samples.tolist() for t in result.tiles]
+    cols = np.random.default_rng(0).random((len(result.sample_triangle), 3))
+    np.testing.assert_allclose(resolve_tiled(back.ifb, back.tiles, cols, np.zeros(3)),
+                               resolve(result.ifb, cols, np.zeros(3)), rtol=1e-6)
+    assert len(bake(_scene(), BakeOptions(spp=4), ctx=gl_ctx).tiles) == 1

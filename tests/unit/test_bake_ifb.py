@@ -81,3 +81,27 @@ def test_groups_stay_contiguous_and_each_level_needs_a_prefix_of_each_group() ->
     img = resolve(ifb, cols[ifb.order], np.zeros(3))
     np.testing.assert_allclose(img, _direct(8, 6, pix, smp, wt, bg, cols, np.zeros(3)),
                                rtol=1e-6)
+
+
+def test_tiled_resolve_equals_the_whole_image_at_every_level() -> None:
+    from lightspeed.compiler.bake.tiles import plan_tiles, resolve_tiled
+
+    rng = np.random.default_rng(9)
+    w, h, s = 37, 29, 300
+    pix = rng.integers(0, w * h, 5000)
+    # Mostly local references, as real caches have, so tiles share few samples.
+    smp = np.clip((pix % w) * s // w + rng.integers(-5, 6, 5000), 0, s - 1)
+    wt = rng.random(5000)
+    bg = rng.random(w * h) * 0.1
+    ifb = build_ifb(w, h, pix, smp, wt, bg, s)
+    cols = rng.random((len(ifb.order), 3))
+    per_sample = np.full(len(ifb.order), 64)
+    whole = plan_tiles(ifb, per_sample, 1 << 30)
+    assert len(whole) == 1
+    tiles = plan_tiles(ifb, per_sample, 20_000)
+    assert len(tiles) > 1
+    assert sum((t.x1 - t.x0) * (t.y1 - t.y0) for t in tiles) == w * h
+    assert all(t.x0 % 4 == 0 and t.y0 % 4 == 0 for t in tiles)
+    for level in range(LEVELS):
+        np.testing.assert_allclose(resolve_tiled(ifb, tiles, cols, np.ones(3), level),
+                                   resolve(ifb, cols, np.ones(3), level), rtol=1e-12)
