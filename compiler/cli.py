@@ -183,7 +183,8 @@ def _bake_options(args: argparse.Namespace):
                        max_layers=args.max_layers,
                        opacity_threshold=args.opacity_threshold,
                        dynamic=tuple(args.dynamic or ()), resolution=_parse_res(args.res),
-                       half_channels=getattr(args, "half", False))
+                       half_channels=getattr(args, "half", False),
+                       memory_budget_mb=args.memory_budget)
 
 
 def _progress(args: argparse.Namespace):
@@ -378,6 +379,8 @@ def build_parser() -> argparse.ArgumentParser:
     sampling.add_argument("--seed", type=int, default=0)
     sampling.add_argument("--dynamic", action="append", default=[],
                           help='editable material input "Mat.Node.Input" (repeatable)')
+    sampling.add_argument("--memory-budget", type=float, default=1024.0,
+                          help="MB; larger caches are cut into screen tiles")
 
     s = sub.add_parser("bake", parents=[common, sampling],
                        help="compile and bake a scene's caches")
