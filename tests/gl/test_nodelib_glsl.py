@@ -193,7 +193,8 @@ def setting_combinations(func: LibFunc) -> list[dict[str, int]]:
 
 
 def _funcs() -> list[str]:
-    return sorted(LIBRARY)
+    # CPU-only (cache-required) functions have no GLSL twin to compare.
+    return sorted(n for n, f in LIBRARY.items() if f.gpu)
 
 
 def compare(func: LibFunc, got: tuple, ref: tuple, settings: dict[str, int]) -> list[str]:
@@ -226,8 +227,6 @@ def compare(func: LibFunc, got: tuple, ref: tuple, settings: dict[str, int]) -> 
 def test_glsl_matches_numpy(gl_ctx, name: str) -> None:
     """The GLSL twin agrees with the numpy definition on random inputs, every setting."""
     func = LIBRARY[name]
-    if not func.gpu:
-        pytest.skip(f"{name} is CPU-only (gpu=False)")
     prog = gl_ctx.compute_shader(make_kernel(func))
     inputs = random_inputs(func, _ROWS.get(name, N), seed=zlib.crc32(name.encode()))
     problems: list[str] = []
