@@ -17,13 +17,21 @@ class ImageIOError(OSError):
     """An image could not be read or written; the message names the file."""
 
 
-def read_image(path: str) -> np.ndarray:
-    """Read an image as float32 ``(H, W, C)``."""
+def read_image(path: str, unassociated_alpha: bool = False) -> np.ndarray:
+    """Read an image as float32 ``(H, W, C)``.
+
+    OpenImageIO associates (premultiplies) alpha on read by default;
+    ``unassociated_alpha`` returns the file's own values instead (Cycles reads textures
+    that way and associates them itself).
+    """
     import OpenImageIO as oiio
 
     if not os.path.exists(path):
         raise ImageIOError(f"{path}: no such image file")
-    inp = oiio.ImageInput.open(path)
+    config = oiio.ImageSpec()
+    if unassociated_alpha:
+        config.attribute("oiio:UnassociatedAlpha", 1)
+    inp = oiio.ImageInput.open(path, config)
     if inp is None:
         raise ImageIOError(f"{path}: cannot read image ({oiio.geterror()})")
     try:

@@ -674,24 +674,13 @@ def image_info(snapshot: SceneSnapshot, name: str) -> dict[str, Any] | None:
 
 
 def _read_straight(path: str) -> np.ndarray:
-    """Pixels as stored in the file (float32, (H, W, C)), alpha not premultiplied.
+    """Pixels as stored in the file (float32, (H, W, C)), alpha not premultiplied."""
+    from ..imageio import ImageIOError, read_image
 
-    OpenImageIO associates alpha on read by default; Cycles asks for the file's own
-    (unassociated) values and associates them itself, so do we.
-    """
-    import OpenImageIO as oiio
-
-    config = oiio.ImageSpec()
-    config.attribute("oiio:UnassociatedAlpha", 1)
-    inp = oiio.ImageInput.open(path, config)
-    if inp is None:
-        raise FileNotFoundError(f"{path}: cannot read image ({oiio.geterror()})")
     try:
-        spec = inp.spec()
-        px = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
-    finally:
-        inp.close()
-    return np.asarray(px, dtype=np.float32).reshape(spec.height, spec.width, spec.nchannels)
+        return read_image(path, unassociated_alpha=True)
+    except ImageIOError as exc:
+        raise FileNotFoundError(str(exc)) from exc
 
 
 def srgb_to_linear(c: np.ndarray) -> np.ndarray:
