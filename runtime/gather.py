@@ -1,10 +1,15 @@
-"""The indirect-framebuffer gather on the GPU: one compute invocation per pixel.
+"""The indirect-framebuffer gather on the GPU: compute shaders, no atomics.
 
-Each pixel walks its CSR list of ``(shading sample, weight)`` entries and sums the
-shaded colours (no atomics, no point rasterisation: llvmpipe is slow at those and fast at
-compute).  Coarse levels read one entry per 4x4 or 2x2 block (or per pixel) with the
-block's total weight, and fill the block.  The numpy definition is
-:func:`lightspeed.compiler.bake.ifb.resolve`; this must equal it.
+The full level runs one invocation per pixel: each pixel walks its CSR list of
+``(shading sample, weight)`` entries and sums the shaded colours (no atomics, no point
+rasterisation: llvmpipe is slow at those and fast at compute).  The coarse levels (one
+entry per 4x4 or 2x2 block, or per pixel, with the block's total weight) run one
+invocation per *block*: it reads the block's record once -- sample, weight and
+background packed in one or two ``vec4`` -- and fills the block's pixels.  On llvmpipe
+every storage-buffer load is a scalar, bounds-checked load per lane, so reading once
+per block instead of once per pixel is what makes level 0 cheap (at 960x540: about
+2 ms instead of 15).  The numpy definition is :func:`lightspeed.compiler.bake.ifb.resolve`;
+this must equal it.
 
 :class:`GatherDescription` is the plain description of the buffers; :class:`GpuGather`
 owns the GL objects and releases them in :meth:`GpuGather.release`.
@@ -17,8 +22,10 @@ from dataclasses import dataclass
 import numpy as np
 
 LOCAL_SIZE = 256
+BLOCK_LOCAL_SIZE = 64  # coarse levels: one invocation per block (fewer invocations)
+LEVEL_BLOCKS = (4, 2, 1)  # as lightspeed.compiler.bake.ifb.LEVEL_BLOCKS
 
-_SRC = """
+_FULL_SRC = """
 #version 430
 layout(local_size_x = %(local)d) in;
 layout(std430, binding = 0) readonly buffer Offsets { uint offsets[]; };
@@ -27,52 +34,74 @@ layout(std430, binding = 2) readonly buffer Weights { float weights[]; };
 layout(std430, binding = 3) readonly buffer Colors { float colors[]; };
 layout(std430, binding = 4) readonly buffer Background { float background[]; };
 layout(std430, binding = 5) writeonly buffer Image { vec4 image[]; };
-layout(std430, binding = 6) readonly buffer LevelSamples { int level_samples[]; };
-layout(std430, binding = 7) readonly buffer LevelWeights { float level_weights[]; };
-layout(std430, binding = 8) readonly buffer LevelBackground { float level_background[]; };
 uniform int u_width;
 uniform int u_height;
-uniform int u_block;      // 0: full level; 4, 2, 1: coarse level block size
 uniform vec3 u_bg_color;
 uniform float u_alpha_scale;
-
-vec3 wt(uint i, bool rgb_weights) {
-    return rgb_weights ? vec3(weights[3u * i], weights[3u * i + 1u], weights[3u * i + 2u])
-                       : vec3(weights[i]);
-}
 
 void main() {
     uint p = gl_GlobalInvocationID.x;
     if (p >= uint(u_width * u_height)) return;
     const bool RGB = %(rgb)s;
     vec3 c = vec3(0.0);
-    vec3 bgw;
-    if (u_block == 0) {
-        for (uint e = offsets[p]; e < offsets[p + 1u]; ++e) {
-            uint s = samples[e];
-            c += wt(e, RGB) * vec3(colors[3u * s], colors[3u * s + 1u], colors[3u * s + 2u]);
-        }
-        bgw = RGB ? vec3(background[3u * p], background[3u * p + 1u], background[3u * p + 2u])
-                  : vec3(background[p]);
-    } else {
-        int x = int(p) %% u_width, y = int(p) / u_width;
-        int bw = (u_width + u_block - 1) / u_block;
-        uint b = uint((y / u_block) * bw + x / u_block);
-        int s = level_samples[b];
-        vec3 w = RGB ? vec3(level_weights[3u * b], level_weights[3u * b + 1u],
-                            level_weights[3u * b + 2u])
-                     : vec3(level_weights[b]);
-        if (s >= 0) {
-            uint us = uint(s);
-            c = w * vec3(colors[3u * us], colors[3u * us + 1u], colors[3u * us + 2u]);
-        }
-        bgw = RGB ? vec3(level_background[3u * b], level_background[3u * b + 1u],
-                         level_background[3u * b + 2u])
-                  : vec3(level_background[b]);
+    uint e1 = offsets[p + 1u];
+    for (uint e = offsets[p]; e < e1; ++e) {
+        uint s = samples[e];
+        vec3 w = RGB ? vec3(weights[3u * e], weights[3u * e + 1u], weights[3u * e + 2u])
+                     : vec3(weights[e]);
+        c += w * vec3(colors[3u * s], colors[3u * s + 1u], colors[3u * s + 2u]);
     }
+    vec3 bgw = RGB ? vec3(background[3u * p], background[3u * p + 1u], background[3u * p + 2u])
+                   : vec3(background[p]);
     c += bgw * u_bg_color;
     float alpha = 1.0 - (bgw.x + bgw.y + bgw.z) / 3.0;
     image[p] = vec4(c, alpha * u_alpha_scale + (1.0 - u_alpha_scale));
+}
+"""
+
+# One record per block: mono weights (sample bits, weight, background, 0); RGB weights
+# two vec4: (sample bits, weight rgb), (background rgb, 0).
+_BLOCK_SRC = """
+#version 430
+layout(local_size_x = %(local)d) in;
+layout(std430, binding = 3) readonly buffer Colors { float colors[]; };
+layout(std430, binding = 5) writeonly buffer Image { vec4 image[]; };
+layout(std430, binding = 6) readonly buffer Records { vec4 records[]; };
+uniform int u_width;
+uniform int u_height;
+uniform int u_block;
+uniform vec3 u_bg_color;
+uniform float u_alpha_scale;
+
+void main() {
+    int bw = (u_width + u_block - 1) / u_block;
+    int bh = (u_height + u_block - 1) / u_block;
+    uint b = gl_GlobalInvocationID.x;
+    if (b >= uint(bw * bh)) return;
+    const bool RGB = %(rgb)s;
+    vec4 r0 = records[RGB ? 2u * b : b];
+    int s = floatBitsToInt(r0.x);
+    vec3 w, bgw;
+    if (RGB) {
+        w = r0.yzw;
+        bgw = records[2u * b + 1u].xyz;
+    } else {
+        w = vec3(r0.y);
+        bgw = vec3(r0.z);
+    }
+    vec3 c = vec3(0.0);
+    if (s >= 0) {
+        uint us = uint(s);
+        c = w * vec3(colors[3u * us], colors[3u * us + 1u], colors[3u * us + 2u]);
+    }
+    c += bgw * u_bg_color;
+    float alpha = 1.0 - (bgw.x + bgw.y + bgw.z) / 3.0;
+    vec4 v = vec4(c, alpha * u_alpha_scale + (1.0 - u_alpha_scale));
+    int x0 = (int(b) %% bw) * u_block, y0 = (int(b) / bw) * u_block;
+    int x1 = min(x0 + u_block, u_width), y1 = min(y0 + u_block, u_height);
+    for (int y = y0; y < y1; ++y) {
+        for (int x = x0; x < x1; ++x) image[y * u_width + x] = v;
+    }
 }
 """
 
@@ -92,6 +121,33 @@ class GatherDescription:
         """Number of pixels."""
         return self.width * self.height
 
+    def blocks(self, level: int) -> int:
+        """Blocks of a coarse level (0..2)."""
+        b = LEVEL_BLOCKS[level]
+        return (-(-self.width // b)) * (-(-self.height // b))
+
+
+def records_rgb(ifb) -> bool:
+    """Whether the coarse-level records need RGB weights (RGB weights or backgrounds)."""
+    return any(np.ndim(ifb.level_weight[k]) == 2 or np.ndim(ifb.level_background[k]) == 2
+               for k in range(len(ifb.level_sample)))
+
+
+def level_records(ifb, level: int, rgb: bool) -> np.ndarray:
+    """The packed per-block records of coarse ``level`` (float32; see ``_BLOCK_SRC``)."""
+    s = np.ascontiguousarray(ifb.level_sample[level], dtype=np.int32).view(np.float32)
+    w = np.asarray(ifb.level_weight[level], dtype=np.float32)
+    bg = np.asarray(ifb.level_background[level], dtype=np.float32)
+    if not rgb:
+        rec = np.zeros((len(s), 4), np.float32)
+        rec[:, 0], rec[:, 1], rec[:, 2] = s, w, bg
+        return rec.reshape(-1)
+    rec = np.zeros((len(s), 8), np.float32)
+    rec[:, 0] = s
+    rec[:, 1:4] = w if w.ndim == 2 else w[:, None]
+    rec[:, 4:7] = bg if bg.ndim == 2 else bg[:, None]
+    return rec.reshape(-1)
+
 
 class GpuGather:
     """Uploads one IFB and gathers shaded colours into an RGBA image on the GPU."""
@@ -102,21 +158,30 @@ class GpuGather:
                                       len(ifb.order) if ifb.order is not None else 0,
                                       ifb.colored)
         self._res: list = []
+        self._nbytes = 0
         try:
-            src = _SRC % {"local": LOCAL_SIZE, "rgb": "true" if ifb.colored else "false"}
-            self.prog = self._keep(ctx.compute_shader(src))
+            rgb = "true" if ifb.colored else "false"
+            self.prog = self._keep(ctx.compute_shader(_FULL_SRC % {"local": LOCAL_SIZE,
+                                                                   "rgb": rgb}))
             self.offsets = self._buf(ifb.offsets.astype(np.uint32))
             self.samples = self._buf(ifb.sample.astype(np.uint32))
             self.weights = self._buf(ifb.weight.astype(np.float32))
             self.background = self._buf(ifb.background.astype(np.float32))
-            self.levels = [(self._buf(ifb.level_sample[k].astype(np.int32)),
-                            self._buf(ifb.level_weight[k].astype(np.float32)),
-                            self._buf(ifb.level_background[k].astype(np.float32)))
+            rgb_records = records_rgb(ifb)
+            self.block_prog = self._keep(ctx.compute_shader(_BLOCK_SRC % {
+                "local": BLOCK_LOCAL_SIZE, "rgb": "true" if rgb_records else "false"}))
+            self.levels = [self._buf(level_records(ifb, k, rgb_records))
                            for k in range(len(ifb.level_sample))]
-            self.image = self._keep(ctx.buffer(reserve=self.desc.pixels * 16))
+            self.image = self._keep(ctx.buffer(reserve=max(self.desc.pixels, 1) * 16))
+            self._nbytes += max(self.desc.pixels, 1) * 16
         except Exception:
             self.release()
             raise
+
+    @property
+    def gpu_bytes(self) -> int:
+        """Bytes of the gather's GL buffers (IFB, level records and the image)."""
+        return self._nbytes
 
     def _keep(self, obj):
         self._res.append(obj)
@@ -124,10 +189,11 @@ class GpuGather:
 
     def _buf(self, a: np.ndarray):
         data = np.ascontiguousarray(a).tobytes()
+        self._nbytes += max(len(data), 4)
         return self._keep(self.ctx.buffer(data if data else b"\0\0\0\0"))
 
     def release(self) -> None:
-        """Release the GL buffers and program."""
+        """Release the GL buffers and programs."""
         for obj in reversed(self._res):
             obj.release()
         self._res.clear()
@@ -138,20 +204,35 @@ class GpuGather:
         if colors_buffer.size < max(self.desc.samples, 1) * 12 and self.desc.samples:
             raise ValueError(f"colour buffer holds {colors_buffer.size // 12} samples, the IFB "
                              f"references {self.desc.samples}")
-        block = 0 if level >= 3 else (4, 2, 1)[level]
-        lv = self.levels[min(level, 2)] if self.levels else (self.background,) * 3
-        for binding, buf in enumerate((self.offsets, self.samples, self.weights, colors_buffer,
-                                       self.background, self.image, *lv)):
-            buf.bind_to_storage_buffer(binding)
-        self.prog["u_width"].value = self.desc.width
-        self.prog["u_height"].value = self.desc.height
-        self.prog["u_block"].value = block
-        self.prog["u_bg_color"].value = tuple(float(x) for x in background_color)
-        self.prog["u_alpha_scale"].value = 1.0 if film_transparent else 0.0
-        groups = (self.desc.pixels + LOCAL_SIZE - 1) // LOCAL_SIZE
-        self.prog.run(groups)
+        bg = tuple(float(x) for x in background_color)
+        alpha_scale = 1.0 if film_transparent else 0.0
+        if level < 3 and self.levels:
+            lv = min(level, len(self.levels) - 1)
+            prog = self.block_prog
+            colors_buffer.bind_to_storage_buffer(3)
+            self.image.bind_to_storage_buffer(5)
+            self.levels[lv].bind_to_storage_buffer(6)
+            prog["u_block"].value = LEVEL_BLOCKS[lv]
+            count = self.desc.blocks(lv)
+            local = BLOCK_LOCAL_SIZE
+        else:
+            prog = self.prog
+            for binding, buf in enumerate((self.offsets, self.samples, self.weights,
+                                           colors_buffer, self.background, self.image)):
+                buf.bind_to_storage_buffer(binding)
+            count = self.desc.pixels
+            local = LOCAL_SIZE
+        prog["u_width"].value = self.desc.width
+        prog["u_height"].value = self.desc.height
+        prog["u_bg_color"].value = bg
+        prog["u_alpha_scale"].value = alpha_scale
+        if count:
+            prog.run((count + local - 1) // local)
 
     def read(self) -> np.ndarray:
         """The last gathered image, (H, W, 4) float32, row 0 at the top."""
-        return np.frombuffer(self.image.read(), dtype=np.float32).reshape(
-            self.desc.height, self.desc.width, 4).copy()
+        img = np.empty((self.desc.height, self.desc.width, 4), np.float32)
+        if img.size:
+            self.image.read_into(img, size=img.nbytes)
+        return img
+

@@ -7,10 +7,17 @@ level needs, writing into one colour buffer at the material's offset.  The gathe
 (``runtime.gather.GpuGather``) then walks the indirect framebuffer.  Shadows come from
 the GPU ray tracer when it is available (``runtime.shadow_rays``), else from the numpy
 tracer.  Every GL object is released by :meth:`GLBackend.release`.
+
+What one frame costs, and what it does not redo: a light's visibility is uploaded once
+per visibility array (per material, ``(light samples, samples)`` blocks in one buffer,
+kept while the session keeps the array), every material's kernel is dispatched before
+the first readback (one wait, not one per material), only the level's prefix of each
+material is read back, and the gather uploads only the colours the level references.
 """
 
 from __future__ import annotations
 
+import weakref
 from typing import Any, Sequence
 
 import numpy as np
@@ -21,6 +28,10 @@ from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.ifb import LEVELS
 
 from .gather import GpuGather
+
+#: Byte alignment of storage-buffer binding offsets we rely on (the largest
+#: GL_SHADER_STORAGE_BUFFER_OFFSET_ALIGNMENT of common drivers).
+SSBO_ALIGN = 256
 
 
 class GLBackend:
@@ -47,10 +58,31 @@ class GLBackend:
             self.base = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
             self.gatherer = GpuGather(ctx, bake.ifb)
             self.colors = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
+            counts = [m.count for m in bake.materials]
+            # Fully visible lights read ones with a row stride of 0.
+            self.ones = self._keep(ctx.buffer(np.ones(max(counts + [1]), np.float32)
+                                              .tobytes()))
         except Exception:
             self.release()
             raise
         self._tracer = None
+        # id(visibility array) -> (weak reference, GL buffer, byte offset per material)
+        self._vis_gpu: dict[int, tuple[Any, Any, list[int]]] = {}
+
+    def gpu_bytes(self) -> dict[str, int]:
+        """Bytes held in GL buffers, by use (estimated from the array sizes)."""
+        n = max(self.n, 1)
+        out = {"channels": sum(max(np.asarray(m.channels).size, 1) * 4
+                               for m in self.bake.materials),
+               "colors": 3 * n * 12,  # shading output, base, gather input
+               "gather": self.gatherer.gpu_bytes if self.gatherer is not None else 0,
+               "visibility": sum(e[1].size for e in self._vis_gpu.values()
+                                 if e[1] is not None),
+               "shadow_bvh": self._tracer.desc.gpu_bytes if self._tracer is not None else 0}
+        if self._tracer is not None:
+            out["shadow_points"] = 2 * n * 12
+        out["total"] = sum(out.values())
+        return out
 
     def _keep(self, obj):
         self._res.append(obj)
@@ -61,6 +93,9 @@ class GLBackend:
         for prog in self._kernels.values():
             prog.release()
         self._kernels.clear()
+        for entry in getattr(self, "_vis_gpu", {}).values():
+            entry[1].release()
+        self._vis_gpu = {}
         if getattr(self, "gatherer", None) is not None:
             self.gatherer.release()
             self.gatherer = None
@@ -91,53 +126,113 @@ class GLBackend:
         if name in prog:
             prog[name].value = value
 
+    def _resident_visibility(self, v: np.ndarray, samples: int) -> tuple[Any, list[int]]:
+        """The GL copy of visibility ``v`` (``(n, samples)`` or ``(n,)``), made once.
+
+        Per material, the block ``v[start:start + count].T`` (row stride: the material's
+        sample count) at an aligned byte offset.  Kept while ``v`` is alive; visibility
+        arrays are never changed in place (a moved light gets a new one).
+        """
+        for key in [k for k, e in self._vis_gpu.items() if e[0]() is None]:
+            self._vis_gpu.pop(key)[1].release()  # its array is gone
+        entry = self._vis_gpu.get(id(v))
+        if entry is not None and entry[0]() is v:
+            return entry[1], entry[2]
+        v32 = np.asarray(v, np.float32)
+        offsets, total = [], 0
+        for mb in self.bake.materials:
+            offsets.append(total)
+            total += -(-(samples * mb.count * 4) // SSBO_ALIGN) * SSBO_ALIGN
+        data = np.zeros(max(total // 4, 1), np.float32)
+        for off, mb in zip(offsets, self.bake.materials):
+            blk = v32[mb.start:mb.start + mb.count]
+            blk = blk.T if blk.ndim == 2 else np.broadcast_to(blk[None, :], (samples, mb.count))
+            data[off // 4:off // 4 + samples * mb.count] = blk.reshape(-1)
+        buf = self.ctx.buffer(data.tobytes())
+        self._vis_gpu[id(v)] = (weakref.ref(v), buf, offsets)
+        return buf, offsets
+
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
               vis: Sequence[np.ndarray | None], params: dict, emission: bool) -> np.ndarray:
-        """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples."""
+        """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples.
+
+        Samples outside the level's prefix of each material are 0.
+        """
+        lights = list(lights)
         programs = tuple(dict.fromkeys(li.program for li in lights))
         out = np.zeros((self.n, 3), np.float32)
-        for k, mb in enumerate(self.bake.materials):
-            count = mb.prefix[level] if level < LEVELS - 1 else mb.count
-            if count == 0:
-                continue
-            prog, kern = self._kernel(k, programs)
-            for u in kern.surface.uniforms:
-                v = params.get(u.param, u.default)
-                self._set(prog, u.glsl, tuple(float(x) for x in v)
-                          if isinstance(v, (tuple, list)) else v)
-            rows = glsl.visibility_rows(
-                lights, [None if v is None else v[mb.start:mb.start + count] for v in vis],
-                count)
-            lbuf = self.ctx.buffer(kern.pack_lights(list(lights)).tobytes())
-            sbuf = self.ctx.buffer(rows.tobytes())
-            try:
+        single = len(lights) == 1 and len(vis) >= 1
+        resident = None
+        if single and vis[0] is not None and isinstance(vis[0], np.ndarray):
+            resident = self._resident_visibility(vis[0], lights[0].samples)
+        temps: list = []
+        done: list[tuple[int, int]] = []
+        try:
+            lbuf = None
+            for k, mb in enumerate(self.bake.materials):
+                count = mb.prefix[level] if level < LEVELS - 1 else mb.count
+                if count == 0:
+                    continue
+                prog, kern = self._kernel(k, programs)
+                for u in kern.surface.uniforms:
+                    v = params.get(u.param, u.default)
+                    self._set(prog, u.glsl, tuple(float(x) for x in v)
+                              if isinstance(v, (tuple, list)) else v)
+                if lbuf is None:  # the same light records for every material's kernel
+                    lbuf = self.ctx.buffer(kern.pack_lights(lights).tobytes())
+                    temps.append(lbuf)
                 self.channels[k].bind_to_storage_buffer(0)
                 lbuf.bind_to_storage_buffer(1)
                 self.out.bind_to_storage_buffer(2)
-                sbuf.bind_to_storage_buffer(3)
+                if not lights or (single and vis[0] is None):
+                    self.ones.bind_to_storage_buffer(3)
+                    stride = 0
+                elif resident is not None:
+                    buf, offsets = resident
+                    buf.bind_to_storage_buffer(
+                        3, offset=offsets[k], size=max(lights[0].samples * mb.count * 4, 4))
+                    stride = mb.count
+                else:
+                    rows = glsl.visibility_rows(
+                        lights, [None if v is None else v[mb.start:mb.start + count]
+                                 for v in vis], count)
+                    sbuf = self.ctx.buffer(rows.tobytes())
+                    temps.append(sbuf)
+                    sbuf.bind_to_storage_buffer(3)
+                    stride = count
                 self.base.bind_to_storage_buffer(4)
                 self._set(prog, "u_n", count)
                 self._set(prog, "u_out_offset", mb.start)
                 self._set(prog, "u_light_first", 0)
                 self._set(prog, "u_light_count", len(lights))
                 self._set(prog, "u_vis_first", 0)
-                self._set(prog, "u_vis_stride", count)
+                self._set(prog, "u_vis_stride", stride)
                 self._set(prog, "u_emission", 1 if emission else 0)
                 self._set(prog, "u_use_base", 0)
                 self._set(prog, "u_scale", 1.0)
                 prog.run(group_x=(count + kern.local_size - 1) // kern.local_size)
-            finally:
-                lbuf.release()
-                sbuf.release()
-            a = mb.start
-            out[a:a + count] = np.frombuffer(self.out.read(size=count * 12, offset=a * 12),
-                                             np.float32).reshape(count, 3)
+                done.append((mb.start, count))
+            for a, count in done:  # the first read waits for every dispatch
+                self.out.read_into(out, size=count * 12, offset=a * 12, write_offset=a * 12)
+        finally:
+            for b in temps:
+                b.release()
         return out
 
     def gather(self, colors: np.ndarray, level: int, background, transparent: bool
                ) -> np.ndarray:
-        """The image of ``level`` from per-sample colours."""
-        self.colors.write(np.ascontiguousarray(colors, dtype=np.float32).tobytes())
+        """The image of ``level`` from per-sample colours.
+
+        Only the colours the level references (each material's prefix) are uploaded.
+        """
+        colors = np.ascontiguousarray(colors, dtype=np.float32)
+        if level >= LEVELS - 1:
+            self.colors.write(colors)
+        else:
+            for mb in self.bake.materials:
+                count = mb.prefix[level]
+                if count:
+                    self.colors.write(colors[mb.start:mb.start + count], offset=mb.start * 12)
         self.gatherer.run(self.colors, background, level, transparent)
         return self.gatherer.read()
 

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import bpy
+import pytest
 from lightspeed.compiler.scene import SceneSnapshot
 from lightspeed.compiler.usd_io import read_usd
 
@@ -46,10 +47,53 @@ def test_export_of_a_corrupt_blend_is_one_clear_line(tmp_path) -> None:
     assert not (tmp_path / "x.usda").exists()
 
 
-def test_demo_writes_usd_snapshot_and_summary(tmp_path) -> None:
-    proc = _run("demo", "-o", str(tmp_path / "demo"), "--json")
+# The demo end to end at a small size (the defaults take about a minute on 2 cores).
+DEMO_FLAGS = ("--res", "160x90", "--spp", "1", "--frames", "4")
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    proc = _run("demo", "-o", str(out), *DEMO_FLAGS, "--json")
     assert proc.returncode == 0, proc.stderr
-    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    return out, json.loads(proc.stdout)
+
+
+def test_demo_writes_usd_snapshot_and_summary(demo_run) -> None:
+    out, _ = demo_run
+    summary = json.loads((out / "summary.json").read_text())
     assert summary["summary"]["lights"] == 3
-    snap = read_usd(str(tmp_path / "demo" / "demo.usda"))
+    snap = read_usd(str(out / "demo.usda"))
     assert sorted(lt.name for lt in snap.lights) == ["Fill", "Key", "Rim"]
+
+
+def test_demo_writes_frames_latency_and_error(demo_run) -> None:
+    from lightspeed.compiler.imageio import read_image
+
+    out, printed = demo_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert printed["latency"] == summary["latency"]
+    frames = summary["frames"]
+    assert len(frames) == 4
+    # The sequence: the key light orbits (shadows traced again), the rim ramps (shading
+    # only), a light is added and removed.
+    assert frames[0]["edit"].startswith("Key orbit") and frames[0]["shadows_traced"] == 1
+    assert frames[1]["edit"].startswith("Rim energy") and frames[1]["shadows_traced"] == 0
+    assert "add" in frames[2]["edit"] and "remove" in frames[3]["edit"]
+    for fr in frames:
+        img = read_image(fr["png"])
+        assert img.shape[:2] == (90, 160)
+        for lv in ("level0", "level3"):
+            assert 0 < fr[lv]["wall_s"] < 60 and fr[lv]["total_s"] <= fr[lv]["wall_s"]
+    assert sorted(p.name for p in (out / "frames").glob("frame_*.png")) == [
+        f"frame_{k:03d}.png" for k in range(4)]
+    lat = summary["latency"]
+    for key in ("level0", "level3"):
+        assert lat[key]["frames"] == 4
+        assert 0 < lat[key]["median_ms"] <= lat[key]["max_ms"]
+    assert lat["level0_shading_only"]["frames"] == 2
+    assert summary["bake"]["bake_s"] > 0 and summary["bake"]["resolution"] == [160, 90]
+    # The last frame's final level against the reference with the same edits.
+    err = summary["error"]
+    assert err["finite"] and err["within_bar"] and err["max_rel"] <= 1e-4
+    assert (out / "final.exr").exists() and (out / "reference.exr").exists()
