@@ -238,7 +238,8 @@ class GLBackend:
 
     # ------------------------------------------------------------------ shadows
 
-    def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive) -> np.ndarray | None:
+    def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
+                   subset: bool = False) -> np.ndarray | None:
         """Visibility ``(n, samples)`` of one light at every shading sample.
 
         Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
@@ -253,13 +254,18 @@ class GLBackend:
 
         if self._tracer is None:
             self._tracer = GpuShadowTracer(self.ctx, shadow_ctx.bvh)
-            self._points = (np.ascontiguousarray(points["P"], np.float32),
-                            np.ascontiguousarray(points["Ng"], np.float32))
+        if subset:  # a coarse level's samples only
+            P = np.ascontiguousarray(points["P"], np.float32)
+            Ng = np.ascontiguousarray(points["Ng"], np.float32)
+        else:
+            if getattr(self, "_points", None) is None:
+                self._points = (np.ascontiguousarray(points["P"], np.float32),
+                                np.ascontiguousarray(points["Ng"], np.float32))
+            P, Ng = self._points
         module = glsl.generate_light_glsl(st.instance.program)
         record = module.pack(st.instance.params)
         mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
-        res = self._tracer.light_visibility(module, record, st.instance.samples,
-                                            self._points[0], self._points[1],
+        res = self._tracer.light_visibility(module, record, st.instance.samples, P, Ng,
                                             blocker_mask=mask, receiver_mask=receive)
         try:
             return np.ascontiguousarray(res.read().T)

@@ -139,6 +139,38 @@ def apply_light_props(light: Light, props: dict[str, Any]) -> bool:
     return moved
 
 
+class _Visibility:
+    """One light shape's shadow visibility, traced level by level as it is needed.
+
+    A coarse level traces only the samples its prefix uses (a moved light shows its
+    4x4 level without waiting for every shadow ray); the full level traces all samples
+    once and then serves every level.  Arrays are never changed after they are handed
+    out (the GL backend keeps GPU copies keyed by array).
+    """
+
+    def __init__(self, light: Light, instance: nb.LightInstance,
+                 receive: np.ndarray | None) -> None:
+        self.light = light
+        self.instance = instance
+        self.receive = receive
+        self.full: np.ndarray | None = None
+        self.partial: dict[int, np.ndarray | None] = {}
+        self.done_full = False
+
+    def get(self, session: "Session", level: int) -> np.ndarray | None:
+        if self.done_full:
+            return self.full
+        if level >= LEVELS - 1:
+            self.full = session._trace(self, None)
+            self.done_full = True
+            self.partial.clear()
+            return self.full
+        if level not in self.partial:
+            idx = np.nonzero(session._prefix_mask[level])[0]
+            self.partial[level] = session._trace(self, idx)
+        return self.partial[level]
+
+
 class Session:
     """Relights a bake cache; see the module docstring."""
 
@@ -165,7 +197,7 @@ class Session:
         self.unfrozen: str | None = None
         self._points = bshade.shading_points(self.bake)
         self._shadow_ctx = None
-        self._vis: dict[tuple[str, int], np.ndarray | None] = {}
+        self._vis: dict[tuple[str, int], _Visibility] = {}
         # (light, key) -> the light instance and visibility that configuration had: the
         # light cache reshades old configurations to subtract them (paper 5.3).
         self._configs: dict[tuple[str, Any], tuple[nb.LightInstance, Any]] = {}
@@ -265,38 +297,54 @@ class Session:
             masks.append(m)
         return masks
 
-    def _visibility(self, name: str) -> np.ndarray | None:
+    def _visibility(self, name: str, level: int = LEVELS - 1) -> np.ndarray | None:
+        """Visibility of a light's current shape, traced only as far as ``level`` needs."""
         st = self._lights[name]
         key = (name, st.shape_version)
         if key not in self._vis:
-            if self._shadow_ctx is None:
-                self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
             recv = bshade.receiver_mask(self.scene, st.light, self.bake.instances,
                                         self.bake.sample_instance)
-            t0 = time.perf_counter()
-            if self._gl is not None and st.light.cast_shadow:
-                self._vis[key] = self._gl.visibility(st, self._points, self._shadow_ctx, recv)
-            else:
-                self._vis[key] = bshade.light_visibility(
-                    self._shadow_ctx, self.scene, st.light, st.instance,
-                    self._points["P"].astype(np.float64), self._points["Ng"].astype(np.float64),
-                    recv)
-            self.stats["shadow_passes"] += 1
-            self.stats["shadow_s"] = self.stats.get("shadow_s", 0.0) + time.perf_counter() - t0
-        return self._vis[key]
+            self._vis[key] = _Visibility(copy.deepcopy(st.light), st.instance, recv)
+        return self._vis[key].get(self, level)
+
+    def _trace(self, vis: "_Visibility", idx: np.ndarray | None) -> np.ndarray | None:
+        """Trace one light's shadow rays at the samples ``idx`` (None: all)."""
+        light = vis.light
+        if not light.cast_shadow and vis.receive is None:
+            return None
+        if self._shadow_ctx is None:
+            self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
+        t0 = time.perf_counter()
+        pts = self._points if idx is None else {k: v[idx] for k, v in self._points.items()}
+        recv = vis.receive if idx is None or vis.receive is None else vis.receive[idx]
+        st = _LightState(light, vis.instance)
+        if self._gl is not None and light.cast_shadow:
+            part = self._gl.visibility(st, pts, self._shadow_ctx, recv, subset=idx is not None)
+        else:
+            part = bshade.light_visibility(self._shadow_ctx, self.scene, light, vis.instance,
+                                           pts["P"].astype(np.float64),
+                                           pts["Ng"].astype(np.float64), recv)
+        self.stats["shadow_passes"] += 1
+        self.stats["shadow_s"] = self.stats.get("shadow_s", 0.0) + time.perf_counter() - t0
+        if idx is None or part is None:
+            return part
+        full = np.ones((self.n, vis.instance.samples), dtype=np.float32)
+        full[idx] = part
+        return full
 
     def _key(self, name: str) -> tuple:
         """The current configuration of a light (registered for later subtraction)."""
         st = self._lights[name]
         key = (st.version, st.shape_version, self._material_version)
         if (name, key) not in self._configs:
-            self._configs[(name, key)] = (st.instance, self._visibility(name))
+            self._visibility(name, 0)  # make sure the shape's record exists
+            self._configs[(name, key)] = (st.instance, self._vis[(name, st.shape_version)])
         return key
 
     def _contribution(self, level: int, name: str, key: Any) -> np.ndarray:
         """Colours of one light configuration at one level (for the light cache)."""
         inst, vis = self._configs[(name, key)]
-        return self._shade_with(level, [inst], [vis])
+        return self._shade_with(level, [inst], [vis.get(self, level)])
 
     def _emission(self, level: int) -> np.ndarray:
         return self._shade_with(level, [], [], emission=True)
@@ -313,7 +361,7 @@ class Session:
 
     def _shade(self, level: int, names: list[str], emission: bool = False) -> np.ndarray:
         return self._shade_with(level, [self._lights[n].instance for n in names],
-                                [self._visibility(n) for n in names], emission)
+                                [self._visibility(n, level) for n in names], emission)
 
     def _shade_with(self, level: int, lights: list[nb.LightInstance],
                     vis: list[np.ndarray | None], emission: bool = False) -> np.ndarray:
