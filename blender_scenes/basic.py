@@ -8,8 +8,11 @@ all casting shadows: point "Key" (with radius), spot "Spot" (size and blend), ar
 (rectangle), sun "Sun" (with angle).
 
 The emissive material's Cycles emission sampling is off, so the cone glows to the camera
-but does not light the scene: direct lighting then comes only from the four lights and
-the world.
+but is not sampled as a light. Removed to match Lightspeed (which has no mesh lights):
+the cone is also invisible to diffuse, glossy and transmission rays, because Cycles'
+BSDF rays otherwise still hit it and light the floor around it (and show it in the
+chrome and gold) even with emission sampling off. It still casts shadows. Direct
+lighting then comes only from the four lights and the world.
 """
 
 from __future__ import annotations
@@ -83,6 +86,9 @@ def build(assets_dir: str) -> bpy.types.Scene:
     ]
     for name, mesh, loc, rot, mat in objects:
         c.assign(c.add_object(name, mesh, col, loc, rot), mat)
+    # Not a light in Cycles either: BSDF rays must not see the glowing cone (see above).
+    cone = scene.objects["EmissiveCone"]
+    cone.visible_diffuse = cone.visible_glossy = cone.visible_transmission = False
 
     # --- lights: all four types, all casting shadows --------------------------------
     target = (0.0, 0.3, 0.4)

@@ -8,6 +8,12 @@ coloured Transparent BSDF mixed with a glossy Principled ("TintedBubble": two co
 layers, front and back); an opaque sphere seen through all of it. Transparent shadows
 fall on the floor. Cycles' transparent bounce limit (16) allows every layer. Lights: area
 "Key", point "Fill".
+
+Removed to match Lightspeed: the bubble casts no shadow (Ray Visibility: Shadow off).
+Its shadow would be coloured -- Cycles attenuates shadow rays by the transparent
+closure's RGB weight -- while Lightspeed's shadow term is one number per light sample
+(the mean over RGB), which turns the orange shadow grey. The planes and the lattice,
+whose transparency is the same in every channel, still cast transparent shadows.
 """
 
 from __future__ import annotations
@@ -103,8 +109,10 @@ def build(assets_dir: str) -> bpy.types.Scene:
         c.assign(plane, mat)
     c.assign(c.add_object("Lattice", c.grid_mesh("Lattice", 1.6, 1.6), col,
                           (1.5, 0.4, 0.9), (90, 0, -15)), lattice)
-    c.assign(c.add_object("TintedBubble", c.uv_sphere_mesh("TintedBubble", 0.55, 32, 16),
-                          col, (1.3, -1.0, 0.55)), bubble)
+    bubble_obj = c.add_object("TintedBubble", c.uv_sphere_mesh("TintedBubble", 0.55, 32, 16),
+                              col, (1.3, -1.0, 0.55))
+    c.assign(bubble_obj, bubble)
+    bubble_obj.visible_shadow = False  # a coloured shadow Lightspeed cannot match (above)
 
     # --- lights ----------------------------------------------------------------------
     c.make_light("Key", "AREA", lights, (-2.5, -4.0, 4.5), (0.0, 0.5, 0.8),

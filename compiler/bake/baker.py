@@ -224,6 +224,60 @@ def compile_scene_materials(scene: SceneSnapshot, names: list[str], dynamic: tup
     return out, diags
 
 
+def _emits(cm: CompiledMaterial) -> bool:
+    """Whether a material may emit light (its optimized emission is not constant black)."""
+    prog = cm.optimized
+    return prog.has_output("emission") and not _is_zero(prog.output("emission"))
+
+
+def mesh_light_diagnostics(scene: SceneSnapshot, compiled: dict[str, CompiledMaterial]
+                           ) -> list[str]:
+    """Warnings for emissive meshes that other surfaces' BSDF rays can see.
+
+    Lightspeed lights surfaces only with lights and the world; Cycles' direct lighting
+    also counts emission that a diffuse, glossy or transmission ray hits, even with the
+    material's emission sampling off (it is then found by BSDF sampling only).  Such an
+    object glows in both renders but lights (and appears in reflections of) its
+    neighbours in Cycles only.  Materials no camera-visible triangle uses are compiled
+    here just for this check (skipped when they cannot be).
+    """
+    from ..frontends.blender_nodes import lower_material
+
+    slots = instance_slots(scene)
+    emits: dict[str, bool] = {}
+
+    def emissive(name: str) -> bool:
+        if name not in emits:
+            cm = compiled.get(name)
+            if cm is None and name != DEFAULT_MATERIAL:
+                try:
+                    cm = compile_material(lower_material(scene, name)[0])
+                except Exception:  # noqa: BLE001 - only a diagnostic: never fail the bake
+                    cm = None
+            emits[name] = cm is not None and _emits(cm)
+        return emits[name]
+
+    out: list[str] = []
+    for inst in scene.instances:
+        rays = [k for k, on in (("diffuse", inst.visible_diffuse),
+                                ("glossy", inst.visible_glossy),
+                                ("transmission", inst.visible_transmission)) if on]
+        if not rays:
+            continue
+        table = slots[inst.name]
+        used = np.unique(np.clip(scene.meshes[inst.mesh].material_index, 0, len(table) - 1))
+        mats = sorted({table[int(k)] for k in used if emissive(table[int(k)])})
+        if mats:
+            msg = (f"warning: object '{inst.object_name}': emissive material "
+                   f"{', '.join(repr(m) for m in mats)} is visible to "
+                   f"{'/'.join(rays)} rays: mesh light not modelled (Cycles lights and "
+                   f"reflects other surfaces with it, Lightspeed does not); turn off its "
+                   f"Ray Visibility for diffuse, glossy and transmission to match")
+            if msg not in out:  # instances of one object: one warning
+                out.append(msg)
+    return out
+
+
 def _is_zero(node: ir.Node) -> bool:
     if not ir.is_const(node):
         return False
@@ -298,7 +352,8 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -
     progress("compile", 0.0)
     names = used_materials(scene)
     compiled, diagnostics = compile_scene_materials(scene, names, tuple(options.dynamic))
-    diagnostics = list(scene.diagnostics) + diagnostics
+    diagnostics = list(scene.diagnostics) + diagnostics + mesh_light_diagnostics(scene,
+                                                                                 compiled)
     timings["compile_s"] = time.perf_counter() - t0
 
     # ---- visibility

@@ -204,10 +204,72 @@ def _colors(result: BakeResult, shade_one) -> np.ndarray:
     return cols
 
 
+def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return np.einsum("ij,ij->i", a, b)
+
+
+def terminator_offset(result: BakeResult, view_ng: np.ndarray) -> np.ndarray:
+    """World-space lift of each shading sample's shadow-ray origin (Cycles' shadow
+    terminator geometry offset, ``shadow_ray_smooth_surface_offset``).
+
+    A smooth-shaded low-poly surface lit near its terminator is shadowed by its own
+    neighbouring facets unless the shadow ray starts on the smooth surface the vertex
+    normals describe: Cycles lifts the origin by ``h`` along the interpolated normal,
+    ``h`` the parabolic fit of the triangle's vertex normals bounded by the local linear
+    envelope (the other side's envelope when the normal faces away from ``view_ng``, the
+    geometric normal on the viewer's side).  Flat triangles get exactly 0.  Cycles blends
+    the lift in only for light directions within its ``shadow_terminator_geometry_offset``
+    (0.1, the default) of grazing; the shadow rays here have one origin per shading
+    sample for every light, so the full lift is used for all of them (elsewhere it moves
+    the origin by a small fraction of a facet's size, off a convex surface).
+    """
+    scene = result.scene
+    out = np.zeros((len(result.sample_triangle), 3))
+    b = np.asarray(result.sample_bary, dtype=np.float64)
+    w = np.stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]], axis=1)
+    by_name = {i.name: i for i in scene.instances}
+    for idx in np.unique(result.sample_instance):
+        sel = np.nonzero(result.sample_instance == idx)[0]
+        inst = by_name[result.instances[idx]]
+        mesh = scene.meshes[inst.mesh]
+        tri = result.sample_triangle[sel]
+        V = mesh.positions[mesh.triangles[tri]].astype(np.float64)  # (k, 3 corners, 3)
+        N = mesh.corner_normals[tri].astype(np.float64)
+        u, v, t = w[sel, 0], w[sel, 1], w[sel, 2]
+        p = np.einsum("kc,kcd->kd", w[sel], V)
+        n = np.einsum("kc,kcd->kd", w[sel], N)  # not normalised, as Cycles
+        a = _dot(N[:, 2] - N[:, 0], V[:, 0] - V[:, 2])
+        bb = _dot(N[:, 2] - N[:, 1], V[:, 1] - V[:, 2])
+        c = _dot(N[:, 1] - N[:, 0], V[:, 1] - V[:, 0])
+        h = a * u * (u - 1.0) + (a + bb + c) * u * v + bb * v * (v - 1.0)
+        m = np.asarray(inst.matrix_world, dtype=np.float64)[:3, :3]
+        n_world = n @ m.T  # Cycles' object_dir_transform: normal x scale
+        front = _dot(n_world, view_ng[sel]) > 0.0
+        others = ((1, 2), (0, 2), (0, 1))
+        sgn = np.where(front, 1.0, -1.0)[:, None]
+        env = []
+        for i, (j, k) in enumerate(others):
+            # Front: max(dot(Vj - Vi, Ni), dot(Vk - Vi, Ni), 0) + dot(Vi - P, Ni);
+            # back: the same with the differences reversed.
+            e = np.maximum(np.maximum(_dot(sgn * (V[:, j] - V[:, i]), N[:, i]),
+                                      _dot(sgn * (V[:, k] - V[:, i]), N[:, i])), 0.0)
+            env.append(np.maximum(_dot(sgn * (V[:, i] - p), N[:, i]) + e, 0.0))
+        lo = np.minimum(np.minimum(env[0], env[1]), env[2])
+        h = np.where(front, np.maximum(lo, 0.5 * h), np.minimum(-lo, 0.5 * h))
+        out[sel] = n_world * h[:, None]
+    return out
+
+
 def shading_points(result: BakeResult) -> dict[str, np.ndarray]:
-    """P and Ng of every ordered shading sample (for shadow rays)."""
-    return geometry_inputs(result.scene, result.instances, result.sample_instance,
-                           result.sample_triangle, result.sample_bary, {"P", "Ng"})
+    """Shadow-ray origins ``P`` and geometric normals ``Ng`` of every ordered shading
+    sample: the surface point lifted by :func:`terminator_offset` (Cycles' shadow
+    terminator geometry offset) and the outward geometric normal."""
+    g = geometry_inputs(result.scene, result.instances, result.sample_instance,
+                        result.sample_triangle, result.sample_bary, {"P", "Ng", "I"})
+    ng = g["Ng"].astype(np.float64)
+    view_ng = ng * np.where(_dot(ng, g["I"].astype(np.float64)) < 0.0, -1.0, 1.0)[:, None]
+    lifted = g["P"].astype(np.float64) + terminator_offset(result, view_ng)
+    return {"P": lifted.astype(np.float32), "Ng": g["Ng"]}
 
 
 def sample_visibility(result: BakeResult, lights: list[nb.LightInstance],
