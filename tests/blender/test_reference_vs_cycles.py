@@ -15,19 +15,27 @@ bit-equal results, ``tests/gl/test_shadow_rays.py``), about ten times faster on
 llvmpipe, except for scenes with transparent shadows, which only the numpy tracer
 evaluates -- the runtime makes the same choice (``runtime/gl_backend.py``).
 
-What the figures still contain (why the bounds are above the 0.5 % / 3 % bar):
+What the figures still contain (why some bounds are above the 0.5 % / 3 % bar):
 
-* Cycles' own noise at ``CYCLES_SPP`` (basic at 96x54: about 0.15 % mean, 1.2 % p99 at
-  2048 spp, twice that at 512) and the reference's: the hider's passes share one jitter
-  across the image, so edges and texture steps are aliased alike along a whole row, and
-  every shading sample uses the same light samples (the runtime's R2 sequence), so
-  soft shadows and highlights are banded rather than noisy;
+* noise: Cycles' own at 2048 spp (basic at 96x54: about 0.15 % mean, 1.2 % p99; at
+  64x36 p99 is the 23 worst pixels, in steps of 1/255 = 0.39 %) and the reference's:
+  the hider's passes share one jitter across the image, so edges and texture steps are
+  aliased alike along a whole row, and every shading sample uses the same light samples
+  (the runtime's R2 sequence), so soft shadows and small highlights are banded rather
+  than noisy -- 64 light samples instead of 16 take basic from 0.66 to 0.37 % and
+  motion_dof from 0.59 to 0.38 % (mean);
 * glossy reflections of the world: a uniform world is sampled uniformly over the sphere
-  (light programs see only P), hopeless for sharp lobes (chrome, gold, lacquer);
-* textures: the shading rate is 0 (one shading sample per hit); any larger rate
-  filters textures across micro-polygons, which Cycles does not;
-* motion blur: shading and shadows happen at the shutter centre (motion_dof);
-* subpixel strands (fine_geometry) and 44 lights with few samples (many_lights).
+  (light programs see only P), hopeless for sharp lobes (chrome, gold, the demo's vase);
+* transparency: the inside of the tinted bubble.  Cycles shades a backfacing hit with
+  N and Ng flipped toward the viewer, the geometry inputs keep the outward normals, so
+  the bubble's back wall is dark where Cycles lights it through the front (a fix in
+  ``bake/geometry.py`` measured 0.57 % / 1.96 % here);
+* motion blur: shading happens at the shutter centre (motion_dof);
+* subpixel strands (fine_geometry) and 44 lights with 8 samples each (many_lights).
+
+Textures are shaded at rate 0 (one shading sample per hit): any larger rate filters them
+across micro-polygons, which Cycles does not (textured at 96x54: 2.5 % mean at rate 1,
+0.5 % at rate 0).  The whole file takes about 2-3 minutes on the 2-core machine.
 """
 
 from __future__ import annotations
@@ -68,14 +76,18 @@ class Case:
     shading_rate: float = 0.0
 
 
+# Measured when set (mean / p99 8-bit %; the bounds are about 1.3x, p99 rounded up to
+# whole 1/255 steps): basic 0.372 / 3.14, textured 0.456 / 3.14, transparency 0.914 /
+# 10.2, motion_dof 0.384 / 3.14, many_lights 0.581 / 5.88, fine_geometry 0.785 / 3.92,
+# demo 0.508 / 5.49.
 CASES: dict[str, Case] = {
-    "basic": Case((64, 36), 32, 64, 64, 2048, 1.0, 8.0),
-    "textured": Case((64, 36), 32, 64, 64, 2048, 1.0, 8.0),
-    "transparency": Case((64, 36), 32, 8, 16, 2048, 1.5, 12.0),
-    "motion_dof": Case((64, 36), 32, 64, 64, 2048, 1.0, 8.0),
-    "many_lights": Case((64, 36), 16, 8, 64, 2048, 1.5, 12.0),
-    "fine_geometry": Case((64, 36), 32, 16, 64, 2048, 2.0, 12.0),
-    "demo": Case((64, 36), 32, 64, 64, 2048, 1.5, 12.0),
+    "basic": Case((64, 36), 32, 64, 64, 2048, 0.5, 4.1),
+    "textured": Case((64, 36), 32, 64, 64, 2048, 0.6, 4.1),
+    "transparency": Case((64, 36), 32, 8, 16, 2048, 1.2, 13.4),  # numpy shadows: few samples
+    "motion_dof": Case((64, 36), 32, 64, 64, 2048, 0.5, 4.1),
+    "many_lights": Case((64, 36), 16, 8, 64, 2048, 0.76, 7.7),
+    "fine_geometry": Case((64, 36), 32, 16, 64, 2048, 1.05, 5.1),
+    "demo": Case((64, 36), 32, 64, 64, 2048, 0.66, 7.2),
 }
 
 
