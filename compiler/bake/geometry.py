@@ -71,6 +71,8 @@ def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
             ng = -ng  # mirrored instances keep outward geometric normals
         view = _normalize(np.broadcast_to(cam_axis, p_world.shape).copy()) if ortho \
             else _normalize(cam_pos - p_world)
+        # Cycles flips N and Ng of a backfacing hit toward the viewer (sd->N, sd->Ng).
+        facing = np.where(np.sum(ng * view, axis=1) < 0, -1.0, 1.0)[:, None]
         for name in names:
             kind, _, arg = name.partition(":")
             if name == "P":
@@ -78,10 +80,11 @@ def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
             elif name == "object":
                 slot(name, 3)[sel] = p_obj
             elif name == "Ng":
-                slot(name, 3)[sel] = ng
+                slot(name, 3)[sel] = ng * facing
             elif name == "N":
                 cn = mesh.corner_normals[tri].astype(np.float64)
-                slot(name, 3)[sel] = _normalize(np.einsum("kc,kcd->kd", ws, cn) @ nm.T)
+                slot(name, 3)[sel] = _normalize(np.einsum("kc,kcd->kd", ws, cn) @ nm.T) \
+                    * facing
             elif name == "I":
                 slot(name, 3)[sel] = view
             elif name == "backfacing":

@@ -282,8 +282,12 @@ def _normal_map(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
     space = node.settings.get("space", "TANGENT")
     col = lw.c(scope, node, "Color")
     c = (ir.cast(col, VEC3) - 0.5) * 2.0
-    n = ir.geom("N")
+    n = ir.geom("N")  # faces the viewer (blender_nodes.face_viewer), as Cycles' sd->N
+    back = ir.gt(ir.geom("backfacing"), 0.5)
     if space == "TANGENT":
+        # Cycles builds the tangent frame on the mesh's own normal (not yet flipped
+        # toward the viewer) and flips the result for backfacing hits below.
+        n_mesh = ir.select(back, -n, n)
         uv = node.settings.get("uv_map", "") or ""
         t = ir.geom(f"tangent:{uv}")
         if _has_tangent_sign():
@@ -293,9 +297,9 @@ def _normal_map(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
             lw.diag(scope, node, "tangent-space normal map: the IR has no bitangent sign "
                                  "input, +1 is assumed (mirrored UVs flip the green channel)",
                     "info")
-        b = ir.cross(n, t) * sign
+        b = ir.cross(n_mesh, t) * sign
         out = safe_normalize(t * ir.component(c, 0) + b * ir.component(c, 1)
-                             + n * ir.component(c, 2))
+                             + n_mesh * ir.component(c, 2))
     else:
         if space in ("BLENDER_OBJECT", "BLENDER_WORLD"):
             c = ir.vec3(ir.component(c, 0), -ir.component(c, 1), -ir.component(c, 2))
@@ -303,7 +307,7 @@ def _normal_map(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
             out = _world_normal(lw, scope, node, c)
         else:
             out = safe_normalize(c)
-    out = ir.select(ir.gt(ir.geom("backfacing"), 0.5), -out, out)
+    out = ir.select(back, -out, out)
     strength = lw.f(scope, node, "Strength")
     if not (ir.is_const(strength) and ir.const_value(strength) == 1.0):
         s = ir.maximum(strength, 0.0)
