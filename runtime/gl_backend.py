@@ -153,10 +153,12 @@ class GLBackend:
         return buf, offsets
 
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
-              vis: Sequence[np.ndarray | None], params: dict, emission: bool) -> np.ndarray:
-        """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples.
+              vis: Sequence[np.ndarray | None], params: dict, emission: bool,
+              materials: set[int] | None = None) -> np.ndarray:
+        """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples of
+        ``materials`` (indices; None: every material).
 
-        Samples outside the level's prefix of each material are 0.
+        Samples outside the level's prefix of each shaded material are 0.
         """
         lights = list(lights)
         programs = tuple(dict.fromkeys(li.program for li in lights))
@@ -171,7 +173,7 @@ class GLBackend:
             lbuf = None
             for k, mb in enumerate(self.bake.materials):
                 count = mb.prefix[level] if level < LEVELS - 1 else mb.count
-                if count == 0:
+                if count == 0 or (materials is not None and k not in materials):
                     continue
                 prog, kern = self._kernel(k, programs)
                 for u in kern.surface.uniforms:

@@ -99,6 +99,22 @@ class LightCache:
             done["rebased"] = 1
         return done
 
+    def patch(self, level: int, ranges: list[tuple[int, int]], values: np.ndarray) -> None:
+        """Replace the sample ranges ``(start, count)`` of ``level`` with ``values``
+        (freshly summed over the lights the level holds, e.g. after a material edit).
+
+        Exact sums replace drifted ones, so the drift bound stays valid.
+        """
+        lc = self.levels[level]
+        if lc.colors is None:
+            return
+        colors = lc.colors.copy()  # arrays handed out are never changed in place
+        vals = np.asarray(values, dtype=np.float32)
+        for a, n in ranges:
+            colors[a:a + n] = vals[a:a + n]
+        lc.colors = colors
+        lc.updates += 1
+
     def colors(self, level: int) -> np.ndarray:
         """The cached sum of ``level`` (call :meth:`sync` first)."""
         lc = self.levels[level]

@@ -1,21 +1,29 @@
 """A relighting session over a bake cache: edits in, refinement levels out.
 
-``Session(cache_dir, backend="gl"|"numpy")`` loads a cache and relights it.  Edits
-(``set_light``, ``add_light``, ``remove_light``, ``set_material_input``) only record
-what changed; :meth:`Session.render` then runs exactly what the edit invalidated, level
-by level:
+``Session(cache_dir, backend="auto"|"gl"|"numpy")`` loads a cache and relights it.  The
+cache's computation graph (``runtime.graph``) is instantiated here; edits
+(``set_light``, ``add_light``, ``remove_light``, ``set_material_input``) only record the
+new values and mark the graph nodes they reach, and :meth:`Session.render` runs exactly
+the stale nodes the level needs:
 
-* a light whose position or shape changed gets new visibility (shadow rays through the
-  bake's BVH); one whose colour or energy changed keeps it;
-* the last light edited is *unfrozen*: it is shaded every frame, while the light cache
-  (``light_cache.LightCache``) holds the sum of all the others per level and is patched
-  (subtract old, add new) only when one of them changes;
-* a material-input edit reshades that material with every light;
-* the gather through the indirect framebuffer makes the image of the level.
+* ``shadow:<light>`` when the light moved or changed shape (a colour or energy edit does
+  not reach it), traced level by level (a coarse level traces only its prefix);
+* ``shade:<material>`` for the materials the edited light reaches (light linking prunes
+  the rest), or whose editable input changed;
+* ``light_cache``: the last light edited is *unfrozen* (shaded on every change) while
+  the light cache (``light_cache.LightCache``) holds the sum of all the others per level,
+  patched (subtract old, add new) only when one of them changes, and refreshed only over
+  the samples of a material whose input changed;
+* ``gather`` through the indirect framebuffer makes the image of the level; ``display``
+  keeps it, so asking again for a current level costs nothing.
 
-Edits the cache cannot serve (geometry, camera, a non-editable material input) raise
-:class:`NeedsRebake` rather than show something wrong.  The numpy backend is the
-definition; the GL backend (compute shaders through moderngl) must equal it.
+The refinement scheduler (:meth:`Session.next_level`, :meth:`Session.refine`) is the
+display's validity: after an edit, level 0 (4x4 blocks) first, then 2x2, one entry per
+pixel and full, until a new edit arrives.  Edits the cache cannot serve (geometry,
+camera, a non-editable material input) raise :class:`NeedsRebake` rather than show
+something wrong.  The numpy backend is the definition; the GL backend (compute shaders
+through moderngl) must equal it, and ``backend="auto"`` falls back to numpy when no
+OpenGL 4.3 context can be made.
 """
 
 from __future__ import annotations
@@ -29,13 +37,18 @@ from typing import Any, Iterator
 import numpy as np
 
 from lightspeed.compiler.backends import numpy_backend as nb
+from lightspeed.compiler.bake import graphgen
 from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.cache_io import load_bake
 from lightspeed.compiler.bake.ifb import LEVELS
 from lightspeed.compiler.lights import light_instance
 from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 
+from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
 from .light_cache import LightCache
+
+BACKENDS = ("auto", "gl", "numpy")
+SHADOW_MODES = ("rays", "maps")
 
 #: Light properties an edit may set, in Blender's names and units.
 LIGHT_PROPS = ("color", "energy", "exposure", "location", "rotation", "matrix_world",
@@ -174,16 +187,26 @@ class _Visibility:
 class Session:
     """Relights a bake cache; see the module docstring."""
 
-    def __init__(self, cache_dir: str, backend: str = "gl", ctx: Any = None,
-                 light_samples: int | None = None, world_samples: int = 16) -> None:
-        if backend not in ("gl", "numpy"):
-            raise SessionError(f"backend must be 'gl' or 'numpy', not {backend!r}")
+    def __init__(self, cache_dir: str, backend: str = "auto", ctx: Any = None,
+                 light_samples: int | None = None, world_samples: int = 16,
+                 shadow_mode: str = "rays") -> None:
+        if backend not in BACKENDS:
+            raise SessionError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
+        if shadow_mode not in SHADOW_MODES:
+            raise SessionError(f"shadow_mode must be one of {', '.join(SHADOW_MODES)}, "
+                               f"not {shadow_mode!r}")
         self.bake = load_bake(cache_dir)
         self.cache_dir = cache_dir
         self.light_samples = light_samples
         self.world_samples = world_samples
+        self.shadow_mode = shadow_mode
         self.scene = self.bake.scene
         self.n = len(self.bake.sample_triangle)
+        try:
+            self.graph = Graph(GraphDesc.from_json(getattr(self.bake, "graph", None) or {}),
+                               LEVELS)
+        except GraphError as exc:
+            raise SessionError(f"{cache_dir}: {exc}") from None
         self._lights: dict[str, _LightState] = {}
         for li in bshade.scene_lights(self.scene, light_samples, self.bake.background,
                                       world_samples):
@@ -191,9 +214,14 @@ class Session:
                 Light(bshade.WORLD_LIGHT, type="SUN")
             self._lights[li.name] = _LightState(copy.deepcopy(lt), li)
         self._order: list[str] = list(self._lights)
+        stray = [d.name for d in self.graph.desc.of_kind("light") + self.graph.desc.of_kind(
+            "shadow") if d.attr("light") not in self._lights]
+        if stray:  # e.g. a world the session samples with no light
+            self.graph.replace(self.graph.desc.without(stray))
         self.material_params: dict[str, Any] = {}
-        self._editable = {p for m in self.bake.materials for p in m.dynamic_params}
-        self._material_version = 0
+        self._param_material = {p: k for k, m in enumerate(self.bake.materials)
+                                for p in m.dynamic_params}
+        self._editable = set(self._param_material)
         self.unfrozen: str | None = None
         self._points = bshade.shading_points(self.bake)
         self._shadow_ctx = None
@@ -202,15 +230,43 @@ class Session:
         # light cache reshades old configurations to subtract them (paper 5.3).
         self._configs: dict[tuple[str, Any], tuple[nb.LightInstance, Any]] = {}
         self._prefix_mask = self._level_masks()
-        self.backend = backend
-        self._gl = None
-        if backend == "gl":
-            from .gl_backend import GLBackend
-
-            self._gl = GLBackend(self.bake, ctx)
-        self.light_cache = LightCache(LEVELS, self.n, self._contribution, self._emission)
+        # The unfrozen light's colours per level, and the display's image per level.
+        self._unfrozen_colors: list[np.ndarray | None] = [None] * LEVELS
+        self._images: list[np.ndarray | None] = [None] * LEVELS
+        # Per level, materials whose cached slice must be re-summed (an input changed).
+        self._stale_slices: list[set[int]] = [set() for _ in range(LEVELS)]
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
-                                      "cache_updates": 0, "rebases": 0}
+                                      "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0}
+        self._gl = None
+        self._maps = None
+        self.backend = backend
+        self.backend_note = ""
+        if backend in ("gl", "auto"):
+            try:
+                from .gl_backend import GLBackend
+
+                self._gl = GLBackend(self.bake, ctx)
+                self.backend = "gl"
+            except Exception as exc:  # no GL 4.3 context: numpy is the definition
+                if backend == "gl":
+                    raise
+                self.backend = "numpy"
+                self.backend_note = (f"no OpenGL 4.3 context ({type(exc).__name__}: {exc}); "
+                                     f"relighting on the CPU with numpy")
+        if shadow_mode == "maps" and self._gl is None:
+            raise SessionError("shadow_mode='maps' needs the GL backend; use "
+                               "shadow_mode='rays' with backend='numpy'")
+        self.light_cache = LightCache(LEVELS, self.n, self._contribution, self._emission)
+        for name in self._order:
+            if self.graph.desc.get(f"light:{name}") is None:
+                self._add_light_nodes(self._lights[name].light)
+        self._timings: dict[str, float] = {}
+        self._executors = {
+            "shadow_geometry": self._run_shadow_geometry, "light": self._run_nothing,
+            "material": self._run_nothing, "shadow": self._run_shadows,
+            "shade": self._run_shade, "light_cache": self._run_light_cache,
+            "refine": self._run_nothing, "gather": self._run_gather,
+            "display": self._run_nothing}
 
     # ------------------------------------------------------------------ edits
 
@@ -230,17 +286,35 @@ class Session:
             raise SessionError(f"no light named '{name}' (lights: {', '.join(self._order)})"
                                ) from None
 
+    def _unfreeze(self, name: str | None) -> None:
+        """Make ``name`` the unfrozen light (the previous one goes into the cache)."""
+        if name == self.unfrozen:
+            return
+        for old in (self.unfrozen, name):
+            if old is not None and self.graph.desc.get(f"light:{old}") is not None:
+                self.graph.mark(f"light:{old}", "unfreeze", "unfreeze")  # not its shadows
+        self.graph.mark("light_cache", ALL, "unfreeze")
+        self._unfrozen_colors = [None] * LEVELS
+        self.unfrozen = name
+
     def set_light(self, name: str, **props: Any) -> None:
         """Change light ``name`` (Blender property names: energy, color, location, ...)."""
         st = self._state(name)
         if name == bshade.WORLD_LIGHT:
             raise NeedsRebake("the world's colour is baked into the background; bake again")
-        moved = apply_light_props(st.light, props)
+        trial = copy.deepcopy(st.light)
+        moved = apply_light_props(trial, props)  # validate everything before changing
+        if trial.cast_shadow != st.light.cast_shadow:
+            # A light that starts or stops casting gains or loses its shadow node.
+            self._replace_light_nodes(name, trial)
+        st.light = trial
         st.instance = self._instance_for(st.light, st.instance.samples)
         st.version += 1
         if moved:
             st.shape_version += 1
-        self.unfrozen = name
+        self._unfreeze(name)
+        self.graph.mark(f"light:{name}", graphgen.SHAPE_ASPECT if moved else "color",
+                        f"light:{name}")
 
     def add_light(self, light: Light) -> None:
         """Add a light of any type (its name must be new)."""
@@ -249,17 +323,39 @@ class Session:
         if light.type not in LIGHT_TYPES:
             raise SessionError(f"light '{light.name}': unknown type '{light.type}'")
         lt = copy.deepcopy(light)
-        self._lights[lt.name] = _LightState(lt, self._instance_for(lt, None))
+        inst = self._instance_for(lt, None)
+        self._add_light_nodes(lt)
+        self._lights[lt.name] = _LightState(lt, inst)
         self._order.append(lt.name)
-        self.unfrozen = lt.name
+        self._unfreeze(lt.name)
 
     def remove_light(self, name: str) -> None:
         """Remove a light."""
         self._state(name)
+        if name == bshade.WORLD_LIGHT:
+            raise NeedsRebake("the world light is part of the bake's background; bake again")
+        reached = self.graph.desc.successors(f"light:{name}")
+        if self.unfrozen == name:
+            self._unfreeze(None)
+        self.graph.replace(self.graph.desc.without([f"light:{name}", f"shadow:{name}"]),
+                           changed=[n for n in reached if not n.startswith("shadow:")]
+                           + ["light_cache"])
         del self._lights[name]
         self._order.remove(name)
-        if self.unfrozen == name:
-            self.unfrozen = None
+
+    def _add_light_nodes(self, light: Light) -> None:
+        desc = self.graph.desc
+        reached = [graphgen.material_node(self.bake.materials[k].name)
+                   for k in graphgen.reached_materials(self.bake, light)]
+        nodes, edges = graphgen.light_nodes(light.name, light.cast_shadow, reached)
+        if light.cast_shadow and desc.get("shadow_geometry") is None:
+            nodes.insert(0, {"name": "shadow_geometry", "kind": "shadow_geometry",
+                             "inputs": {}, "outputs": {"bvh": "bvh"}})
+        self.graph.replace(desc.with_added(nodes, edges), changed=["light_cache"])
+
+    def _replace_light_nodes(self, name: str, light: Light) -> None:
+        self.graph.replace(self.graph.desc.without([f"light:{name}", f"shadow:{name}"]))
+        self._add_light_nodes(light)
 
     def set_material_input(self, name: str, value: Any) -> None:
         """Change an editable material input ("Material.Node.Input")."""
@@ -268,9 +364,12 @@ class Session:
                               f"(editable: {', '.join(sorted(self._editable)) or 'none'}); "
                               f"bake again with --dynamic \"{name}\"")
         self.material_params[name] = value
-        self._material_version += 1
-        self.light_cache.invalidate()
-        self._configs.clear()
+        k = self._param_material[name]
+        for level in range(LEVELS):
+            self._stale_slices[level].add(k)
+        mb = self.bake.materials[k]
+        self.graph.mark(f"material:{mb.name or '(default)'}", ALL,
+                        f"material:{mb.name or '(default)'}")
 
     def require_same(self, what: str) -> None:
         """Refuse an edit the cache cannot serve (geometry, camera...)."""
@@ -292,10 +391,13 @@ class Session:
         for level in range(LEVELS):
             m = np.zeros(self.n, dtype=bool)
             for mb in self.bake.materials:
-                k = mb.prefix[level] if level < LEVELS - 1 else mb.count
-                m[mb.start:mb.start + k] = True
+                m[mb.start:mb.start + self._count(mb, level)] = True
             masks.append(m)
         return masks
+
+    @staticmethod
+    def _count(mb: Any, level: int) -> int:
+        return mb.prefix[level] if level < LEVELS - 1 else mb.count
 
     def _visibility(self, name: str, level: int = LEVELS - 1) -> np.ndarray | None:
         """Visibility of a light's current shape, traced only as far as ``level`` needs."""
@@ -318,7 +420,10 @@ class Session:
         pts = self._points if idx is None else {k: v[idx] for k, v in self._points.items()}
         recv = vis.receive if idx is None or vis.receive is None else vis.receive[idx]
         st = _LightState(light, vis.instance)
-        if self._gl is not None and light.cast_shadow:
+        if (self.shadow_mode == "maps" and light.cast_shadow
+                and light.name != bshade.WORLD_LIGHT):
+            part = self._shadow_maps().visibility(light, vis.instance, pts, recv)
+        elif self._gl is not None and light.cast_shadow:
             part = self._gl.visibility(st, pts, self._shadow_ctx, recv, subset=idx is not None)
         else:
             part = bshade.light_visibility(self._shadow_ctx, self.scene, light, vis.instance,
@@ -332,10 +437,21 @@ class Session:
         full[idx] = part
         return full
 
+    def _shadow_maps(self) -> Any:
+        if self._maps is None:
+            from .shadow_maps import ShadowMaps
+
+            self._maps = ShadowMaps(self._gl.ctx, self._shadow_ctx)
+        return self._maps
+
     def _key(self, name: str) -> tuple:
-        """The current configuration of a light (registered for later subtraction)."""
+        """The current configuration of a light (registered for later subtraction).
+
+        Material inputs are not part of it: a material edit re-sums that material's slice
+        of the cache, so old configurations reshaded with the new inputs still cancel.
+        """
         st = self._lights[name]
-        key = (st.version, st.shape_version, self._material_version)
+        key = (st.version, st.shape_version)
         if (name, key) not in self._configs:
             self._visibility(name, 0)  # make sure the shape's record exists
             self._configs[(name, key)] = (st.instance, self._vis[(name, st.shape_version)])
@@ -359,26 +475,122 @@ class Session:
         for vk in [vk for vk in self._vis if vk not in current]:
             del self._vis[vk]
 
-    def _shade(self, level: int, names: list[str], emission: bool = False) -> np.ndarray:
+    def _shade(self, level: int, names: list[str], emission: bool = False,
+               materials: set[int] | None = None) -> np.ndarray:
         return self._shade_with(level, [self._lights[n].instance for n in names],
-                                [self._visibility(n, level) for n in names], emission)
+                                [self._visibility(n, level) for n in names], emission,
+                                materials)
 
     def _shade_with(self, level: int, lights: list[nb.LightInstance],
-                    vis: list[np.ndarray | None], emission: bool = False) -> np.ndarray:
+                    vis: list[np.ndarray | None], emission: bool = False,
+                    materials: set[int] | None = None) -> np.ndarray:
+        """Colours (n, 3) of ``lights`` over the level's samples of ``materials`` (None:
+        all); zero elsewhere."""
         self.stats["shading_passes"] += 1
         if self._gl is not None:
-            return self._gl.shade(level, lights, vis, self.material_params, emission)
+            return self._gl.shade(level, lights, vis, self.material_params, emission,
+                                  materials)
         out = np.zeros((self.n, 3), dtype=np.float32)
-        for mb in self.bake.materials:
-            k = mb.prefix[level] if level < LEVELS - 1 else mb.count
-            if k == 0:
+        for k, mb in enumerate(self.bake.materials):
+            n = self._count(mb, level)
+            if n == 0 or (materials is not None and k not in materials):
                 continue
-            chans = mb.layout.unpack(mb.channels[:k].astype(np.float32))
-            env = nb.Env(n=k, channels=chans, params=self.material_params)
-            v = [None if x is None else x[mb.start:mb.start + k] for x in vis]
-            out[mb.start:mb.start + k] = nb.shade(mb.dynamic, env, lights, v,
+            chans = mb.layout.unpack(mb.channels[:n].astype(np.float32))
+            env = nb.Env(n=n, channels=chans, params=self.material_params)
+            v = [None if x is None else x[mb.start:mb.start + n] for x in vis]
+            out[mb.start:mb.start + n] = nb.shade(mb.dynamic, env, lights, v,
                                                   include_emission=emission)
         return out
+
+    # ------------------------------------------------------------------ graph executors
+
+    def _tick(self, what: str, t0: float) -> None:
+        self._timings[what] = self._timings.get(what, 0.0) + time.perf_counter() - t0
+
+    def _run_nothing(self, nodes: list[NodeDesc], level: int) -> None:
+        pass
+
+    def _run_shadow_geometry(self, nodes: list[NodeDesc], level: int) -> None:
+        if self._shadow_ctx is None:
+            t0 = time.perf_counter()
+            self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
+            self._tick("shadow_s", t0)
+
+    def _run_shadows(self, nodes: list[NodeDesc], level: int) -> None:
+        t0 = time.perf_counter()
+        for node in nodes:
+            self._visibility(node.attr("light"), level)
+        self._tick("shadow_s", t0)
+
+    def _run_shade(self, nodes: list[NodeDesc], level: int) -> None:
+        """The unfrozen light over the stale materials (frozen lights: the cache's job)."""
+        t0 = time.perf_counter()
+        u = self.unfrozen
+        own = {f"light:{u}", f"shadow:{u}", "unfreeze", "(initial)", "(added)"}
+        mats = set()
+        for node in nodes:
+            why = self.graph.reasons(node.name, level)
+            k = int(node.attr("index"))
+            if why & own or any(r.startswith("material:") for r in why):
+                mats.add(k)
+        if self._unfrozen_colors[level] is None:
+            self._unfrozen_colors[level] = np.zeros((self.n, 3), np.float32)
+            mats = set(range(len(self.bake.materials)))
+        buf = self._unfrozen_colors[level]
+        if u is not None and mats:
+            reached = {int(self.graph.desc.node(s).attr("index"))
+                       for s in self.graph.desc.successors(f"light:{u}")
+                       if self.graph.desc.node(s).kind == "shade"}
+            lit = mats & reached
+            if lit:
+                c = self._shade(level, [u], materials=lit)
+                for k in lit:
+                    mb = self.bake.materials[k]
+                    buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+            for k in mats - reached:
+                mb = self.bake.materials[k]
+                buf[mb.start:mb.start + mb.count] = 0.0
+        self._tick("shade_s", t0)
+
+    def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
+        t0 = time.perf_counter()
+        lc = self.light_cache.levels[level]
+        stale = self._stale_slices[level]
+        if stale and lc.colors is not None:
+            # Re-sum the edited materials' slice with the lights the level holds.
+            names = list(lc.keys)
+            c = self._shade_with(level, [self._configs[(n, lc.keys[n])][0] for n in names],
+                                 [self._configs[(n, lc.keys[n])][1].get(self, level)
+                                  for n in names], emission=True, materials=stale)
+            self.light_cache.patch(level, [(self.bake.materials[k].start,
+                                            self.bake.materials[k].count) for k in stale], c)
+            self.stats["cache_updates"] += 1
+        stale.clear()
+        frozen = {n: self._key(n) for n in self._order if n != self.unfrozen}
+        work = self.light_cache.sync(level, frozen)
+        self.stats["cache_updates"] += work["subtracted"] + work["added"]
+        self.stats["rebases"] += work["rebased"]
+        self._tick("cache_s", t0)
+
+    def _run_gather(self, nodes: list[NodeDesc], level: int) -> None:
+        t0 = time.perf_counter()
+        colors = self.light_cache.colors(level)
+        if self.unfrozen is not None and self._unfrozen_colors[level] is not None:
+            colors = colors + self._unfrozen_colors[level]
+        self._images[level] = self._gather(colors, level, self.bake.background)
+        self._tick("gather_s", t0)
+
+    def _gather(self, colors: np.ndarray, level: int, background: Any) -> np.ndarray:
+        if self._gl is not None:
+            img = self._gl.gather(colors, level, background,
+                                  self.scene.render.film_transparent)
+        else:
+            img = bshade.gather(self.bake, colors.astype(np.float64), level, background)
+        bad = ~np.isfinite(img)
+        if bad.any():  # never show NaN/Inf: report it
+            img = np.where(bad, 0.0, img).astype(np.float32)
+            self.stats["nonfinite_pixels"] += int(bad.any(axis=2).sum())
+        return img
 
     # ------------------------------------------------------------------ render
 
@@ -387,36 +599,50 @@ class Session:
         if not 0 <= level < LEVELS:
             raise SessionError(f"level must be 0..{LEVELS - 1}, not {level}")
         t0 = time.perf_counter()
-        frozen = {n: self._key(n) for n in self._order if n != self.unfrozen}
-        work = self.light_cache.sync(level, frozen)
-        self.stats["cache_updates"] += work["subtracted"] + work["added"]
-        self.stats["rebases"] += work["rebased"]
-        t1 = time.perf_counter()
-        colors = self.light_cache.colors(level)
-        if self.unfrozen is not None:
-            colors = colors + self._shade(level, [self.unfrozen])
-        t2 = time.perf_counter()
-        if self._gl is not None:
-            img = self._gl.gather(colors, level, self.bake.background,
-                                  self.scene.render.film_transparent)
-        else:
-            img = bshade.gather(self.bake, colors.astype(np.float64), level)
-        t3 = time.perf_counter()
-        self._prune()
-        bad = ~np.isfinite(img)
-        if bad.any():  # never show NaN/Inf: report it
-            img = np.where(bad, 0.0, img).astype(np.float32)
-            self.stats["nonfinite_pixels"] = int(bad.any(axis=2).sum())
-        return RenderResult(img, level, {"cache_s": t1 - t0, "shade_s": t2 - t1,
-                                         "gather_s": t3 - t2, "total_s": t3 - t0})
+        self._timings = {"cache_s": 0.0, "shade_s": 0.0, "gather_s": 0.0}
+        ran = self.graph.run("display", level, self._executors)
+        if ran:
+            self._prune()
+        timings = dict(self._timings)
+        timings["total_s"] = time.perf_counter() - t0
+        timings["nodes_run"] = float(len(ran))
+        return RenderResult(self._images[level], level, timings)
 
-    def refine(self, levels: tuple[int, ...] = (0, 1, 2, 3)) -> Iterator[RenderResult]:
-        """Render the levels in order; stop early by not asking for the next one."""
-        for level in levels:
+    def next_level(self) -> int | None:
+        """The refinement scheduler: the level to show next (None: the final one is)."""
+        return self.graph.next_level()
+
+    def refine(self, levels: tuple[int, ...] | None = None) -> Iterator[RenderResult]:
+        """The refinement loop: each level after the last one shown, coarse first.
+
+        Stop early by not asking for the next one (a new edit restarts at level 0).
+        With ``levels`` given, exactly those levels in that order.
+        """
+        if levels is not None:
+            for level in levels:
+                yield self.render(level)
+            return
+        while (level := self.next_level()) is not None:
             yield self.render(level)
+
+    def render_lights(self, names: list[str], level: int = LEVELS - 1) -> RenderResult:
+        """The image of the lights ``names`` alone (no background, no emission): a light
+        group's pass.  Uses no cache and changes no session state."""
+        if not 0 <= level < LEVELS:
+            raise SessionError(f"level must be 0..{LEVELS - 1}, not {level}")
+        for n in names:
+            self._state(n)
+        t0 = time.perf_counter()
+        colors = self._shade(level, list(names)) if names else \
+            np.zeros((self.n, 3), np.float32)
+        img = self._gather(colors, level, (0.0, 0.0, 0.0))
+        return RenderResult(img, level, {"total_s": time.perf_counter() - t0})
 
     def release(self) -> None:
         """Release GL resources (the session cannot render afterwards)."""
+        if self._maps is not None:
+            self._maps.release()
+            self._maps = None
         if self._gl is not None:
             self._gl.release()
             self._gl = None

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: computation graph format 2 (typed edges as objects)
 
 
 class CacheError(RuntimeError):

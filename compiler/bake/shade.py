@@ -330,9 +330,14 @@ def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
     return _colors(result, one)
 
 
-def gather(result: BakeResult, colors: np.ndarray, level: int = LEVELS - 1) -> np.ndarray:
-    """RGBA image from per-sample colours through the IFB (alpha: coverage)."""
-    rgb = resolve(result.ifb, colors, np.asarray(result.background), level)
+def gather(result: BakeResult, colors: np.ndarray, level: int = LEVELS - 1,
+           background: tuple[float, float, float] | None = None) -> np.ndarray:
+    """RGBA image from per-sample colours through the IFB (alpha: coverage).
+
+    ``background`` overrides the bake's (a light-group pass gathers with black).
+    """
+    bgc = result.background if background is None else background
+    rgb = resolve(result.ifb, colors, np.asarray(bgc), level)
     bg = result.ifb.background if level >= LEVELS - 1 else None
     if bg is None:
         from .ifb import LEVEL_BLOCKS

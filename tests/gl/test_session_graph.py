@@ -1,0 +1,165 @@
+"""The session runs its cache's computation graph: an edit runs only what it reaches."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.bake.cache_io import write_bake
+from lightspeed.compiler.scene import LinkSet
+from lightspeed.runtime import session as session_mod
+from lightspeed.runtime.session import Session
+
+from synthetic import scene as _scene
+
+ROUGH = "Box.Principled BSDF.Roughness"
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory, gl_ctx):
+    path = str(tmp_path_factory.mktemp("graph") / "cache")
+    sc = _scene()
+    sc.lights[1].receivers = LinkSet("SunOnly", include=["Box"])  # the sun lights the box only
+    write_bake(bake(sc, BakeOptions(spp=4, dynamic=(ROUGH,)), ctx=gl_ctx), path)
+    return path
+
+
+def _close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-5) -> None:
+    assert np.abs(a - b).max() <= rtol * max(np.abs(b).max(), 1e-12)
+
+
+def test_the_cache_graph_has_what_the_scene_needs(cache, gl_ctx) -> None:
+    s = Session(cache, backend="gl", ctx=gl_ctx)
+    try:
+        d = s.graph.desc
+        assert d.successors("light:Sun") == ["shadow:Sun", "shade:Box"]  # linked to the box
+        assert set(d.successors("light:Key")) == {"shadow:Key", "shade:Floor", "shade:Box"}
+        assert d.get("material:Box") is not None and d.get("material:Floor") is None
+    finally:
+        s.release()
+
+
+def test_colour_edit_runs_no_shadow_pass_and_one_material_edit_one_slice(cache, gl_ctx) -> None:
+    s = Session(cache, backend="gl", ctx=gl_ctx)
+    try:
+        s.render(3)
+        s.set_light("Key", energy=300.0)
+        s.render(3)
+        passes = s.stats["shadow_passes"]
+        s.set_light("Key", color=(1.0, 0.5, 0.2))
+        s.render(3)
+        trail = s.graph.trail
+        assert s.stats["shadow_passes"] == passes and not any(t.startswith("shadow") for t in trail)
+        s.set_light("Key", location=(0.5, -1.0, 2.5))
+        s.render(3)
+        assert s.stats["shadow_passes"] == passes + 1 and "shadow:Key" in s.graph.trail
+        s.set_light("Sun", energy=2.5)  # Sun unfrozen, Key into the light cache
+        s.render(3)
+        assert not any(t.startswith("shadow") for t in s.graph.trail)
+        s.set_light("Sun", energy=3.0)  # reaches only the box: the floor is not shaded
+        s.render(3)
+        assert "shade:Floor" not in s.graph.trail and "shade:Box" in s.graph.trail
+        s.set_material_input(ROUGH, 0.8)
+        s.render(3)
+        assert "material:Box" in s.graph.trail and "light:Key" not in s.graph.trail
+        again = s.render(3)
+        assert again.timings["nodes_run"] == 0.0
+        fresh = Session(cache, backend="gl", ctx=gl_ctx)
+        try:
+            fresh.set_light("Key", energy=300.0, color=(1.0, 0.5, 0.2), location=(0.5, -1.0, 2.5))
+            fresh.set_light("Sun", energy=3.0)
+            fresh.set_material_input(ROUGH, 0.8)
+            _close(again.image, fresh.render(3).image)
+        finally:
+            fresh.release()
+    finally:
+        s.release()
+
+
+def test_material_edit_with_the_cache_built_patches_it_exactly(cache, gl_ctx) -> None:
+    s = Session(cache, backend="numpy")
+    try:
+        for lv in range(4):
+            s.render(lv)
+        s.set_light("Key", energy=123.0)  # Key unfrozen; Sun in the cache
+        for value in (0.05, 0.9, 0.4):
+            s.set_material_input(ROUGH, value)
+            for lv in range(4):
+                img = s.render(lv).image
+        ref = Session(cache, backend="numpy")
+        try:
+            ref.set_light("Key", energy=123.0)
+            ref.set_material_input(ROUGH, 0.4)
+            for lv in range(4):
+                _close(img if lv == 3 else s.render(lv).image, ref.render(lv).image)
+        finally:
+            ref.release()
+    finally:
+        s.release()
+
+
+def test_refinement_scheduler_restarts_on_each_edit(cache, gl_ctx) -> None:
+    s = Session(cache, backend="gl", ctx=gl_ctx)
+    try:
+        assert [r.level for r in s.refine()] == [0, 1, 2, 3]
+        assert list(s.refine()) == [] and s.next_level() is None
+        s.set_light("Key", energy=50.0)
+        assert s.next_level() == 0
+        first = next(s.refine())
+        assert first.level == 0 and s.next_level() == 1
+        s.set_light("Key", energy=60.0)  # a new edit before the refinement finished
+        assert [r.level for r in s.refine()] == [0, 1, 2, 3]
+    finally:
+        s.release()
+
+
+def test_light_groups_sum_to_the_image(cache, gl_ctx) -> None:
+    s = Session(cache, backend="gl", ctx=gl_ctx)
+    try:
+        full = s.render(3).image
+        parts = [s.render_lights([n]).image for n in s.lights]
+        total = sum(p[..., :3] for p in parts)
+        bg = s.render_lights([]).image  # no light: black (the background is not a group)
+        assert np.abs(bg[..., :3]).max() == 0.0
+        _close(total + _background_part(s), full[..., :3], rtol=1e-4)
+    finally:
+        s.release()
+
+
+def _background_part(s: Session) -> np.ndarray:
+    from lightspeed.compiler.bake import shade
+
+    zero = np.zeros((s.n, 3))
+    return shade.gather(s.bake, zero, 3)[..., :3]
+
+
+def test_auto_backend_falls_back_to_numpy_without_gl(cache, monkeypatch) -> None:
+    import lightspeed.runtime.gl_backend as glb
+
+    def no_gl(*a, **k):
+        raise RuntimeError("cannot create an OpenGL 4.3 context")
+
+    monkeypatch.setattr(glb, "GLBackend", no_gl)
+    s = Session(cache, backend="auto")
+    assert s.backend == "numpy" and "OpenGL 4.3" in s.backend_note
+    assert np.isfinite(s.render(0).image).all()
+    with pytest.raises(RuntimeError, match="OpenGL 4.3"):
+        Session(cache, backend="gl")
+    with pytest.raises(session_mod.SessionError, match="needs the GL backend"):
+        Session(cache, backend="numpy", shadow_mode="maps")
+
+
+def test_a_cache_with_an_old_graph_is_refused(cache, tmp_path) -> None:
+    import json
+    import shutil
+
+    from lightspeed.compiler.bake.cache import CacheError
+
+    bad = tmp_path / "old"
+    shutil.copytree(cache, bad)
+    m = json.loads((bad / "manifest.json").read_text())
+    m["format"] = 1
+    (bad / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(CacheError, match="bake again"):
+        Session(str(bad), backend="numpy")
