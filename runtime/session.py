@@ -152,13 +152,26 @@ def apply_light_props(light: Light, props: dict[str, Any]) -> bool:
     return moved
 
 
+def coarse_shadow_samples(level: int, samples: int) -> int:
+    """Light samples a coarse level traces: a quarter per level below the full one.
+
+    Sample ``j``'s numbers do not depend on the count (``fract(0.5 + j R2)``), so the
+    first ``k`` samples are a progressive subset of the light's shape and the final level
+    converges to the reference (paper 5.2: shadows may be coarser at the first level).
+    """
+    if level >= LEVELS - 1:
+        return samples
+    return max(1, samples >> (2 * (LEVELS - 1 - level)))
+
+
 class _Visibility:
     """One light shape's shadow visibility, traced level by level as it is needed.
 
-    A coarse level traces only the samples its prefix uses (a moved light shows its
-    4x4 level without waiting for every shadow ray); the full level traces all samples
-    once and then serves every level.  Arrays are never changed after they are handed
-    out (the GL backend keeps GPU copies keyed by array).
+    A coarse level traces only the samples its prefix uses, and only the first
+    :func:`coarse_shadow_samples` light samples (the other columns get their mean): a
+    moved light shows its 4x4 level without waiting for every shadow ray.  The full
+    level traces every ray once and then serves every level.  Arrays are never changed
+    after they are handed out (the GL backend keeps GPU copies keyed by array).
     """
 
     def __init__(self, light: Light, instance: nb.LightInstance,
@@ -180,7 +193,8 @@ class _Visibility:
             return self.full
         if level not in self.partial:
             idx = np.nonzero(session._prefix_mask[level])[0]
-            self.partial[level] = session._trace(self, idx)
+            k = coarse_shadow_samples(level, self.instance.samples)
+            self.partial[level] = session._trace(self, idx, k)
         return self.partial[level]
 
 
@@ -409,8 +423,10 @@ class Session:
             self._vis[key] = _Visibility(copy.deepcopy(st.light), st.instance, recv)
         return self._vis[key].get(self, level)
 
-    def _trace(self, vis: "_Visibility", idx: np.ndarray | None) -> np.ndarray | None:
-        """Trace one light's shadow rays at the samples ``idx`` (None: all)."""
+    def _trace(self, vis: "_Visibility", idx: np.ndarray | None,
+               light_samples: int | None = None) -> np.ndarray | None:
+        """Trace one light's shadow rays at the samples ``idx`` (None: all), over its
+        first ``light_samples`` samples (None: all; the other columns get their mean)."""
         light = vis.light
         if not light.cast_shadow and vis.receive is None:
             return None
@@ -419,21 +435,29 @@ class Session:
         t0 = time.perf_counter()
         pts = self._points if idx is None else {k: v[idx] for k, v in self._points.items()}
         recv = vis.receive if idx is None or vis.receive is None else vis.receive[idx]
-        st = _LightState(light, vis.instance)
+        total = vis.instance.samples
+        inst = vis.instance
+        if light_samples is not None and light_samples < total:
+            inst = nb.LightInstance(inst.program, inst.params, light_samples, inst.name)
+        st = _LightState(light, inst)
         if (self.shadow_mode == "maps" and light.cast_shadow
                 and light.name != bshade.WORLD_LIGHT):
-            part = self._shadow_maps().visibility(light, vis.instance, pts, recv)
+            part = self._shadow_maps().visibility(light, inst, pts, recv)
         elif self._gl is not None and light.cast_shadow:
             part = self._gl.visibility(st, pts, self._shadow_ctx, recv, subset=idx is not None)
         else:
-            part = bshade.light_visibility(self._shadow_ctx, self.scene, light, vis.instance,
+            part = bshade.light_visibility(self._shadow_ctx, self.scene, light, inst,
                                            pts["P"].astype(np.float64),
                                            pts["Ng"].astype(np.float64), recv)
+        if part is not None and inst.samples < total:
+            part = np.ascontiguousarray(np.concatenate(
+                [part, np.repeat(part.mean(axis=1, keepdims=True), total - inst.samples, 1)],
+                axis=1), dtype=np.float32)
         self.stats["shadow_passes"] += 1
         self.stats["shadow_s"] = self.stats.get("shadow_s", 0.0) + time.perf_counter() - t0
         if idx is None or part is None:
             return part
-        full = np.ones((self.n, vis.instance.samples), dtype=np.float32)
+        full = np.ones((self.n, total), dtype=np.float32)
         full[idx] = part
         return full
 

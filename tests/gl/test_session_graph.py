@@ -163,3 +163,27 @@ def test_a_cache_with_an_old_graph_is_refused(cache, tmp_path) -> None:
     (bad / "manifest.json").write_text(json.dumps(m))
     with pytest.raises(CacheError, match="bake again"):
         Session(str(bad), backend="numpy")
+
+
+def test_coarse_levels_trace_a_prefix_of_the_light_samples(tmp_path, gl_ctx) -> None:
+    from lightspeed.compiler.scene import Light
+    from lightspeed.runtime.session import coarse_shadow_samples
+
+    sc = _scene()
+    sc.lights.append(Light("Panel", type="AREA", energy=80.0, size=1.5, matrix_world=np.array(
+        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    path = str(tmp_path / "c")
+    write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
+    for backend in ("numpy", "gl"):
+        s = Session(path, backend=backend, ctx=gl_ctx if backend == "gl" else None)
+        try:
+            samples = s._lights["Panel"].instance.samples
+            assert [coarse_shadow_samples(lv, samples) for lv in range(4)] == [1, 1, 4, 16]
+            coarse = s._visibility("Panel", 2)
+            full = s._visibility("Panel", 3)
+            idx = np.nonzero(s._prefix_mask[2])[0]
+            assert np.array_equal(coarse[idx, :4], full[idx, :4])  # the same rays
+            assert np.allclose(coarse[idx, 4:], coarse[idx, :4].mean(axis=1, keepdims=True))
+            assert 0.0 < full.mean() < 1.0  # the panel does cast shadows here
+        finally:
+            s.release()
