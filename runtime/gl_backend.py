@@ -13,6 +13,10 @@ per visibility array (per material, ``(light samples, samples)`` blocks in one b
 kept while the session keeps the array), every material's kernel is dispatched before
 the first readback (one wait, not one per material), only the level's prefix of each
 material is read back, and the gather uploads only the colours the level references.
+
+:class:`GLBackendBase` holds what this backend shares with the streaming one
+(``runtime.tiled.TiledGLBackend``, for caches over the memory budget): the kernels,
+their dispatch and the shadow rays.
 """
 
 from __future__ import annotations
@@ -34,8 +38,14 @@ from .gather import GpuGather
 SSBO_ALIGN = 256
 
 
-class GLBackend:
-    """GPU shading and gather for one bake (see the module docstring)."""
+class GLBackendBase:
+    """What every GL relighting backend shares: the context, the per-material kernels
+    (compiled on first use), their dispatch, and the GPU shadow tracer.
+
+    Subclasses own the data (resident for :class:`GLBackend`, streamed for
+    ``runtime.tiled.TiledGLBackend``) and release it before calling
+    :meth:`release` here.
+    """
 
     def __init__(self, bake: Any, ctx: Any = None) -> None:
         self.bake = bake
@@ -48,57 +58,20 @@ class GLBackend:
         self.n = len(bake.sample_triangle)
         self._res: list = []
         self._kernels: dict[tuple, Any] = {}
+        self._tracer = None
         self._modules = {k: glsl.generate_glsl(m.dynamic, m.layout, f"m{k}")
                          for k, m in enumerate(bake.materials)}
-        try:
-            self.channels = [self._keep(ctx.buffer(np.ascontiguousarray(
-                m.channels, dtype=np.float32).tobytes() or b"\0" * 4))
-                for m in bake.materials]
-            self.out = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
-            self.base = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
-            self.gatherer = GpuGather(ctx, bake.ifb)
-            self.colors = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
-            counts = [m.count for m in bake.materials]
-            # Fully visible lights read ones with a row stride of 0.
-            self.ones = self._keep(ctx.buffer(np.ones(max(counts + [1]), np.float32)
-                                              .tobytes()))
-        except Exception:
-            self.release()
-            raise
-        self._tracer = None
-        # id(visibility array) -> (weak reference, GL buffer, byte offset per material)
-        self._vis_gpu: dict[int, tuple[Any, Any, list[int]]] = {}
-
-    def gpu_bytes(self) -> dict[str, int]:
-        """Bytes held in GL buffers, by use (estimated from the array sizes)."""
-        n = max(self.n, 1)
-        out = {"channels": sum(max(np.asarray(m.channels).size, 1) * 4
-                               for m in self.bake.materials),
-               "colors": 3 * n * 12,  # shading output, base, gather input
-               "gather": self.gatherer.gpu_bytes if self.gatherer is not None else 0,
-               "visibility": sum(e[1].size for e in self._vis_gpu.values()
-                                 if e[1] is not None),
-               "shadow_bvh": self._tracer.desc.gpu_bytes if self._tracer is not None else 0}
-        if self._tracer is not None:
-            out["shadow_points"] = 2 * n * 12
-        out["total"] = sum(out.values())
-        return out
 
     def _keep(self, obj):
         self._res.append(obj)
         return obj
 
     def release(self) -> None:
-        """Release every GL object (and the context when this backend made it)."""
+        """Release the kernels, the shadow tracer, the kept GL objects and the context
+        (when this backend made it)."""
         for prog in self._kernels.values():
             prog.release()
         self._kernels.clear()
-        for entry in getattr(self, "_vis_gpu", {}).values():
-            entry[1].release()
-        self._vis_gpu = {}
-        if getattr(self, "gatherer", None) is not None:
-            self.gatherer.release()
-            self.gatherer = None
         if self._tracer is not None:
             self._tracer.release()
             self._tracer = None
@@ -125,6 +98,125 @@ class GLBackend:
     def _set(prog, name: str, value: Any) -> None:
         if name in prog:
             prog[name].value = value
+
+    def _set_params(self, prog, kern: glsl.GlslKernel, params: dict) -> None:
+        """The material's editable inputs (their baked defaults where not edited)."""
+        for u in kern.surface.uniforms:
+            v = params.get(u.param, u.default)
+            self._set(prog, u.glsl, tuple(float(x) for x in v)
+                      if isinstance(v, (tuple, list)) else v)
+
+    def _dispatch(self, prog, kern: glsl.GlslKernel, count: int, out_offset: int,
+                  light_count: int, vis_stride: int, emission: bool) -> None:
+        """Run a material kernel over ``count`` samples (buffers already bound)."""
+        self._set(prog, "u_n", count)
+        self._set(prog, "u_out_offset", out_offset)
+        self._set(prog, "u_light_first", 0)
+        self._set(prog, "u_light_count", light_count)
+        self._set(prog, "u_vis_first", 0)
+        self._set(prog, "u_vis_stride", vis_stride)
+        self._set(prog, "u_emission", 1 if emission else 0)
+        self._set(prog, "u_use_base", 0)
+        self._set(prog, "u_scale", 1.0)
+        prog.run(group_x=(count + kern.local_size - 1) // kern.local_size)
+
+    # ------------------------------------------------------------------ shadows
+
+    def _visibility_chunk(self, samples: int, points: int) -> int:
+        """Shading points traced per tracer call (all of them here)."""
+        return max(points, 1)
+
+    def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
+                   subset: bool = False) -> np.ndarray | None:
+        """Visibility ``(n, samples)`` of one light at every shading sample.
+
+        Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
+        unless some material casts transparent shadows, which only the numpy tracer
+        evaluates so far.  Points are traced in chunks of :meth:`_visibility_chunk`
+        (rays are independent: the chunking does not change the result).
+        """
+        if shadow_ctx is None or not st.light.cast_shadow or shadow_ctx.transparent is not None:
+            return bshade.light_visibility(shadow_ctx, self.bake.scene, st.light, st.instance,
+                                           points["P"].astype(np.float64),
+                                           points["Ng"].astype(np.float64), receive)
+        from .shadow_rays import GpuShadowTracer
+
+        if self._tracer is None:
+            self._tracer = GpuShadowTracer(self.ctx, shadow_ctx.bvh)
+        if subset:  # a coarse level's samples only
+            P = np.ascontiguousarray(points["P"], np.float32)
+            Ng = np.ascontiguousarray(points["Ng"], np.float32)
+        else:
+            if getattr(self, "_points", None) is None:
+                self._points = (np.ascontiguousarray(points["P"], np.float32),
+                                np.ascontiguousarray(points["Ng"], np.float32))
+            P, Ng = self._points
+        module = glsl.generate_light_glsl(st.instance.program)
+        record = module.pack(st.instance.params)
+        mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
+        samples = st.instance.samples
+        n = len(P)
+        step = self._visibility_chunk(samples, n)
+        parts = []
+        for a in range(0, max(n, 1), step):  # one call when n == 0 (an empty result)
+            b = min(a + step, n)
+            recv = receive if receive is None or (a == 0 and b == n) else receive[a:b]
+            res = self._tracer.light_visibility(module, record, samples, P[a:b], Ng[a:b],
+                                                blocker_mask=mask, receiver_mask=recv)
+            try:
+                parts.append(np.ascontiguousarray(res.read().T))
+            finally:
+                res.release()
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
+
+
+class GLBackend(GLBackendBase):
+    """GPU shading and gather for one bake (see the module docstring)."""
+
+    def __init__(self, bake: Any, ctx: Any = None) -> None:
+        super().__init__(bake, ctx)
+        try:
+            self.channels = [self._keep(ctx.buffer(np.ascontiguousarray(
+                m.channels, dtype=np.float32).tobytes() or b"\0" * 4))
+                for m in bake.materials]
+            self.out = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
+            self.base = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
+            self.gatherer = GpuGather(ctx, bake.ifb)
+            self.colors = self._keep(ctx.buffer(reserve=max(self.n, 1) * 12))
+            counts = [m.count for m in bake.materials]
+            # Fully visible lights read ones with a row stride of 0.
+            self.ones = self._keep(ctx.buffer(np.ones(max(counts + [1]), np.float32)
+                                              .tobytes()))
+        except Exception:
+            self.release()
+            raise
+        # id(visibility array) -> (weak reference, GL buffer, byte offset per material)
+        self._vis_gpu: dict[int, tuple[Any, Any, list[int]]] = {}
+
+    def gpu_bytes(self) -> dict[str, int]:
+        """Bytes held in GL buffers, by use (estimated from the array sizes)."""
+        n = max(self.n, 1)
+        out = {"channels": sum(max(np.asarray(m.channels).size, 1) * 4
+                               for m in self.bake.materials),
+               "colors": 3 * n * 12,  # shading output, base, gather input
+               "gather": self.gatherer.gpu_bytes if self.gatherer is not None else 0,
+               "visibility": sum(e[1].size for e in self._vis_gpu.values()
+                                 if e[1] is not None),
+               "shadow_bvh": self._tracer.desc.gpu_bytes if self._tracer is not None else 0}
+        if self._tracer is not None:
+            out["shadow_points"] = 2 * n * 12
+        out["total"] = sum(out.values())
+        return out
+
+    def release(self) -> None:
+        """Release every GL object (and the context when this backend made it)."""
+        for entry in getattr(self, "_vis_gpu", {}).values():
+            entry[1].release()
+        self._vis_gpu = {}
+        if getattr(self, "gatherer", None) is not None:
+            self.gatherer.release()
+            self.gatherer = None
+        super().release()
 
     def _resident_visibility(self, v: np.ndarray, samples: int) -> tuple[Any, list[int]]:
         """The GL copy of visibility ``v`` (``(n, samples)`` or ``(n,)``), made once.
@@ -176,10 +268,7 @@ class GLBackend:
                 if count == 0 or (materials is not None and k not in materials):
                     continue
                 prog, kern = self._kernel(k, programs)
-                for u in kern.surface.uniforms:
-                    v = params.get(u.param, u.default)
-                    self._set(prog, u.glsl, tuple(float(x) for x in v)
-                              if isinstance(v, (tuple, list)) else v)
+                self._set_params(prog, kern, params)
                 if lbuf is None:  # the same light records for every material's kernel
                     lbuf = self.ctx.buffer(kern.pack_lights(lights).tobytes())
                     temps.append(lbuf)
@@ -203,16 +292,7 @@ class GLBackend:
                     sbuf.bind_to_storage_buffer(3)
                     stride = count
                 self.base.bind_to_storage_buffer(4)
-                self._set(prog, "u_n", count)
-                self._set(prog, "u_out_offset", mb.start)
-                self._set(prog, "u_light_first", 0)
-                self._set(prog, "u_light_count", len(lights))
-                self._set(prog, "u_vis_first", 0)
-                self._set(prog, "u_vis_stride", stride)
-                self._set(prog, "u_emission", 1 if emission else 0)
-                self._set(prog, "u_use_base", 0)
-                self._set(prog, "u_scale", 1.0)
-                prog.run(group_x=(count + kern.local_size - 1) // kern.local_size)
+                self._dispatch(prog, kern, count, mb.start, len(lights), stride, emission)
                 done.append((mb.start, count))
             for a, count in done:  # the first read waits for every dispatch
                 self.out.read_into(out, size=count * 12, offset=a * 12, write_offset=a * 12)
@@ -237,39 +317,3 @@ class GLBackend:
                     self.colors.write(colors[mb.start:mb.start + count], offset=mb.start * 12)
         self.gatherer.run(self.colors, background, level, transparent)
         return self.gatherer.read()
-
-    # ------------------------------------------------------------------ shadows
-
-    def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
-                   subset: bool = False) -> np.ndarray | None:
-        """Visibility ``(n, samples)`` of one light at every shading sample.
-
-        Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
-        unless some material casts transparent shadows, which only the numpy tracer
-        evaluates so far.
-        """
-        if shadow_ctx is None or not st.light.cast_shadow or shadow_ctx.transparent is not None:
-            return bshade.light_visibility(shadow_ctx, self.bake.scene, st.light, st.instance,
-                                           points["P"].astype(np.float64),
-                                           points["Ng"].astype(np.float64), receive)
-        from .shadow_rays import GpuShadowTracer
-
-        if self._tracer is None:
-            self._tracer = GpuShadowTracer(self.ctx, shadow_ctx.bvh)
-        if subset:  # a coarse level's samples only
-            P = np.ascontiguousarray(points["P"], np.float32)
-            Ng = np.ascontiguousarray(points["Ng"], np.float32)
-        else:
-            if getattr(self, "_points", None) is None:
-                self._points = (np.ascontiguousarray(points["P"], np.float32),
-                                np.ascontiguousarray(points["Ng"], np.float32))
-            P, Ng = self._points
-        module = glsl.generate_light_glsl(st.instance.program)
-        record = module.pack(st.instance.params)
-        mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
-        res = self._tracer.light_visibility(module, record, st.instance.samples, P, Ng,
-                                            blocker_mask=mask, receiver_mask=receive)
-        try:
-            return np.ascontiguousarray(res.read().T)
-        finally:
-            res.release()

@@ -257,9 +257,13 @@ class Session:
         self.backend_note = ""
         if backend in ("gl", "auto"):
             try:
-                from .gl_backend import GLBackend
+                from . import gl_backend
+                from .tiled import TiledGLBackend
 
-                self._gl = GLBackend(self.bake, ctx)
+                # A cache cut into tiles (over its memory budget) streams tile by tile.
+                backend_cls = (TiledGLBackend if len(self.bake.tiles) > 1
+                               else gl_backend.GLBackend)
+                self._gl = backend_cls(self.bake, ctx)
                 self.backend = "gl"
             except Exception as exc:  # no GL 4.3 context: numpy is the definition
                 if backend == "gl":
