@@ -199,27 +199,37 @@ def used_materials(scene: SceneSnapshot) -> list[str]:
     return sorted(used)
 
 
-def compile_scene_materials(scene: SceneSnapshot, names: list[str], dynamic: tuple[str, ...]
-                            ) -> tuple[dict[str, CompiledMaterial], list[str]]:
-    """Lower and specialize each material; diagnostics name material and node."""
+def compile_scene_materials(scene: SceneSnapshot, names: list[str], dynamic: tuple[str, ...],
+                            shader_cache=None) -> tuple[dict[str, CompiledMaterial], list[str]]:
+    """Lower and specialize each material; diagnostics name material and node.
+
+    ``shader_cache`` (a ``shader_cache.ShaderCache``) reuses materials compiled before;
+    the result is the same with or without it."""
     from ..frontends.blender_nodes import lower_material
 
-    out: dict[str, CompiledMaterial] = {}
-    diags: list[str] = []
-    for name in names:
-        editable = {d for d in dynamic if d.split(".", 1)[0] == name}
+    def compile_one(snap, name: str, editable: frozenset[str]
+                    ) -> tuple[CompiledMaterial, list[str]]:
         if name == DEFAULT_MATERIAL:
             from ..frontends.blender_nodes import default_surface
 
             prog, dg = default_surface("(default)"), []
         else:
-            prog, dg = lower_material(scene, name, editable)
-        diags += [str(d) for d in dg]
+            prog, dg = lower_material(snap, name, editable)
         try:
-            cm = compile_material(prog, dynamic=editable)
+            return compile_material(prog, dynamic=editable), [str(d) for d in dg]
         except ir.IRError as exc:
             raise BakeError(f"material '{name}': {exc}") from exc
-        diags += list(cm.warnings)
+
+    out: dict[str, CompiledMaterial] = {}
+    diags: list[str] = []
+    for name in names:
+        editable = frozenset(d for d in dynamic if d.split(".", 1)[0] == name)
+        if shader_cache is None:
+            cm, dg = compile_one(scene, name, editable)
+        else:
+            cm, dg = shader_cache.compile(scene, name, editable,
+                                          lambda snap: compile_one(snap, name, editable))
+        diags += dg + list(cm.warnings)
         out[name] = cm
     return out, diags
 
@@ -328,10 +338,16 @@ def _transparency_program(cm: CompiledMaterial) -> ir.Program:
 
 
 def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
-         progress: Progress | None = None) -> BakeResult:
+         progress: Progress | None = None, shader_cache=None) -> BakeResult:
     """Bake a scene (see the module docstring); ``ctx`` is a moderngl context (made here
-    through EGL when None and released again)."""
+    through EGL when None and released again); ``shader_cache`` a
+    ``shader_cache.ShaderCache`` (default: the one ``$LIGHTSPEED_SHADER_CACHE`` names,
+    else none)."""
+    from ..shader_cache import from_env
     from .raster import create_context
+
+    if shader_cache is None:
+        shader_cache = from_env()
 
     options = options or BakeOptions()
     scene = with_resolution(scene, options.resolution)
@@ -340,18 +356,21 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
     if own_ctx:
         ctx = create_context()
     try:
-        return _bake(scene, options, ctx, progress or (lambda what, frac: None))
+        return _bake(scene, options, ctx, progress or (lambda what, frac: None),
+                     shader_cache)
     finally:
         if own_ctx:
             ctx.release()
 
 
-def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -> BakeResult:
+def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
+          shader_cache=None) -> BakeResult:
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     progress("compile", 0.0)
     names = used_materials(scene)
-    compiled, diagnostics = compile_scene_materials(scene, names, tuple(options.dynamic))
+    compiled, diagnostics = compile_scene_materials(scene, names, tuple(options.dynamic),
+                                                    shader_cache)
     diagnostics = list(scene.diagnostics) + diagnostics + mesh_light_diagnostics(scene,
                                                                                  compiled)
     timings["compile_s"] = time.perf_counter() - t0
@@ -365,8 +384,10 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -
     opacity = None
     if not all(opaque.values()):
         tprog = {n: _transparency_program(compiled[n]) for n in names if not opaque[n]}
+        timings["opacity_s"] = 0.0  # part of visibility_s; only transparent scenes pay it
 
         def opacity(inst_idx: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+            t_op = time.perf_counter()
             mat = sample_materials(scene, instances, inst_idx, tri, names)
             out = np.ones((len(tri), 3))
             for k in np.unique(mat):
@@ -384,6 +405,7 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress) -
                 t = full(np.asarray(evaluate(prog, env)["transparency"], np.float64),
                          len(sel)).reshape(len(sel), -1)
                 out[sel] = 1.0 - np.clip(t, 0.0, 1.0)
+            timings["opacity_s"] += time.perf_counter() - t_op
             return out
 
     vis: Visibility = run_hider(ctx, scene, HiderOptions(
