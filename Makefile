@@ -1,6 +1,6 @@
 # The two commands a new user types: `make demo` and `make test`.
 # Both set up what they need first (system libraries, .venv), idempotently.
-.PHONY: setup test demo clean
+.PHONY: setup test demo clean extension
 
 VENV := .venv
 OUT ?= out
@@ -13,6 +13,9 @@ test: setup
 
 demo: setup
 	$(VENV)/bin/lightspeed demo -o $(OUT)/demo
+
+extension: setup
+	$(VENV)/bin/python scripts/build_extension.py --out $(OUT)
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -1,0 +1,473 @@
+"""The Blender add-on end to end: register, bake through the service, F12, viewport edits.
+
+One small scene (``blender_scenes/basic`` at 48x27, 4 spp) is built once per module and
+baked once through ``bpy.ops.lightspeed.bake()`` (the compiler service, started on
+demand); the tests then drive the real engine paths: ``bpy.ops.render.render`` with
+engine LIGHTSPEED, the viewport's update sorting with the real depsgraph (through a
+``depsgraph_update_post`` handler, where ``depsgraph.updates`` is filled), the
+relighting worker thread, a killed service, a batch render of a saved .blend.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+import bpy  # noqa: E402  (the bpy layer: never skipped)
+
+from lightspeed.compiler.imageio import read_image, write_image  # noqa: E402
+from lightspeed.compiler.scene import Light, Material, Node, NodeTree, Socket  # noqa: E402
+
+RES = (48, 27)
+SPP = 4
+TOL_REL = 1e-5  # F12 vs `lightspeed render` of the same cache: same GL program, same data
+
+
+# --------------------------------------------------------------------------- pure logic
+
+
+def test_sort_updates_pure():
+    """Light/material updates are re-reads; camera, geometry, world are re-bake reasons."""
+    from lightspeed.addon.engine.updates import Update, sort_updates
+
+    plan = sort_updates([Update("OBJECT", "Key", "LIGHT", transform=True),
+                         Update("LIGHT", "Key"),
+                         Update("OBJECT", "Ground", "MESH"),  # selection only
+                         Update("MATERIAL", "Gold", shading=True),
+                         Update("MESH", "Ground", shading=True),  # material slot shading
+                         Update("NODETREE", "Shader Nodetree", embedded=True)],
+                        camera="Camera")
+    assert plan.lights_changed and plan.materials == {"Gold"} and not plan.rebake
+    plan = sort_updates([Update("OBJECT", "Camera", "CAMERA", transform=True),
+                         Update("OBJECT", "Ground", "MESH", geometry=True),
+                         Update("WORLD", "World", shading=True),
+                         Update("NODETREE", "Group")], camera="Camera")
+    assert len(plan.rebake) == 3 and plan.all_materials
+    assert sort_updates([Update("OBJECT", "Other", "CAMERA", transform=True)],
+                        camera="Camera").empty
+
+
+def test_diff_lights_and_frozen_pure():
+    """Only changed editable props are sent; a type change is remove + add; frozen waits."""
+    from lightspeed.addon.engine.updates import (AddLight, RemoveLight, SetLight, Target,
+                                                 carry_frozen, diff_lights, diff_targets)
+
+    a = {"K": Light("K", energy=10.0), "S": Light("S", type="SPOT")}
+    b = {"K": Light("K", energy=20.0), "S": Light("S", type="POINT"), "N": Light("N")}
+    edits = diff_lights(a, b)
+    assert SetLight("K", {"energy": 20.0}) in edits
+    assert [type(e) for e in edits if getattr(e, "name", None) == "S"] == [RemoveLight]
+    assert any(isinstance(e, AddLight) and e.light.name == "S" and e.light.type == "POINT"
+               for e in edits)
+    moved = Light("K", energy=10.0)
+    moved.matrix_world = moved.matrix_world.copy()
+    moved.matrix_world[0, 3] = 2.0
+    (e,) = diff_lights({"K": a["K"]}, {"K": moved})
+    assert set(e.props) == {"matrix_world"} and e.props["matrix_world"].shape == (4, 4)
+    old = Target({"K": a["K"]})
+    frozen = carry_frozen(old, Target({"K": b["K"]}, frozen=frozenset({"K"})))
+    assert frozen.lights["K"].energy == 10.0 and diff_targets(old, frozen) == []
+    thawed = Target({"K": b["K"]})
+    assert diff_targets(frozen, thawed) == [SetLight("K", {"energy": 20.0})]
+
+
+def test_scene_key_ignores_lights_and_editable_values_pure():
+    """The cache key survives light edits and editable values, not other changes."""
+    from lightspeed.addon.engine.updates import material_digest, scene_key
+    from lightspeed.compiler.scene import SceneSnapshot
+
+    def snap(rough: float, color: float, energy: float) -> SceneSnapshot:
+        node = Node("BSDF", "ShaderNodeBsdfPrincipled",
+                    inputs=[Socket("Roughness", "Roughness", "VALUE", rough),
+                            Socket("Base Color", "Base Color", "RGBA", (color, 0.0, 0.0, 1.0))])
+        s = SceneSnapshot(materials={"M": Material("M", NodeTree("M", nodes=[node]))},
+                          lights=[Light("K", energy=energy)])
+        return s
+
+    ed = ["M.BSDF.Roughness"]
+    k = scene_key(snap(0.5, 0.8, 10.0), ed)
+    assert scene_key(snap(0.1, 0.8, 99.0), ed) == k
+    assert scene_key(snap(0.5, 0.3, 10.0), ed) != k
+    assert scene_key(snap(0.1, 0.8, 10.0), []) != scene_key(snap(0.5, 0.8, 10.0), [])
+    m1, m2 = snap(0.5, 0.8, 1).materials["M"], snap(0.2, 0.8, 1).materials["M"]
+    assert material_digest(m1, ed) == material_digest(m2, ed)
+    assert material_digest(m1, []) != material_digest(m2, [])
+
+
+def test_worker_reports_a_bad_cache_as_state(tmp_path):
+    """A cache that cannot load is a status message; the thread stays up and stops."""
+    from lightspeed.addon.engine.relight import RelightWorker
+    from lightspeed.addon.engine.updates import Target
+
+    w = RelightWorker().start()
+    try:
+        w.load(str(tmp_path / "nothing"), Target())
+        deadline = time.monotonic() + 20
+        while w.status.state != "error" and time.monotonic() < deadline:
+            time.sleep(0.02)
+        st = w.status
+        assert st.state == "error" and "nothing" in st.message and "manifest" in st.message
+        assert w.alive and w.latest() is None
+        fut = w.call(lambda s: 1)
+        with pytest.raises(RuntimeError):
+            fut.result(10)
+    finally:
+        w.stop()
+    assert not w.alive
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def addon():
+    """The add-on registered in the bpy module (unregistered, and checked, at the end)."""
+    import lightspeed.addon as addon_pkg
+
+    addon_pkg.register()
+    yield addon_pkg
+    addon_pkg.unregister()
+
+
+@pytest.fixture(scope="module")
+def scene(addon, tmp_path_factory):
+    """basic at 48x27, 4 spp, baked once through ``bpy.ops.lightspeed.bake()``."""
+    import blender_scenes
+
+    root = tmp_path_factory.mktemp("addon")
+    sc = blender_scenes.build("basic", str(root / "assets"))
+    sc.render.resolution_x, sc.render.resolution_y = RES
+    sc.lightspeed.samples = SPP
+    sc.lightspeed.cache_root = str(root / "cache")
+    assert bpy.ops.lightspeed.bake() == {"FINISHED"}
+    from lightspeed.addon.ui.operators import LAST
+
+    cache = LAST["bake"]["cache"]
+    assert LAST["bake"]["state"] == "done" and os.path.isfile(os.path.join(cache,
+                                                                           "manifest.json"))
+    sc["test_root"] = str(root)
+    sc["test_cache"] = cache
+    return sc
+
+
+def _render_f12(sc, path: str, fmt: str = "OPEN_EXR") -> None:
+    sc.render.engine = "LIGHTSPEED"
+    st = sc.render.image_settings
+    # bpy 5.0: multilayer EXR is a media type ("OPEN_EXR_MULTILAYER" then follows).
+    st.media_type = "MULTI_LAYER_IMAGE" if fmt == "OPEN_EXR_MULTILAYER" else "IMAGE"
+    if fmt != "OPEN_EXR_MULTILAYER":
+        st.file_format = fmt
+    st.color_depth = "32"
+    st.color_mode = "RGBA"
+    sc.render.filepath = path
+    assert bpy.ops.render.render(write_still=True) == {"FINISHED"}
+    assert os.path.isfile(path), f"{path} was not written"
+
+
+def _cli(*args: str) -> dict:
+    exe = os.path.join(os.path.dirname(sys.executable), "lightspeed")
+    proc = subprocess.run([exe, *args, "--json"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _check_close(new: np.ndarray, ref: np.ndarray, tol: float, where: str, tmp) -> None:
+    err = float(np.abs(new - ref).max())
+    bound = tol * max(float(np.abs(ref[..., :3]).max()), 1e-12)
+    if err > bound:
+        for name, img in (("new", new), ("reference", ref), ("diff", np.abs(new - ref))):
+            write_image(str(tmp / f"{where}_{name}.exr"), img.astype(np.float32))
+        pytest.fail(f"{where}: max abs {err:.3g} > {bound:.3g} (images in {tmp})")
+
+
+# --------------------------------------------------------------------------- engine
+
+
+def test_registered_engine_and_panels(addon, scene):
+    """The engine, operators and our panels exist; Blender's panels accept the engine."""
+    assert "LIGHTSPEED" in {getattr(c, "bl_idname", "") for c in
+                           bpy.types.RenderEngine.__subclasses__()}
+    assert hasattr(bpy.ops.lightspeed, "bake") and hasattr(scene, "lightspeed")
+    assert "LIGHTSPEED" in bpy.types.DATA_PT_context_light.COMPAT_ENGINES
+    assert "LIGHTSPEED" in bpy.types.EEVEE_MATERIAL_PT_context_material.COMPAT_ENGINES
+    assert hasattr(bpy.types.Material, "lightspeed") and hasattr(bpy.types.Light,
+                                                                 "lightspeed")
+
+
+def test_f12_matches_cli_render_of_the_same_cache(scene, tmp_path):
+    """F12 through the engine equals `lightspeed render` of the cache the bake made."""
+    from lightspeed.addon.engine import bake_job
+
+    before = bake_job.SERVICE.process.client().jobs() if bake_job.SERVICE.process else []
+    out = str(tmp_path / "f12.exr")
+    _render_f12(scene, out)
+    after = bake_job.SERVICE.process.client().jobs() if bake_job.SERVICE.process else []
+    assert len(after) == len(before), "F12 baked again instead of finding the cache"
+    ref_path = str(tmp_path / "cli.exr")
+    _cli("render", scene["test_cache"], "-o", ref_path, "--level", "3")
+    new, ref = read_image(out), read_image(ref_path)
+    assert new.shape == ref.shape == (RES[1], RES[0], 4)
+    assert float(ref[..., :3].max()) > 0.01  # a lit image, not black
+    _check_close(new, ref, TOL_REL, "f12", tmp_path)
+
+
+def test_lightgroup_pass(scene, tmp_path, monkeypatch):
+    """A view-layer light group becomes a Combined_<group> pass: that light alone.
+
+    The pass is read where the engine writes it into the render result: bpy 5.0's
+    background renders save only Combined to a multilayer EXR (as with shader AOVs,
+    see cycles_harness.py), so the saved file cannot show it.
+    """
+    from lightspeed.addon.engine import render_final
+
+    written: dict[str, np.ndarray] = {}
+    real = render_final._write
+
+    def spy(render_pass, image):
+        written[render_pass.name] = image.copy()
+        real(render_pass, image)
+
+    monkeypatch.setattr(render_final, "_write", spy)
+    vl = scene.view_layers[0]
+    lg = vl.lightgroups.add(name="keygroup")
+    scene.objects["Key"].lightgroup = lg.name
+    try:
+        _render_f12(scene, str(tmp_path / "f12.exr"))
+        assert set(written) == {"Combined", "Combined_keygroup"}
+        group = written["Combined_keygroup"][..., :3]
+        # The group image is the full image minus the image without the Key light.
+        full = str(tmp_path / "full.exr")
+        nokey = str(tmp_path / "nokey.exr")
+        _cli("render", scene["test_cache"], "-o", full)
+        _cli("render", scene["test_cache"], "-o", nokey, "--set", "Key.energy=0")
+        ref = read_image(full)[..., :3] - read_image(nokey)[..., :3]
+        assert float(ref.max()) > 0.01
+        _check_close(group, ref, 1e-4, "lightgroup", tmp_path)
+    finally:
+        scene.objects["Key"].lightgroup = ""
+        vl.lightgroups.remove(lg)
+
+
+# --------------------------------------------------------------------------- viewport
+
+
+@pytest.fixture
+def live(scene):
+    """A viewport session fed by a depsgraph_update_post handler (as view_update is)."""
+    from lightspeed.addon.engine.viewport import ViewportSession
+
+    vs = ViewportSession()
+
+    def handler(_scene, depsgraph):
+        vs.view_update(depsgraph)
+
+    bpy.app.handlers.depsgraph_update_post.append(handler)
+    try:
+        vs.poll(bpy.context.evaluated_depsgraph_get())
+        assert vs.wait_idle(60), vs.status_line()
+        yield vs
+    finally:
+        bpy.app.handlers.depsgraph_update_post.remove(handler)
+        vs.close()
+
+
+def test_light_edit_is_a_session_edit_and_levels_are_published(scene, live):
+    """Changing a light's energy is a SetLight edit, never a re-bake; 4 levels follow."""
+    from lightspeed.addon.engine.updates import SetLight
+
+    assert live.cache_dir == scene["test_cache"]  # found again from the scene's hash
+    first = live.worker.latest()
+    assert first is not None and first.final
+    light = bpy.data.lights["Key"]
+    old = light.energy
+    try:
+        light.energy = old * 3.0
+        bpy.context.view_layer.update()
+        assert live.last_edits == [SetLight("Key", {"energy": pytest.approx(old * 3.0)})]
+        assert live.pending_reasons == [] and live.job is None
+        seen = set()
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            f = live.worker.latest()
+            if f.serial > first.serial:
+                seen.add(f.level)
+                if f.final:
+                    break
+            time.sleep(0.001)
+        assert 3 in seen, seen
+        final = live.worker.latest()
+        assert final.image.shape == (RES[1], RES[0], 4)
+        assert float(final.image[..., :3].mean()) > float(first.image[..., :3].mean())
+        assert live.stats["rebakes"] == 0
+        # A moved light is an edit too (matrix only).
+        scene.objects["Key"].location.x += 0.5
+        bpy.context.view_layer.update()
+        assert [set(e.props) for e in live.last_edits] == [{"matrix_world"}]
+        assert live.pending_reasons == []
+    finally:
+        light.energy = old
+        scene.objects["Key"].location.x -= 0.5
+        bpy.context.view_layer.update()
+
+
+def test_frozen_light_edits_wait_until_unfrozen(scene, live):
+    """Freeze: edits of that light are not relit until it is unfrozen."""
+    from lightspeed.addon.engine.updates import SetLight
+
+    light = bpy.data.lights["Area"]
+    old = light.energy
+    try:
+        light.lightspeed.freeze = True
+        bpy.context.view_layer.update()
+        live.last_edits = []
+        light.energy = old * 2
+        bpy.context.view_layer.update()
+        assert live.last_edits == []
+        light.lightspeed.freeze = False
+        bpy.context.view_layer.update()
+        assert live.last_edits == [SetLight("Area", {"energy": pytest.approx(old * 2)})]
+    finally:
+        light.lightspeed.freeze = False
+        light.energy = old
+        bpy.context.view_layer.update()
+
+
+def test_camera_move_rebakes_and_keeps_the_old_cache(scene, live):
+    """A camera move is a re-bake (not an edit); the old cache stays; the new one loads."""
+    cam = scene.objects["Camera"]
+    old_cache = live.cache_dir
+    cam.location.x += 0.25
+    try:
+        bpy.context.view_layer.update()
+        assert live.last_edits == []  # nothing for the session: the camera is baked
+        assert any("camera" in r for r in live.pending_reasons)
+        live.poll()
+        assert live.state == "rebaking" and live.job is not None
+        assert "Re-baking" in live.status_line()
+        assert live.worker.latest() is not None  # the last image stays on screen
+        assert live.wait_idle(90), live.status_line()
+        assert live.cache_dir != old_cache and os.path.isdir(live.cache_dir)
+        assert os.path.isfile(os.path.join(old_cache, "manifest.json"))
+        assert live.stats["rebakes"] == 1
+    finally:
+        cam.location.x -= 0.25
+        bpy.context.view_layer.update()
+
+
+def test_editable_material_input_is_an_edit(scene, live):
+    """Marking an input editable re-bakes once; then changing it is an edit; changing a
+    non-editable input of the same material is a re-bake reason."""
+    from lightspeed.addon.engine.updates import SetMaterialInput
+
+    mat = bpy.data.materials["RoughPlastic"]
+    bsdf = mat.node_tree.nodes["Principled BSDF"]
+    rough = bsdf.inputs["Roughness"]
+    old = rough.default_value
+    assert bpy.ops.lightspeed.toggle_editable(material=mat.name, node=bsdf.name,
+                                              socket=rough.identifier) == {"FINISHED"}
+    try:
+        bpy.context.view_layer.update()
+        assert live.pending_reasons
+        live.poll()
+        assert live.wait_idle(90), live.status_line()
+        assert "RoughPlastic.Principled BSDF.Roughness" in live.options["dynamic"]
+        rough.default_value = 0.2
+        bpy.context.view_layer.update()
+        assert live.last_edits == [SetMaterialInput("RoughPlastic.Principled BSDF.Roughness",
+                                                    pytest.approx(0.2))]
+        assert live.pending_reasons == []
+        assert live.wait_idle(30)
+        assert live.worker.status.state == "idle", live.worker.status
+        bsdf.inputs["Base Color"].default_value = (0.1, 0.9, 0.1, 1.0)
+        bpy.context.view_layer.update()
+        assert any("RoughPlastic" in r for r in live.pending_reasons)
+    finally:
+        bsdf.inputs["Base Color"].default_value = (0.7, 0.12, 0.08, 1.0)
+        rough.default_value = old
+        bpy.ops.lightspeed.toggle_editable(material=mat.name, node=bsdf.name,
+                                           socket=rough.identifier)
+        bpy.context.view_layer.update()
+
+
+# --------------------------------------------------------------------------- service
+
+
+def test_service_killed_mid_bake_is_reported_and_restarted(scene):
+    """Killing the service mid-bake: a failed job with a message, the old cache whole,
+    and the next bake starts a new service."""
+    from lightspeed.addon.engine import bake_job
+    from lightspeed.addon.engine.export import export_scene
+    from lightspeed.addon.engine.viewport import render_size, settings_of
+    from lightspeed.compiler.bake.cache_io import load_bake
+
+    old_cache = scene["test_cache"]
+    scene.lightspeed.samples = SPP + 4  # another cache: a real bake to interrupt
+    try:
+        snap = export_scene(bpy.context.evaluated_depsgraph_get())
+        options = bake_job.bake_options(settings_of(scene), [], render_size(scene), True)
+        job = bake_job.submit(bake_job.SERVICE, snap, options,
+                              os.path.dirname(old_cache))
+        pid = bake_job.SERVICE.process.pid
+        deadline = time.monotonic() + 30
+        while job.poll().state == "queued" and time.monotonic() < deadline:
+            time.sleep(0.01)
+        os.kill(pid, signal.SIGKILL)
+        st = job.wait(timeout=30)
+        assert st.state == "failed" and "service" in st.message and "Bake" in st.message
+        assert not bake_job.cache_ready(job.cache_dir)
+        load_bake(old_cache)  # checksums verified: the old cache is whole
+        restarts = bake_job.SERVICE.restarts
+        assert bpy.ops.lightspeed.bake() == {"FINISHED"}
+        assert bake_job.SERVICE.restarts == restarts + 1
+        assert bake_job.SERVICE.process.pid != pid
+    finally:
+        scene.lightspeed.samples = SPP
+
+
+def test_batch_render_of_a_saved_file(scene, tmp_path):
+    """`blender -b scene.blend -E LIGHTSPEED -f 1` in the bpy module: open, render."""
+    blend = str(tmp_path / "scene.blend")
+    scene.render.engine = "CYCLES"
+    bpy.ops.wm.save_as_mainfile(filepath=blend, copy=True)
+    first = str(tmp_path / "first.exr")
+    _render_f12(bpy.context.scene, first)
+    bpy.ops.wm.open_mainfile(filepath=blend)
+    sc = bpy.context.scene
+    assert sc.lightspeed.samples == SPP  # settings travel in the file
+    out = str(tmp_path / "batch.exr")
+    _render_f12(sc, out)
+    _check_close(read_image(out), read_image(first), TOL_REL, "batch", tmp_path)
+
+
+def test_unregister_leaves_nothing_behind(addon):
+    """Last: unregister removes handlers, timers, the service, threads and panel hooks."""
+    from lightspeed.addon import _on_load_pre
+    from lightspeed.addon.engine import bake_job, viewport
+
+    proc = bake_job.SERVICE.process
+    addon.unregister()
+    try:
+        assert _on_load_pre not in bpy.app.handlers.load_pre
+        assert not bpy.app.timers.is_registered(viewport._tick)
+        assert bake_job.SERVICE.process is None
+        assert proc is None or not proc.alive()
+        assert not viewport.live_sessions()
+        assert "LIGHTSPEED" not in bpy.types.DATA_PT_context_light.COMPAT_ENGINES
+        assert not hasattr(bpy.types.Scene, "lightspeed")
+        assert not hasattr(bpy.types, "LIGHTSPEED_OT_bake")
+        deadline = time.monotonic() + 5
+        while time.monotonic() < deadline and [t for t in threading.enumerate()
+                                               if t.name.startswith("lightspeed")]:
+            time.sleep(0.05)
+        assert not [t.name for t in threading.enumerate() if t.name.startswith("lightspeed")]
+    finally:
+        addon.register()  # the module fixture unregisters at the end
