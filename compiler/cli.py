@@ -1,7 +1,6 @@
 """The ``lightspeed`` command line (DESIGN.md section 4).
 
-Every command takes ``--json`` and then prints one JSON object on stdout.  Commands that
-are not built yet say so and exit with status 2.  Scene files are read through
+Every command takes ``--json`` and then prints one JSON object on stdout.  Scene files are read through
 :func:`lightspeed.compiler.blendfile.load_scene`, which runs Blender in a subprocess for
 ``.blend`` files, so this module never imports bpy.
 """
@@ -19,7 +18,6 @@ from typing import Any, Callable
 
 EXIT_OK = 0
 EXIT_ERROR = 1
-EXIT_NOT_BUILT = 2
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
@@ -558,7 +556,12 @@ def cmd_info(args: argparse.Namespace) -> int:
         lines.append(f"  {name[:24]:24} {ms['samples']:8d} {ms['channels_dynamic']:8d} "
                      f"{ms['channels_varying']:8d} {ms['channels_unique']:7d}  "
                      f"{ms['ops_static']}/{ms['ops_dynamic']}")
-    lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in m.get("needs", {}).items()))
+    needs = m.get("needs", {})
+    lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in needs.items() if k != "report"))
+    if "report" in needs:  # what the scene needed, pass by pass, and what it cost
+        from .bake.needs import format_report
+
+        lines += format_report(needs["report"])
     lines.append("  timings: " + ", ".join(f"{k}={v:.3f}" for k, v in m.get("timings", {})
                                            .items()))
     _emit(args, {"command": "info", "cache": args.cache, **m}, "\n".join(lines))
@@ -592,8 +595,9 @@ def cmd_render(args: argparse.Namespace) -> int:
     from .imageio import write_image
 
     try:
-        session = Session(args.cache, backend=args.backend, light_samples=args.light_samples)
-    except CacheError as exc:
+        session = Session(args.cache, backend=args.backend, light_samples=args.light_samples,
+                          shadow_mode=args.shadows)
+    except (CacheError, SessionError) as exc:
         raise CommandError(str(exc)) from exc
     try:
         for text in args.set:
@@ -608,28 +612,14 @@ def cmd_render(args: argparse.Namespace) -> int:
     finally:
         session.release()
     write_image(args.output, result.image)
+    note = f"\nnote: {session.backend_note}" if session.backend_note else ""
     _emit(args, {"command": "render", "output": args.output, "level": result.level,
-                 "backend": args.backend, "timings": result.timings,
-                 "stats": session.stats},
-          f"wrote {args.output} (level {result.level}, {args.backend}) in "
-          f"{result.timings['total_s'] * 1000:.1f} ms")
+                 "backend": session.backend, "backend_note": session.backend_note,
+                 "shadows": args.shadows, "timings": result.timings,
+                 "stats": session.stats, "nodes_run": session.graph.trail},
+          f"wrote {args.output} (level {result.level}, {session.backend}) in "
+          f"{result.timings['total_s'] * 1000:.1f} ms{note}")
     return EXIT_OK
-
-
-# --------------------------------------------------------------------------- not built
-
-
-def _not_built(name: str, issue: int) -> Callable[[argparse.Namespace], int]:
-    def run(args: argparse.Namespace) -> int:
-        msg = f"lightspeed {name}: not built yet (tracked in issue {issue})"
-        if getattr(args, "json", False):
-            print(json.dumps({"command": name, "error": "not built yet", "issue": issue}))
-        else:
-            print(msg, file=sys.stderr)
-        return EXIT_NOT_BUILT
-
-    run.__doc__ = f"Placeholder for `lightspeed {name}` until issue {issue} lands."
-    return run
 
 
 # --------------------------------------------------------------------------- parser
@@ -695,7 +685,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="0: 4x4 blocks, 1: 2x2, 2: one entry per pixel, 3: full")
     s.add_argument("--set", action="append", default=[],
                    help='"Light.prop=value" or "Material.Node.Input=value" (repeatable)')
-    s.add_argument("--backend", choices=("gl", "numpy"), default="gl")
+    s.add_argument("--backend", choices=("auto", "gl", "numpy"), default="auto",
+                   help="auto: GL when an OpenGL 4.3 context can be made, else numpy")
+    s.add_argument("--shadows", choices=("rays", "maps"), default="rays",
+                   help="ray-traced shadows through the bake's BVH, or shadow maps")
     s.add_argument("--light-samples", type=int, default=None,
                    help="samples over each light's shape (default: 1, area lights 16)")
     s.set_defaults(func=cmd_render)
@@ -726,12 +719,26 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_compare)
 
     s = sub.add_parser("bench", parents=[common], help="run time against error")
-    s.add_argument("scene")
-    s.add_argument("-o", "--output")
-    s.set_defaults(func=_not_built("bench", 7))
+    from . import benchmark
+
+    benchmark.add_arguments(s)
+    s.set_defaults(func=lambda a: benchmark.cmd_bench(a))
 
     s = sub.add_parser("serve", parents=[common], help="the compiler service (loopback)")
-    s.set_defaults(func=_not_built("serve", 6))
+    s.add_argument("--port", type=int, default=0, help="TCP port (0: a free one)")
+    s.add_argument("--host", default="127.0.0.1", help="loopback address only (127.0.0.1, ::1)")
+    s.add_argument("--shader-cache", help="compiled-shader cache directory (default "
+                   "$LIGHTSPEED_SHADER_CACHE or ~/.cache/lightspeed/shaders)")
+    s.add_argument("--max-jobs", type=int, default=1, help="bakes that may run at once")
+    s.add_argument("--watch-stdin", action="store_true", help="exit when stdin closes")
+
+    def cmd_serve(a: argparse.Namespace) -> int:
+        """``lightspeed serve`` (``service.cmd_serve``, imported when it runs)."""
+        from .service import cmd_serve as run
+
+        return run(a)
+
+    s.set_defaults(func=cmd_serve)
 
     s = sub.add_parser("info", parents=[common], help="cache statistics")
     s.add_argument("cache")

@@ -1,4 +1,4 @@
-"""The command line: every command exists, takes --json, and unbuilt ones exit 2."""
+"""The command line: every command exists and takes --json."""
 
 from __future__ import annotations
 
@@ -10,20 +10,6 @@ import sys
 import pytest
 
 from lightspeed.compiler import cli
-
-UNBUILT = {
-    "bench": ["s.blend"],
-    "serve": [],
-}
-
-
-@pytest.mark.parametrize("command", sorted(UNBUILT))
-def test_unbuilt_commands_say_so_and_exit_2(command, capsys) -> None:
-    if cli.build_parser().parse_args([command, *UNBUILT[command]]).func.__name__ != "run":
-        pytest.fail(f"{command} is built now: move it out of UNBUILT and test it")
-    assert cli.main([command, *UNBUILT[command], "--json"]) == 2
-    out = json.loads(capsys.readouterr().out)
-    assert out["error"] == "not built yet" and out["command"] == command
 
 
 def test_console_script_is_installed() -> None:
