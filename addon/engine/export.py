@@ -250,6 +250,24 @@ class _MeshUse:
 # --------------------------------------------------------------------------- exporter
 
 
+def export_lights(depsgraph: Any) -> list[Light]:
+    """Every light instance of an evaluated depsgraph, exported as the snapshot does
+    (the viewport reads edited lights with this: one definition of a Light)."""
+    ex = _Exporter(depsgraph, None, "none")
+    used: set[str] = set()
+    for inst in depsgraph.object_instances:
+        if inst.object.type == "LIGHT":
+            ex._light(inst, used)
+    return list(ex.snap.lights)
+
+
+def export_material(depsgraph: Any, material: Any) -> tuple[Material, dict[str, Any]]:
+    """One evaluated material as the snapshot holds it, with the node groups it uses."""
+    ex = _Exporter(depsgraph, None, "none")
+    m = ex._material(material.evaluated_get(depsgraph))
+    return m, dict(ex.snap.node_groups)
+
+
 class _Exporter:
     """One export pass over an evaluated depsgraph."""
 

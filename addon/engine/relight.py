@@ -18,7 +18,6 @@ This module does not import bpy.
 from __future__ import annotations
 
 import concurrent.futures
-import inspect
 import queue
 import threading
 import time
@@ -62,13 +61,9 @@ class Status:
     edit_log: list[str] = field(default_factory=list)  # last edits, newest last
 
 
-def session_kwargs(session_cls: Any, shadow_mode: str | None) -> dict[str, Any]:
-    """Keyword arguments the installed Session accepts (``shadow_mode`` when it has it)."""
-    params = inspect.signature(session_cls.__init__).parameters
-    out: dict[str, Any] = {}
-    if shadow_mode and "shadow_mode" in params:
-        out["shadow_mode"] = shadow_mode
-    return out
+def session_kwargs(shadow_mode: str | None) -> dict[str, Any]:
+    """Keyword arguments for the Session from the render settings."""
+    return {"shadow_mode": shadow_mode} if shadow_mode else {}
 
 
 def apply_edit(session: Any, edit: Edit) -> None:
@@ -104,26 +99,8 @@ def baked_target(session: Any, like: Target) -> Target:
 
 
 def render_lights(session: Any, names: list[str], level: int = LEVELS - 1) -> np.ndarray:
-    """The image of a subset of lights, without background (a light-group pass).
-
-    Uses ``Session.render_lights`` when the runtime has it; otherwise, by linearity,
-    the full image minus the image with those lights' energy at zero (exact up to
-    float32 rounding), restoring the energies afterwards.
-    """
-    if hasattr(session, "render_lights"):
-        return session.render_lights(names, level=level).image
-    full = session.render(level).image
-    saved = {n: session.light(n).energy for n in names}
-    try:
-        for n in names:
-            session.set_light(n, energy=0.0)
-        rest = session.render(level).image
-    finally:
-        for n, e in saved.items():
-            session.set_light(n, energy=e)
-    out = full - rest
-    out[..., 3] = 0.0  # no background, no coverage of its own
-    return out
+    """The image of a subset of lights, without background (a light-group pass)."""
+    return session.render_lights(names, level=level).image
 
 
 class RelightWorker:
@@ -315,15 +292,12 @@ class RelightWorker:
         if old is not None:
             old.release()
         try:
-            kwargs = session_kwargs(Session, self.shadow_mode)
-            if self.shadow_mode and "shadow_mode" not in kwargs:
-                note = (f"shadow mode '{self.shadow_mode}' is not available in this "
-                        "runtime: ray-traced shadows are used")
-                if note not in self.notes:
-                    self.notes.append(note)
             session = Session(cache_dir, backend=self.backend, ctx=ctx,
                               light_samples=self.light_samples,
-                              world_samples=self.world_samples, **kwargs)
+                              world_samples=self.world_samples,
+                              **session_kwargs(self.shadow_mode))
+            if session.backend_note and session.backend_note not in self.notes:
+                self.notes.append(session.backend_note)
         except Exception as exc:
             self._set("error", f"cannot load the cache {cache_dir}: {_one_line(exc)}",
                       cache_dir="")

@@ -52,8 +52,6 @@ def relight_final(cache_dir: str, target: Target, groups: dict[str, list[str]],
     Runs on a worker thread with its own EGL context, released before returning.
     Returns (combined RGBA, {group: RGBA}, notes on fallbacks taken).
     """
-    from lightspeed.runtime.session import Session
-
     worker = RelightWorker(light_samples=light_samples, shadow_mode=shadow_mode,
                            name="lightspeed-final").start()
     try:
@@ -69,11 +67,7 @@ def relight_final(cache_dir: str, target: Target, groups: dict[str, list[str]],
         status = worker.status
         if status.state == "needs_rebake":
             raise RuntimeError(status.message)
-        notes = list(worker.notes)
-        if groups and not hasattr(Session, "render_lights"):
-            notes.append("light-group passes computed by subtraction (the runtime has no "
-                         "render_lights)")
-        return image, passes, notes
+        return image, passes, list(worker.notes)
     finally:
         worker.stop()
 

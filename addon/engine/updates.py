@@ -401,20 +401,11 @@ def read_updates(depsgraph: Any) -> list[Update]:
     return out
 
 
-def _exporter(depsgraph: Any) -> Any:
-    from .export import _Exporter  # the exporter's own readers: one definition of a Light
-
-    return _Exporter(depsgraph, None, "none")
-
-
 def read_lights(depsgraph: Any) -> dict[str, Light]:
     """Every light instance of the evaluated depsgraph, exported as the snapshot does."""
-    ex = _exporter(depsgraph)
-    used: set[str] = set()
-    for inst in depsgraph.object_instances:
-        if inst.object.type == "LIGHT":
-            ex._light(inst, used)
-    return {lt.name: lt for lt in ex.snap.lights}
+    from .export import export_lights
+
+    return {lt.name: lt for lt in export_lights(depsgraph)}
 
 
 def read_material(depsgraph: Any, name: str) -> tuple[Material, dict[str, Any]] | None:
@@ -424,9 +415,9 @@ def read_material(depsgraph: Any, name: str) -> tuple[Material, dict[str, Any]] 
     mat = bpy.data.materials.get(name)
     if mat is None:
         return None
-    ex = _exporter(depsgraph)
-    m = ex._material(mat.evaluated_get(depsgraph))
-    return m, dict(ex.snap.node_groups)
+    from .export import export_material
+
+    return export_material(depsgraph, mat)
 
 
 def material_state(m: Material, groups: dict[str, Any], editable: Iterable[str]
