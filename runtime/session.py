@@ -445,8 +445,10 @@ class Session:
             inst = nb.LightInstance(inst.program, inst.params, light_samples, inst.name)
         st = _LightState(light, inst)
         if (self.shadow_mode == "maps" and light.cast_shadow
-                and light.name != bshade.WORLD_LIGHT):
-            part = self._shadow_maps().visibility(light, inst, pts, recv)
+                and light.name != bshade.WORLD_LIGHT and self._shadow_maps() is not None):
+            # Full arrays and the index: the maps keep the points resident, and the
+            # sun's map is fitted to every receiver, not to one level's subset.
+            part = self._shadow_maps().visibility(light, inst, self._points, vis.receive, idx)
         elif self._gl is not None and light.cast_shadow:
             part = self._gl.visibility(st, pts, self._shadow_ctx, recv, subset=idx is not None)
         else:
@@ -466,7 +468,13 @@ class Session:
         return full
 
     def _shadow_maps(self) -> Any:
-        if self._maps is None:
+        """The shadow maps (None, with a note, when the scene needs rays instead)."""
+        if self._maps is None and self.shadow_mode == "maps":
+            if self._shadow_ctx is not None and self._shadow_ctx.transparent is not None:
+                self.shadow_mode = "rays"
+                self.backend_note = ("shadow maps hold no transparency: this scene casts "
+                                     "transparent shadows, so they are ray-traced")
+                return None
             from .shadow_maps import ShadowMaps
 
             self._maps = ShadowMaps(self._gl.ctx, self._shadow_ctx)

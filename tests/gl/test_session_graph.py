@@ -187,3 +187,17 @@ def test_coarse_levels_trace_a_prefix_of_the_light_samples(tmp_path, gl_ctx) -> 
             assert 0.0 < full.mean() < 1.0  # the panel does cast shadows here
         finally:
             s.release()
+
+
+def test_shadow_maps_fall_back_to_rays_for_transparent_shadows(tmp_path, gl_ctx) -> None:
+    path = str(tmp_path / "c")
+    write_bake(bake(_scene(alpha=0.5), BakeOptions(spp=4), ctx=gl_ctx), path)
+    s = Session(path, backend="gl", ctx=gl_ctx, shadow_mode="maps")
+    rays = Session(path, backend="gl", ctx=gl_ctx)
+    try:
+        img = s.render(3).image
+        assert s.shadow_mode == "rays" and "transparent shadows" in s.backend_note
+        _close(img, rays.render(3).image)
+    finally:
+        s.release()
+        rays.release()
