@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -37,22 +36,20 @@ def main() -> int:
     p.add_argument("--converged", type=int, default=1024)
     p.add_argument("-o", "--output", default="bench_out")
     args = p.parse_args()
+    from pathlib import Path
+
     from lightspeed.compiler.bake import shade
     from lightspeed.compiler.bake.baker import BakeOptions, bake
+    from lightspeed.compiler.benchmark import build_bundled_scene, cycles_series
     from lightspeed.compiler.blendfile import load_blend
-    from lightspeed.compiler.cycles import render_cycles
-    from lightspeed.compiler.imageio import read_image
     from lightspeed.compiler.metrics import compare_images
 
     w, h = (int(x) for x in args.res.split("x"))
-    tmp = tempfile.mkdtemp()
+    tmp = Path(tempfile.mkdtemp())
     rows = []
     for name in args.scenes:
-        blend = os.path.join(tmp, f"{name}.blend")
-        subprocess.run([sys.executable, "-c",
-                        f"import blender_scenes; blender_scenes.save({name!r}, {blend!r})"],
-                       cwd=REPO, check=True, capture_output=True)
-        snap = load_blend(blend)
+        blend = build_bundled_scene(name, tmp)
+        snap = load_blend(str(blend))
         t0 = time.perf_counter()
         result = bake(snap, BakeOptions(spp=args.spp, shading_rate=args.shading_rate,
                                         resolution=(w, h)))
@@ -60,17 +57,11 @@ def main() -> int:
         lights = shade.scene_lights(result.scene, args.light_samples, result.background, 64)
         ref = shade.gather(result, shade.reference_colors(
             result, lights, shade.sample_visibility(result, lights)))[..., :3]
-        conv = os.path.join(tmp, f"{name}_conv.exr")
-        render_cycles(blend, conv, spp=args.converged, res=(w, h), seed=1)
-        converged = read_image(conv)[..., :3]
-        ref_err = compare_images(ref, converged)
-        cyc = []
-        for spp in args.cycles_spp:
-            out = os.path.join(tmp, f"{name}_{spp}.exr")
-            rep = render_cycles(blend, out, spp=spp, res=(w, h), seed=2)
-            m = compare_images(read_image(out)[..., :3], converged)
-            cyc.append({"spp": spp, "render_s": rep["render_s"],
-                        "mean_8bit_pct": m["mean_8bit_pct"], "rmse": m["rmse"]})
+        converged, _, series = cycles_series(blend, args.cycles_spp, (w, h), tmp / name,
+                                             args.converged)
+        ref_err = compare_images(ref, converged[..., :3])
+        cyc = [{k: c[k] for k in ("spp", "render_s", "mean_8bit_pct", "rmse")}
+               for c in series]
         match = next((c for c in cyc if c["rmse"] <= ref_err["rmse"]), None)
         st = result.stats()
         rows.append({"scene": name, "bake_s": bake_s, "timings": result.timings,

@@ -37,7 +37,6 @@ import argparse
 import json
 import os
 import resource
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -48,8 +47,10 @@ import numpy as np
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.bake.raster import create_context
+from lightspeed.compiler.benchmark import dir_bytes as _dir_bytes
+from lightspeed.compiler.benchmark import time_levels as _time_levels
 from lightspeed.compiler.blendfile import load_scene
-from lightspeed.compiler.cli import _build_demo_blend, _parse_res
+from lightspeed.compiler.cli import _build_demo_blend, parse_res
 from lightspeed.compiler.lights import light_instance
 from lightspeed.runtime.session import Session
 
@@ -69,52 +70,9 @@ def _rss_mib() -> dict[str, float]:
     return {"rss_peak_mib": peak, "rss_now_mib": now}
 
 
-def _dir_bytes(path: Path) -> int:
-    return sum(f.stat().st_size for f in path.rglob("*") if f.is_file())
-
-
 def _parse_value(text: str) -> Any:
     parts = [p.strip() for p in text.split(",")]
     return float(parts[0]) if len(parts) == 1 else tuple(float(p) for p in parts)
-
-
-def _time_levels(session: Session, edit, levels: list[int], repeats: int,
-                 warmup: bool) -> dict[str, Any]:
-    """Apply ``edit(r)`` then render every level, ``repeats`` times; medians per level.
-
-    With ``warmup``, one edit first, timed apart (``first_edit``): the first edit of a
-    kind changes what the light cache holds (unfreezing the edited light, rebuilding).
-    """
-    walls: dict[int, list[float]] = {lv: [] for lv in levels}
-    parts: dict[int, list[dict[str, float]]] = {lv: [] for lv in levels}
-    traced = []
-    first: dict[str, float] = {}
-    if warmup:
-        edit(repeats)
-        for lv in levels:
-            t0 = time.perf_counter()
-            session.render(lv)
-            first[f"level{lv}_ms"] = 1e3 * (time.perf_counter() - t0)
-    for r in range(repeats):
-        edit(r)
-        before = session.stats["shadow_passes"]
-        for lv in levels:
-            t0 = time.perf_counter()
-            res = session.render(lv)
-            walls[lv].append(time.perf_counter() - t0)
-            parts[lv].append(res.timings)
-        traced.append(session.stats["shadow_passes"] - before)
-    out: dict[str, Any] = {"repeats": repeats, "shadow_passes_per_edit": traced}
-    if warmup:
-        out["first_edit"] = first
-    for lv in levels:
-        w = walls[lv]
-        out[f"level{lv}"] = {
-            "median_ms": 1e3 * statistics.median(w), "max_ms": 1e3 * max(w),
-            "min_ms": 1e3 * min(w),
-            **{f"{k[:-2]}_median_ms": 1e3 * statistics.median(p[k] for p in parts[lv])
-               for k in parts[lv][0]}}
-    return out
 
 
 def bench_backend(cache: str, backend: str, ctx: Any, args: argparse.Namespace,
@@ -204,7 +162,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "device": ctx.info.get("GL_RENDERER"), "cpus": os.cpu_count(), "runs": []}
     try:
         for res_text in args.res.split(","):
-            res = _parse_res(res_text.strip())
+            res = parse_res(res_text.strip())
             print(f"bench: {res[0]}x{res[1]}: baking ...", file=sys.stderr)
             t0 = time.perf_counter()
             result = bake(snap, BakeOptions(spp=args.spp, shading_rate=args.shading_rate,

@@ -160,7 +160,7 @@ def _demo_edits(session: Any, frames: int) -> list[tuple[str, Callable[[], None]
     return edits[:frames]
 
 
-def _demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str) -> Any:
+def demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str) -> Any:
     """``lightspeed reference`` of the bake with the session's current lights.
 
     The lights are rebuilt from the session's public light states (``Session.light``),
@@ -288,7 +288,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     try:
         say(f"demo: baking {args.res or 'scene resolution'}, {args.spp} spp ...")
         options = BakeOptions(spp=args.spp, shading_rate=args.shading_rate,
-                              resolution=_parse_res(args.res))
+                              resolution=parse_res(args.res))
         try:
             result = bake(snap, options, ctx=ctx)
         except BakeError as exc:
@@ -340,7 +340,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         t8 = time.perf_counter()
 
         say("demo: reference of the last frame ...")
-        ref = _demo_reference(result, session, ctx, args.reference_shadows)
+        ref = demo_reference(result, session, ctx, args.reference_shadows)
         t9 = time.perf_counter()
         write_image(str(out_dir / "final.exr"), final)
         write_image(str(out_dir / "reference.exr"), ref)
@@ -434,7 +434,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- cycles
 
 
-def _parse_res(text: str | None) -> tuple[int, int] | None:
+def parse_res(text: str | None) -> tuple[int, int] | None:
+    """``"WxH"`` -> (width, height); None for an empty value (CommandError otherwise)."""
     if not text:
         return None
     try:
@@ -450,7 +451,7 @@ def cmd_cycles(args: argparse.Namespace) -> int:
 
     try:
         report = render_cycles(args.scene, args.output, spp=args.spp,
-                               res=_parse_res(args.res), seed=args.seed)
+                               res=parse_res(args.res), seed=args.seed)
     except CyclesError as exc:
         raise CommandError(str(exc)) from exc
     _emit(args, {"command": "cycles", **report},
@@ -467,7 +468,7 @@ def _bake_options(args: argparse.Namespace):
     return BakeOptions(spp=args.spp, shading_rate=args.shading_rate, seed=args.seed,
                        max_layers=args.max_layers,
                        opacity_threshold=args.opacity_threshold,
-                       dynamic=tuple(args.dynamic or ()), resolution=_parse_res(args.res),
+                       dynamic=tuple(args.dynamic or ()), resolution=parse_res(args.res),
                        half_channels=getattr(args, "half", False),
                        memory_budget_mb=args.memory_budget)
 
