@@ -447,6 +447,22 @@ class World:
 # --------------------------------------------------------------------------- snapshot
 
 
+def plain_digest(obj: Any) -> str:
+    """SHA-256 of any snapshot object's plain form (its JSON tree, then its arrays with
+    dtype and shape): the same content gives the same digest in every process."""
+    arrays: dict[str, np.ndarray] = {}
+    tree = _to_plain(obj, arrays)
+    h = hashlib.sha256()
+    h.update(json.dumps(tree, sort_keys=True, separators=(",", ":")).encode())
+    for key in sorted(arrays):
+        a = np.ascontiguousarray(arrays[key])
+        h.update(key.encode())
+        h.update(str(a.dtype).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 @dataclass
 class SceneSnapshot:
     """A whole scene at one frame: the only thing that crosses from Blender."""
@@ -571,16 +587,7 @@ class SceneSnapshot:
 
     def content_hash(self) -> str:
         """SHA-256 of the snapshot's content (stable across processes and runs)."""
-        tree, arrays = self.to_plain()
-        h = hashlib.sha256()
-        h.update(json.dumps(tree, sort_keys=True, separators=(",", ":")).encode())
-        for key in sorted(arrays):
-            a = np.ascontiguousarray(arrays[key])
-            h.update(key.encode())
-            h.update(str(a.dtype).encode())
-            h.update(str(a.shape).encode())
-            h.update(a.tobytes())
-        return h.hexdigest()
+        return plain_digest(self)
 
     def save(self, path: str | os.PathLike[str]) -> None:
         """Write the snapshot to one ``.lssnap`` file (a zip of JSON and .npy), atomically."""

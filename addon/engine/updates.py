@@ -340,18 +340,9 @@ def material_digest(mat: Material, editable: Iterable[str]) -> str:
 
 
 def _digest(obj: Any) -> str:
-    from lightspeed.compiler.scene import _to_plain  # the snapshot's own plain form
+    from lightspeed.compiler.scene import plain_digest
 
-    arrays: dict[str, np.ndarray] = {}
-    tree = _to_plain(obj, arrays)
-    h = hashlib.sha256(json.dumps(tree, sort_keys=True, separators=(",", ":")).encode())
-    for key in sorted(arrays):
-        a = np.ascontiguousarray(arrays[key])
-        h.update(key.encode())
-        h.update(str(a.dtype).encode())
-        h.update(str(a.shape).encode())
-        h.update(a.tobytes())
-    return h.hexdigest()
+    return plain_digest(obj)
 
 
 def scene_key(snapshot: SceneSnapshot, editable: Iterable[str]) -> str:
