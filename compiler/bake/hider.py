@@ -35,7 +35,8 @@ from .raster import PassSample, Rasterizer
 # opacity(instance_index, triangle, bary) -> (N,) or (N, 3) opacity in [0, 1]
 OpacityFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
-MAX_DICE = 64  # segments per triangle edge
+MAX_DICE = 256  # segments per triangle edge (a floor quad across a 960-pixel frame
+# at shading rate 1 wants several hundred; 64 blurred the demo's checker floor)
 
 
 @dataclass
@@ -327,10 +328,14 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
 
 
 _KEY_I = MAX_DICE + 1
+MAX_INSTANCES = (2 ** 63 - 1) // ((1 << 27) * _KEY_I * _KEY_I)  # keys fit in int64
 
 
 def _pack_key(inst, tri, i, j) -> np.ndarray:
     """One int64 per micro-vertex: (instance, triangle, i, j)."""
+    if len(inst) and int(np.max(inst)) >= MAX_INSTANCES:
+        raise ValueError(f"{int(np.max(inst)) + 1} instances: the hider handles at most "
+                         f"{MAX_INSTANCES} at a shading rate above 0")
     return ((inst.astype(np.int64) * (1 << 27) + tri) * _KEY_I + i) * _KEY_I + j
 
 
