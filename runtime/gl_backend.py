@@ -218,39 +218,50 @@ class GLBackend(GLBackendBase):
             self.gatherer = None
         super().release()
 
-    def _resident_visibility(self, v: np.ndarray, samples: int) -> tuple[Any, list[int]]:
+    def _counts(self, level: int | None) -> list[int]:
+        return [mb.count if level is None or level >= LEVELS - 1 else mb.prefix[level]
+                for mb in self.bake.materials]
+
+    def _resident_visibility(self, v: np.ndarray, samples: int, level: int | None = None
+                             ) -> tuple[Any, list[int], list[int]]:
         """The GL copy of visibility ``v`` (``(n, samples)`` or ``(n,)``), made once.
 
-        Per material, the block ``v[start:start + count].T`` (row stride: the material's
-        sample count) at an aligned byte offset.  Kept while ``v`` is alive; visibility
+        Per material, the block ``v[start:start + rows].T`` (row stride ``rows``) at an
+        aligned byte offset, ``rows`` the material's sample count -- or, for an array
+        traced for a coarse ``level`` only, that level's prefix (a moved light's 4x4
+        level uploads a sixteenth of the rows).  Kept while ``v`` is alive; visibility
         arrays are never changed in place (a moved light gets a new one).
         """
         for key in [k for k, e in self._vis_gpu.items() if e[0]() is None]:
             self._vis_gpu.pop(key)[1].release()  # its array is gone
-        entry = self._vis_gpu.get(id(v))
+        key = (id(v), level)
+        entry = self._vis_gpu.get(key)
         if entry is not None and entry[0]() is v:
-            return entry[1], entry[2]
+            return entry[1], entry[2], entry[3]
         v32 = np.asarray(v, np.float32)
+        rows = self._counts(level)
         offsets, total = [], 0
-        for mb in self.bake.materials:
+        for r in rows:
             offsets.append(total)
-            total += -(-(samples * mb.count * 4) // SSBO_ALIGN) * SSBO_ALIGN
+            total += -(-(samples * r * 4) // SSBO_ALIGN) * SSBO_ALIGN
         data = np.zeros(max(total // 4, 1), np.float32)
-        for off, mb in zip(offsets, self.bake.materials):
-            blk = v32[mb.start:mb.start + mb.count]
-            blk = blk.T if blk.ndim == 2 else np.broadcast_to(blk[None, :], (samples, mb.count))
-            data[off // 4:off // 4 + samples * mb.count] = blk.reshape(-1)
+        for off, r, mb in zip(offsets, rows, self.bake.materials):
+            blk = v32[mb.start:mb.start + r]
+            blk = blk.T if blk.ndim == 2 else np.broadcast_to(blk[None, :], (samples, r))
+            data[off // 4:off // 4 + samples * r] = blk.reshape(-1)
         buf = self.ctx.buffer(data.tobytes())
-        self._vis_gpu[id(v)] = (weakref.ref(v), buf, offsets)
-        return buf, offsets
+        self._vis_gpu[key] = (weakref.ref(v), buf, offsets, rows)
+        return buf, offsets, rows
 
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
               vis: Sequence[np.ndarray | None], params: dict, emission: bool,
-              materials: set[int] | None = None) -> np.ndarray:
+              materials: set[int] | None = None, coarse_vis: bool = False) -> np.ndarray:
         """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples of
         ``materials`` (indices; None: every material).
 
-        Samples outside the level's prefix of each shaded material are 0.
+        ``coarse_vis``: the visibility was traced for this level's prefix only (only
+        those rows are uploaded).  Samples outside the level's prefix of each shaded
+        material are 0.
         """
         lights = list(lights)
         programs = tuple(dict.fromkeys(li.program for li in lights))
@@ -258,7 +269,8 @@ class GLBackend(GLBackendBase):
         single = len(lights) == 1 and len(vis) >= 1
         resident = None
         if single and vis[0] is not None and isinstance(vis[0], np.ndarray):
-            resident = self._resident_visibility(vis[0], lights[0].samples)
+            resident = self._resident_visibility(vis[0], lights[0].samples,
+                                                 level if coarse_vis else None)
         temps: list = []
         done: list[tuple[int, int]] = []
         try:
@@ -279,10 +291,10 @@ class GLBackend(GLBackendBase):
                     self.ones.bind_to_storage_buffer(3)
                     stride = 0
                 elif resident is not None:
-                    buf, offsets = resident
+                    buf, offsets, rows = resident
                     buf.bind_to_storage_buffer(
-                        3, offset=offsets[k], size=max(lights[0].samples * mb.count * 4, 4))
-                    stride = mb.count
+                        3, offset=offsets[k], size=max(lights[0].samples * rows[k] * 4, 4))
+                    stride = rows[k]
                 else:
                     rows = glsl.visibility_rows(
                         lights, [None if v is None else v[mb.start:mb.start + count]

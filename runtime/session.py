@@ -513,19 +513,22 @@ class Session:
 
     def _shade(self, level: int, names: list[str], emission: bool = False,
                materials: set[int] | None = None) -> np.ndarray:
-        return self._shade_with(level, [self._lights[n].instance for n in names],
-                                [self._visibility(n, level) for n in names], emission,
-                                materials)
+        vis = [self._visibility(n, level) for n in names]
+        coarse = all(not self._vis[(n, self._lights[n].shape_version)].done_full
+                     for n in names) and level < LEVELS - 1
+        return self._shade_with(level, [self._lights[n].instance for n in names], vis,
+                                emission, materials, coarse)
 
     def _shade_with(self, level: int, lights: list[nb.LightInstance],
                     vis: list[np.ndarray | None], emission: bool = False,
-                    materials: set[int] | None = None) -> np.ndarray:
+                    materials: set[int] | None = None, coarse_vis: bool = False
+                    ) -> np.ndarray:
         """Colours (n, 3) of ``lights`` over the level's samples of ``materials`` (None:
-        all); zero elsewhere."""
+        all); zero elsewhere.  ``coarse_vis``: ``vis`` was traced for this level only."""
         self.stats["shading_passes"] += 1
         if self._gl is not None:
             return self._gl.shade(level, lights, vis, self.material_params, emission,
-                                  materials)
+                                  materials, coarse_vis)
         out = np.zeros((self.n, 3), dtype=np.float32)
         for k, mb in enumerate(self.bake.materials):
             n = self._count(mb, level)

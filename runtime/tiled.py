@@ -310,9 +310,10 @@ class TiledGLBackend(GLBackendBase):
 
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
               vis: Sequence[np.ndarray | None], params: dict, emission: bool,
-              materials: set[int] | None = None) -> np.ndarray:
+              materials: set[int] | None = None, coarse_vis: bool = False) -> np.ndarray:
         """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples of
-        ``materials`` (indices; None: every material), streamed in arena-sized chunks.
+        ``materials`` (indices; None: every material), streamed in arena-sized chunks
+        (``coarse_vis`` changes nothing here: chunks upload only the rows they shade).
 
         Samples outside the level's prefix of each shaded material are 0.
         """
