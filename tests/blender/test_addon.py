@@ -448,6 +448,39 @@ def test_batch_render_of_a_saved_file(scene, tmp_path):
     _check_close(read_image(out), read_image(first), TOL_REL, "batch", tmp_path)
 
 
+def test_compare_with_cycles_shows_a_heat_map(scene):
+    """The Compare operator renders Cycles in a child process and loads the heat map."""
+    from lightspeed.addon.ui.operators import LAST
+
+    scene = bpy.context.scene  # the batch-render test reopened the file
+    scene.cycles.samples = 64
+    assert bpy.ops.lightspeed.compare_cycles() == {"FINISHED"}
+    img = bpy.data.images["Lightspeed vs Cycles"]
+    assert tuple(img.size) == RES
+    m = LAST["compare"]
+    assert all(np.isfinite(m[k]) for k in ("rmse", "mean_8bit_pct", "p99_8bit_pct"))
+    # The same scene, lit the same way: a few percent at most (48x27, 64 spp Cycles).
+    assert m["mean_8bit_pct"] < 5.0, m
+    px = np.empty(RES[0] * RES[1] * 4, np.float32)
+    img.pixels.foreach_get(px)
+    assert px.reshape(-1, 4)[:, :3].max() > 0.0  # some error is shown, not a blank image
+
+
+def test_clear_cache_removes_the_caches_and_f12_bakes_again(scene, tmp_path):
+    """Clear Cache deletes this scene's caches; the next F12 bakes a new one."""
+    from lightspeed.addon.engine import bake_job
+
+    scene = bpy.context.scene  # the batch-render test reopened the file
+    cache = scene["test_cache"]
+    assert os.path.isdir(cache)
+    assert bpy.ops.lightspeed.clear_cache() == {"FINISHED"}
+    assert not os.path.exists(cache)
+    jobs = len(bake_job.SERVICE.process.client().jobs()) if bake_job.SERVICE.process else 0
+    _render_f12(scene, str(tmp_path / "again.exr"))
+    assert len(bake_job.SERVICE.process.client().jobs()) == jobs + 1
+    assert os.path.isfile(os.path.join(cache, "manifest.json"))  # same key, baked again
+
+
 def test_unregister_leaves_nothing_behind(addon):
     """Last: unregister removes handlers, timers, the service, threads and panel hooks."""
     from lightspeed.addon import _on_load_pre
