@@ -220,6 +220,116 @@ def test_f12_matches_cli_render_of_the_same_cache(scene, tmp_path):
     _check_close(new, ref, TOL_REL, "f12", tmp_path)
 
 
+_VIEW_DRAW_CHECK = r"""
+import json, sys
+import bpy, gpu
+import numpy as np
+from mathutils import Matrix
+
+import lightspeed.addon as addon
+from lightspeed.addon.engine import viewport
+from lightspeed.addon.engine.relight import Frame, Status
+
+addon.register()
+sc = bpy.context.scene
+sc.render.engine = "BLENDER_WORKBENCH"  # a GPU render makes bpy's gpu module usable
+sc.render.resolution_x = sc.render.resolution_y = 8
+bpy.ops.render.render()
+sc.render.engine = "LIGHTSPEED"
+
+h, w = 27, 48
+yy, xx = np.mgrid[0:h, 0:w]
+img = np.stack([xx / (w - 1), yy / (h - 1), np.full((h, w), 0.25), np.ones((h, w))],
+               -1).astype(np.float32)  # row 0 at the top
+
+
+class Worker:
+    status = Status(state="idle")
+
+    def latest(self):
+        return Frame(img, 3, {"total_s": 0.002}, 1, "")
+
+    def stop(self):
+        pass
+
+
+class Engine:
+    stats = None
+
+    def bind_display_space_shader(self, scene):
+        pass
+
+    def unbind_display_space_shader(self):
+        pass
+
+    def update_stats(self, a, b):
+        self.stats = [a, b]
+
+    def tag_redraw(self):
+        pass
+
+
+class Region:
+    width, height = w, 161  # fitted at scale 1: rows 67..93 from the bottom
+
+
+class RV3D:
+    view_perspective = "PERSP"  # not the camera view: fitted, with the hint
+
+
+class Context:
+    region, region_data = Region(), RV3D()
+
+
+class Depsgraph:
+    scene = sc
+
+
+engine = Engine()
+vs = viewport.ViewportSession(engine)
+vs.worker = Worker()
+engine._lightspeed_viewport = vs
+off = gpu.types.GPUOffScreen(Region.width, Region.height, format="RGBA32F")
+with off.bind():
+    fb = gpu.state.active_framebuffer_get()
+    fb.clear(color=(0.0, 0.0, 0.0, 0.0))
+    with gpu.matrix.push_pop(), gpu.matrix.push_pop_projection():
+        gpu.matrix.load_matrix(Matrix.Identity(4))
+        gpu.matrix.load_projection_matrix(Matrix((
+            (2.0 / Region.width, 0, 0, -1), (0, 2.0 / Region.height, 0, -1),
+            (0, 0, 1, 0), (0, 0, 0, 1))))
+        viewport.view_draw(engine, Context(), Depsgraph())
+    got = np.array(fb.read_color(0, 0, Region.width, Region.height, 4, 0, "FLOAT")
+                   .to_list(), dtype=np.float32).reshape(Region.height, Region.width, 4)
+off.free()
+vs.close()
+drawn = got[67:67 + h][::-1]  # bottom-up rows back to row 0 at the top
+err = float(np.abs(drawn[..., :3] - img[..., :3]).max())
+addon.unregister()
+print(json.dumps({"err": err, "stats": engine.stats}))
+"""
+
+
+def test_view_draw_puts_the_newest_level_on_screen(tmp_path):
+    """view_draw uploads the newest frame and draws it upright, fitted in the region.
+
+    Runs in a child process: bpy's gpu module draws in background mode only once a GPU
+    render has made Blender's own context, which must not be current on the thread
+    this test process's moderngl contexts use (DESIGN.md 6).  The display-space shader
+    needs a live RenderEngine, so a stand-in binds nothing: this checks the upload, the
+    row order, the placement and the status line, not the colour management (and not
+    the blf text, which bpy draws nothing of in background mode).
+    """
+    script = tmp_path / "view_draw_check.py"
+    script.write_text(_VIEW_DRAW_CHECK)
+    proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["err"] <= 2e-3, out  # float texture, no colour management: exact-ish
+    assert out["stats"] == ["Lightspeed", "Level 4/4 in 2.0 ms"]
+
+
 def test_lightgroup_pass(scene, tmp_path, monkeypatch):
     """A view-layer light group becomes a Combined_<group> pass: that light alone.
 
