@@ -89,6 +89,20 @@ def sample_cone(axis: Node, one_minus_cos: Node, u: Node) -> Node:
     return ir.normalize(t * (x * s) + b * (y * s) + axis * cos_t)
 
 
+#: Shortest shading-point-to-light-sample distance (m): a light sample closer than this
+#: (a light placed exactly on a surface) is taken at this distance, along ``fallback``,
+#: so that 1/d^2 and the direction stay finite (1e9 W at 1e-6 m is ~8e19, far from the
+#: float32 limit).
+MIN_LIGHT_DISTANCE = 1e-6
+
+
+def _safe_offset(v: Node, fallback: Node) -> Node:
+    """``v``, or ``MIN_LIGHT_DISTANCE`` along the unit ``fallback`` when ``v`` is
+    shorter (a zero vector has no direction and 1/|v|^2 no value)."""
+    short = ir.lt(ir.dot(v, v), MIN_LIGHT_DISTANCE * MIN_LIGHT_DISTANCE)
+    return ir.select(short, fallback * MIN_LIGHT_DISTANCE, v)
+
+
 def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
     """Direction, radiance/pdf and distance of a point/spot light sample, and d^2.
 
@@ -97,7 +111,8 @@ def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
     ``strength / (4 pi (d^2 + r^2))`` rather than ``/ (4 pi d^2)``), sampled uniformly
     by area; without it, the sphere's visible cone is sampled uniformly.
     """
-    to_light = _p("location", VEC3, (0.0, 0.0, 0.0)) - P
+    to_light = _safe_offset(_p("location", VEC3, (0.0, 0.0, 0.0)) - P,
+                            ir.const((0.0, 0.0, 1.0), VEC3))
     d2 = ir.dot(to_light, to_light)
     d = ir.sqrt(d2)
     axis = to_light / d
@@ -113,7 +128,7 @@ def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
     # Le = strength / (4 pi^2 r^2) and A = pi r^2.
     dx, dy = concentric_disk(u)
     t_axis, b_axis = orthonormal_basis(axis)
-    to_sample = to_light + (t_axis * dx + b_axis * dy) * radius
+    to_sample = _safe_offset(to_light + (t_axis * dx + b_axis * dy) * radius, axis)
     t2 = ir.dot(to_sample, to_sample)
     t = ir.sqrt(t2)
     L_disk = to_sample / t
@@ -160,7 +175,7 @@ def area_light() -> Program:
     ly = ir.select(ellipse, dy * (0.5 * size_y), (ir.component(u, 1) - 0.5) * size_y)
     point = (_p("location", VEC3, (0.0, 0.0, 0.0)) + _p("axis_u", VEC3, (1.0, 0.0, 0.0)) * lx
              + _p("axis_v", VEC3, (0.0, 1.0, 0.0)) * ly)
-    to_light = point - P
+    to_light = _safe_offset(point - P, -_p("direction", VEC3, (0.0, 0.0, -1.0)))
     t2 = ir.dot(to_light, to_light)
     t = ir.sqrt(t2)
     L = to_light / t

@@ -537,7 +537,15 @@ class SceneSnapshot:
     def validate(self) -> None:
         """Raise SnapshotError naming the object when something is inconsistent."""
         for key, mesh in self.meshes.items():
-            _validate_mesh(key, mesh)
+            try:
+                _validate_mesh(key, mesh)
+            except SnapshotError as exc:  # name the objects: that is what users see
+                users = sorted({i.object_name for i in self.instances if i.mesh == key})
+                if not users:
+                    raise
+                raise SnapshotError(f"object{'s' if len(users) > 1 else ''} "
+                                    f"{', '.join(repr(u) for u in users)}: {exc}; fix the "
+                                    f"mesh (or hide the object) and export again") from None
         ids: set[int] = set()
         names: set[str] = set()
         for inst in self.instances:
@@ -564,7 +572,12 @@ class SceneSnapshot:
             if lt.type == "AREA" and lt.shape not in AREA_SHAPES:
                 raise SnapshotError(f"light '{lt.name}': unknown area shape '{lt.shape}'")
             _check_matrix(f"light '{lt.name}'", lt.matrix_world)
-            for v, what in ((lt.energy, "energy"), (lt.radius, "radius"), (lt.size, "size")):
+            for v, what in ((lt.energy, "energy"), (lt.radius, "radius"), (lt.size, "size"),
+                            (lt.size_y, "size_y"), (lt.spot_size, "spot_size"),
+                            (lt.spot_blend, "spot_blend"), (lt.angle, "angle"),
+                            (lt.exposure, "exposure"), (lt.diffuse_factor, "diffuse_factor"),
+                            (lt.specular_factor, "specular_factor"),
+                            *((c, "color") for c in lt.color)):
                 if not math.isfinite(v):
                     raise SnapshotError(f"light '{lt.name}': {what} is not finite ({v})")
         if self.camera.type not in CAMERA_TYPES:
@@ -665,6 +678,12 @@ def _validate_mesh(key: str, mesh: Mesh) -> None:
     for name, at in {**mesh.color_attributes, **mesh.attributes}.items():
         if at.data.ndim != 3 or at.data.shape[:2] != (t, 3):
             raise SnapshotError(f"mesh '{key}': attribute '{name}' shape {at.data.shape}")
+    # Shading reads these at every sample: NaN or Inf would reach the image.
+    for what, data in ([("corner normals", mesh.corner_normals)]
+                       + [(f"UV map '{n}'", a) for n, a in mesh.uv_maps.items()]
+                       + [(f"tangents '{n}'", a) for n, a in mesh.tangents.items()]):
+        if not np.all(np.isfinite(data)):
+            raise SnapshotError(f"mesh '{key}': {what} contain NaN or Inf")
 
 
 def _validate_tree(what: str, tree: NodeTree, scene: SceneSnapshot) -> None:

@@ -452,7 +452,18 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
             dyn, layout = cm.dynamic, cm.layout
         packed = layout.pack({n: vals[n] for n in layout.names}, b - a)
         if options.half_channels:
-            packed = packed.astype(np.float16)
+            with np.errstate(over="ignore"):
+                half = packed.astype(np.float16)
+            over = np.isfinite(packed) & ~np.isfinite(half)
+            if over.any():  # beyond float16's range (65504): keep this material float32
+                col = int(np.argwhere(over)[0][1])
+                chan = next(c.name for c in layout.channels
+                            if c.offset <= col < c.offset + c.size)
+                diagnostics.append(f"material '{name}': cached channel '{chan}' reaches "
+                                   f"{float(np.abs(packed[:, col]).max()):.3g}, beyond "
+                                   f"float16's range: its channels are stored as float32")
+            else:
+                packed = half
         bad = ~np.isfinite(packed.astype(np.float32))
         if bad.any():
             row, col = np.argwhere(bad)[0]

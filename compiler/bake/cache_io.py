@@ -26,6 +26,7 @@ from .cache import CacheContents, CacheError, options_hash, read_cache, write_ca
 from .compress import Compression
 from .graphgen import scene_graph
 from .ifb import LEVELS, IndirectFramebuffer
+from .needs import needed_light_types, scene_report
 
 
 def _image(a: np.ndarray, w: int, h: int) -> np.ndarray:
@@ -64,6 +65,8 @@ def needs(result: BakeResult) -> dict[str, Any]:
         "materials": [m.name or "(default)" for m in result.materials],
         "textures": sorted({n.attr("image") for m in result.materials for n in m.static.nodes
                             if n.op == "tex2d"}),
+        # Per pass, channel, shader variant and sample set: needed or not, why, cost.
+        "report": scene_report(result),
     }
 
 
@@ -102,7 +105,7 @@ def write_bake(result: BakeResult, path: str) -> None:
             "compression": {"constants": m.compression.constants,
                             "aliases": m.compression.aliases, **m.compression.report()},
             "channel_dtype": str(m.channels.dtype), "diagnostics": m.diagnostics})
-    for ltype in sorted({lt.type for lt in result.scene.lights} | {"WORLD"}):
+    for ltype in needed_light_types(result.scene, result.background):  # no unused types
         shaders[f"light_{ltype.lower()}"] = glsl.generate_light_glsl(
             light_program_for(ltype)).source
     scene_hash = result.scene.content_hash()
