@@ -29,6 +29,7 @@ OpenGL 4.3 context can be made.
 from __future__ import annotations
 
 import copy
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -77,12 +78,18 @@ class RenderResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+_UIDS = itertools.count()
+
+
 @dataclass
 class _LightState:
     light: Light
     instance: nb.LightInstance
     version: int = 0  # bumps on every edit
     shape_version: int = 0  # bumps when the light moves or changes shape
+    # One per light added (a light removed and added again under its name is another
+    # light: its shadows and cached contribution must not be the old one's).
+    uid: int = field(default_factory=lambda: next(_UIDS))
 
 
 def _euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -381,13 +388,31 @@ class Session:
             raise NeedsRebake(f"'{name}' was not marked editable when the scene was baked "
                               f"(editable: {', '.join(sorted(self._editable)) or 'none'}); "
                               f"bake again with --dynamic \"{name}\"")
-        self.material_params[name] = value
         k = self._param_material[name]
+        self.material_params[name] = self._checked_input(k, name, value)
         for level in range(LEVELS):
             self._stale_slices[level].add(k)
         mb = self.bake.materials[k]
         self.graph.mark(f"material:{mb.name or '(default)'}", ALL,
                         f"material:{mb.name or '(default)'}")
+
+    def _checked_input(self, k: int, name: str, value: Any) -> Any:
+        """``value`` as the editable input's type wants it (SessionError otherwise)."""
+        mb = self.bake.materials[k]
+        node = mb.dynamic.params().get(name) or mb.lowered.params().get(name)
+        typ = node.type if node is not None else "float"
+        if typ in ("float", "int", "bool"):
+            v = _as_float(value[0] if isinstance(value, (tuple, list)) and len(value) == 1
+                          else value, f"material input '{name}'")
+            return int(v) if typ == "int" else bool(v) if typ == "bool" else v
+        n = {"vec2": 2, "vec3": 3, "vec4": 4, "color": 3}.get(typ)
+        if n is None:
+            raise SessionError(f"material input '{name}': a {typ} input cannot be edited")
+        seq = list(value) if isinstance(value, (tuple, list, np.ndarray)) else \
+            str(value).split(",")
+        if typ == "color" and len(seq) == 4:
+            seq = seq[:3]  # Blender's colours carry alpha; the shader's colour does not
+        return _as_vec(seq, n, f"material input '{name}'")
 
     def require_same(self, what: str) -> None:
         """Refuse an edit the cache cannot serve (geometry, camera...)."""
@@ -420,7 +445,7 @@ class Session:
     def _visibility(self, name: str, level: int = LEVELS - 1) -> np.ndarray | None:
         """Visibility of a light's current shape, traced only as far as ``level`` needs."""
         st = self._lights[name]
-        key = (name, st.shape_version)
+        key = (st.uid, st.shape_version)
         if key not in self._vis:
             recv = bshade.receiver_mask(self.scene, st.light, self.bake.instances,
                                         self.bake.sample_instance)
@@ -487,10 +512,10 @@ class Session:
         of the cache, so old configurations reshaded with the new inputs still cancel.
         """
         st = self._lights[name]
-        key = (st.version, st.shape_version)
+        key = (st.uid, st.version, st.shape_version)
         if (name, key) not in self._configs:
             self._visibility(name, 0)  # make sure the shape's record exists
-            self._configs[(name, key)] = (st.instance, self._vis[(name, st.shape_version)])
+            self._configs[(name, key)] = (st.instance, self._vis[(st.uid, st.shape_version)])
         return key
 
     def _contribution(self, level: int, name: str, key: Any) -> np.ndarray:
@@ -507,15 +532,15 @@ class Session:
             live.add((self.unfrozen, self._key(self.unfrozen)))
         for ck in [ck for ck in self._configs if ck not in live]:
             del self._configs[ck]
-        current = {(n, st.shape_version) for n, st in self._lights.items()}
+        current = {(st.uid, st.shape_version) for st in self._lights.values()}
         for vk in [vk for vk in self._vis if vk not in current]:
             del self._vis[vk]
 
     def _shade(self, level: int, names: list[str], emission: bool = False,
                materials: set[int] | None = None) -> np.ndarray:
         vis = [self._visibility(n, level) for n in names]
-        coarse = all(not self._vis[(n, self._lights[n].shape_version)].done_full
-                     for n in names) and level < LEVELS - 1
+        coarse = all(not self._vis[(self._lights[n].uid, self._lights[n].shape_version)]
+                     .done_full for n in names) and level < LEVELS - 1
         return self._shade_with(level, [self._lights[n].instance for n in names], vis,
                                 emission, materials, coarse)
 

@@ -206,7 +206,7 @@ void main() {
         precise double side_dot = (nl.x + nl.y) + nl.z;
         double side = side_dot < 0.0LF ? -1.0LF : 1.0LF;
         dvec3 ap = abs(Pd);
-        precise double scale = 1.0e-5LF * max(1.0LF, max(max(ap.x, ap.y), ap.z));
+        precise double scale = max(1.0e-5LF, 1.0e-6LF * max(max(ap.x, ap.y), ap.z));
         precise dvec3 od = Pd + (Nd * side) * scale;
         float dist = ls.distance;
         bool finite = (floatBitsToUint(dist) & 0x7f800000u) != 0x7f800000u;

@@ -124,10 +124,15 @@ def receiver_mask(scene: SceneSnapshot, light: Light, instances: tuple[str, ...]
 
 
 def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
-    """Shadow ray origins: pushed off the surface along the geometric normal facing L."""
+    """Shadow ray origins: pushed off the surface along the geometric normal facing L.
+
+    By ``max(1e-5, 1e-6 |P|)``: about 8 float32 ulps of the position, so the lift stays
+    in proportion to float precision far from the origin (``1e-5 |P|`` was 1 m at 1e5 m
+    and lost every contact shadow there).
+    """
     side = np.sign(np.sum(Ng * L, axis=1, keepdims=True))
     side = np.where(side == 0, 1.0, side)
-    scale = 1e-5 * np.maximum(1.0, np.abs(P).max(axis=1, keepdims=True))
+    scale = np.maximum(1e-5, 1e-6 * np.abs(P).max(axis=1, keepdims=True))
     return P + Ng * side * scale
 
 

@@ -214,13 +214,6 @@ def test_a_light_exactly_at_a_shading_sample_is_finite(rig) -> None:
         _restore(s, "Key", old)
 
 
-@pytest.mark.xfail(strict=True, reason="needs a fix in runtime/session.py: a light removed "
-                   "and added again under the same name before the next render keeps the "
-                   "removed light's visibility and light-cache key (both keyed by name and "
-                   "per-light version counters that restart at 0): 5.7% of the image max "
-                   "here.  Give every added light a session-unique id in _key and the _vis "
-                   "keys (or drop the name's _vis/_configs entries once the light cache "
-                   "has subtracted it)")
 def test_a_light_re_added_under_its_old_name_gets_new_shadows(rig) -> None:
     s = Session(rig.path, backend="numpy")  # its own: the bug leaves a session stale
     s.add_light(Light("Again", type="SUN", energy=2.0,

@@ -92,12 +92,6 @@ def test_editable_extreme_inputs_are_finite_and_exact(editable, gl_ctx, rough, m
     _check_sessions(path, result, ref, gl_ctx, "editable", params)
 
 
-@pytest.mark.xfail(strict=True, reason="needs a fix in runtime/session.py "
-                   "(set_material_input): values are stored unchecked, so a NaN reaches "
-                   "the shading and an RGBA colour (Blender's Base Color socket has 4 "
-                   "values) fails deep in the render with 'color value of shape (4,)'; "
-                   "check finiteness and shape against the parameter's IR type there, "
-                   "dropping the alpha of a 4-value colour")
 def test_material_inputs_are_checked_at_the_edit(editable) -> None:
     s = Session(editable.path, backend="numpy")
     try:

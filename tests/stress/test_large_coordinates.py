@@ -12,9 +12,9 @@ brackets, on the 32x24 stress scene):
   (0.6%: float32 light-to-surface vectors over ~3 m at 8 mm precision), mean <= 0.2%;
 * shadowed lighting vs the origin: hard shadow edges flip on sub-ulp changes, so the
   bound is on the share of pixels off by more than 1% of the image max: <= 5% at 1e4 m
-  (3.9%).  At 1e5 m it is 34% today (shadow rays start 1e-5 |P| = 1-2 m off the
-  surface): ``test_shadows_far_from_the_origin`` is marked xfail until the ray offset
-  is bounded by float32 precision instead (see its reason).
+  (3.9%), and at 1e5 m too (``test_shadows_far_from_the_origin``).  Shadow rays
+  start ``max(1e-5, 1e-6 |P|)`` off the surface, about 8 float32 ulps of the
+  position (``1e-5 |P|`` was 1-2 m at 1e5 m: 34% of the pixels were off).
 """
 
 from __future__ import annotations
@@ -112,11 +112,5 @@ def test_shadows_at_1e4_m_are_the_shadows_at_the_origin(origin_images, gl_ctx,
     _shadow_check((1e4, 0.0, 0.0), 0.05, origin_images, gl_ctx, tmp_path)
 
 
-@pytest.mark.xfail(strict=True, reason="shadow rays start 1e-5 * max(1, |P|) off the "
-                   "surface (compiler/bake/shade.py ray_offset, mirrored bit for bit in "
-                   "runtime/shadow_rays.py's _LIGHT_MAIN): 1-2 m at 1e5 m, so contact "
-                   "shadows vanish (34% of the pixels off by >1%).  Fix in both at once: "
-                   "lift by max(1e-5, 1e-6 * |P|) (8 float32 ulps; measured 3.8% of the "
-                   "pixels at 1e5 m; the same lift as now for |P| <= 1)")
 def test_shadows_far_from_the_origin(origin_images, gl_ctx, tmp_path) -> None:
     _shadow_check((1e5, 1e5, 0.0), 0.05, origin_images, gl_ctx, tmp_path)
