@@ -370,6 +370,7 @@ def _bake(snap: Any, run: BakeRun, res: tuple[int, int] | None, ctx: Any, cache:
           progress: Progress) -> tuple[Any, dict[str, Any]]:
     from .bake.baker import BakeError, BakeOptions, bake
     from .bake.cache_io import write_bake
+    from .bake.needs import scene_report
 
     opts = BakeOptions(spp=run.spp, shading_rate=run.shading_rate, resolution=res,
                        half_channels=run.half)
@@ -389,7 +390,9 @@ def _bake(snap: Any, run: BakeRun, res: tuple[int, int] | None, ctx: Any, cache:
             "timings": result.timings, "cache_bytes": dir_bytes(cache),
             "resolution": st["resolution"], "subpixel_samples": st["subpixel_samples"],
             "shading_samples": st["shading_samples_kept"], "ifb_entries": st["ifb_entries"],
-            "diagnostics": result.diagnostics}
+            "diagnostics": result.diagnostics,
+            # Per pass, channel, shader variant and sample set: needed, why, cost.
+            "pays_for": scene_report(result)}
     progress(f"bake {run.label}: {bake_s:.2f} s, {st['shading_samples_kept']} shading "
              f"samples, {st['ifb_entries']} IFB entries, cache "
              f"{info['cache_bytes'] / 2**20:.2f} MiB")
@@ -779,6 +782,12 @@ def markdown(report: dict[str, Any]) -> str:
                          f"{row['full_level_ms']:.2f} | {vc['rmse']:.4g} | "
                          f"{vc['mean_8bit_pct']:.3g} | {row['speed_ratio']['text']} | "
                          f"{row['speed_ratio_by_metric'][other]['text']} | |")
+    pays = report.get("lightspeed", {}).get("bake", {}).get("pays_for")
+    if pays:
+        from .bake.needs import format_report
+
+        lines += ["", "## What the scene pays for (the base bake)", "", "```"]
+        lines += format_report(pays) + ["```"]
     lines += ["", "## Bars (DESIGN.md section 5)", ""]
     lines += [f"* {v}" for v in report["verdicts"]]
     notes = report.get("notes") or []

@@ -99,6 +99,13 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
     assert "light-samples=4" in md and "bar >= 100x" in md
     assert ls["edits"]["light"] == "Key"  # basic has a light named Key: it is the one edited
     assert md.count("| one light (Key) |") == 4 and md.count("| all lights |") == 4
+    # What the scene paid for: basic has shadows and one camera time, no transparency.
+    pays = report["lightspeed"]["bake"]["pays_for"]
+    assert set(pays) >= {"passes", "channels", "shader_variants", "sample_sets"}
+    assert pays["passes"]["shadow_geometry"]["needed"]
+    assert not pays["passes"]["opacity_evaluation"]["needed"]
+    assert not pays["sample_sets"]["time"]["needed"] and not pays["sample_sets"]["lens"]["needed"]
+    assert "What the scene pays for" in md
 
     buf = oiio.ImageBuf(str(out / "bench.png"))
     assert not buf.has_error, buf.geterror()
