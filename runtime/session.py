@@ -56,6 +56,9 @@ LIGHT_PROPS = ("color", "energy", "exposure", "location", "rotation", "matrix_wo
                "radius", "spot_size", "spot_blend", "size", "size_y", "shape", "angle",
                "cast_shadow", "use_soft_falloff", "diffuse_factor", "specular_factor",
                "normalize")
+#: Properties a light's contribution is linear in (colour x energy x 2^exposure): an edit
+#: of only these rescales the unfrozen light's cached unit contribution, no shading.
+SCALE_PROPS = ("color", "energy", "exposure")
 #: Properties that move or reshape a light (its shadows must be traced again).
 SHAPE_PROPS = ("location", "rotation", "matrix_world", "radius", "size", "size_y", "shape",
                "angle", "use_soft_falloff", "cast_shadow")
@@ -90,6 +93,7 @@ class _LightState:
     # One per light added (a light removed and added again under its name is another
     # light: its shadows and cached contribution must not be the old one's).
     uid: int = field(default_factory=lambda: next(_UIDS))
+    shading_version: int = 0  # bumps on edits other than colour/energy/exposure
 
 
 def _euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -256,6 +260,10 @@ class Session:
         self._images: list[np.ndarray | None] = [None] * LEVELS
         # Per level, materials whose cached slice must be re-summed (an input changed).
         self._stale_slices: list[set[int]] = [set() for _ in range(LEVELS)]
+        # Per level, the unfrozen light's contribution at unit colour and energy:
+        # (key, colours, materials shaded).  Colour/energy edits only rescale it.
+        self._unit: list[tuple[Any, np.ndarray, set[int]] | None] = [None] * LEVELS
+        self._material_edits = 0
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
                                       "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0}
         self._gl = None
@@ -337,6 +345,8 @@ class Session:
         st.version += 1
         if moved:
             st.shape_version += 1
+        if any(k not in SCALE_PROPS for k in props):
+            st.shading_version += 1
         self._unfreeze(name)
         self.graph.mark(f"light:{name}", graphgen.SHAPE_ASPECT if moved else "color",
                         f"light:{name}")
@@ -390,6 +400,7 @@ class Session:
                               f"bake again with --dynamic \"{name}\"")
         k = self._param_material[name]
         self.material_params[name] = self._checked_input(k, name, value)
+        self._material_edits += 1
         for level in range(LEVELS):
             self._stale_slices[level].add(k)
         mb = self.bake.materials[k]
@@ -607,7 +618,7 @@ class Session:
                        if self.graph.desc.node(s).kind == "shade"}
             lit = mats & reached
             if lit:
-                c = self._shade(level, [u], materials=lit)
+                c = self._unfrozen_colors_for(level, u, lit)
                 for k in lit:
                     mb = self.bake.materials[k]
                     buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
@@ -615,6 +626,38 @@ class Session:
                 mb = self.bake.materials[k]
                 buf[mb.start:mb.start + mb.count] = 0.0
         self._tick("shade_s", t0)
+
+    def _unfrozen_colors_for(self, level: int, name: str, mats: set[int]) -> np.ndarray:
+        """The unfrozen light's colours over ``mats``: its unit-colour, unit-energy
+        contribution (shaded once per shape, shading parameters and material inputs)
+        times colour x energy x 2^exposure, which it is linear in.  Lights with a node
+        tree are shaded every time (their output need not be linear)."""
+        st = self._lights[name]
+        scale = np.asarray(st.light.color, np.float32) * np.float32(
+            st.light.energy * 2.0 ** getattr(st.light, "exposure", 0.0))
+        unit_light = copy.deepcopy(st.light)
+        unit_light.color, unit_light.energy, unit_light.exposure = (1.0, 1.0, 1.0), 1.0, 0.0
+        unit = self._instance_for(unit_light, st.instance.samples)
+        if unit.program is not light_instance(unit_light, st.instance.samples).program \
+                or not np.all(np.isfinite(scale)):
+            return self._shade(level, [name], materials=mats)  # a light node tree
+        vis = self._visibility(name, level)
+        full = self._vis[(st.uid, st.shape_version)].done_full  # coarse shadows differ
+        key = (st.uid, st.shading_version, st.shape_version, self._material_edits, full)
+        entry = self._unit[level]
+        if entry is None or entry[0] != key:
+            entry = (key, np.zeros((self.n, 3), np.float32), set())
+            self._unit[level] = entry
+        todo = mats - entry[2]
+        if todo:
+            coarse = level < LEVELS - 1 and not full
+            c = self._shade_with(level, [unit], [vis], False, todo, coarse)
+            for k in todo:
+                mb = self.bake.materials[k]
+                entry[1][mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+            entry[2].update(todo)
+        self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not todo)
+        return entry[1] * scale
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()

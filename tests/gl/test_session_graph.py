@@ -201,3 +201,34 @@ def test_shadow_maps_fall_back_to_rays_for_transparent_shadows(tmp_path, gl_ctx)
     finally:
         s.release()
         rays.release()
+
+
+@pytest.mark.parametrize("backend", ["numpy", "gl"])
+def test_colour_and_energy_edits_rescale_without_shading(cache, gl_ctx, backend) -> None:
+    ctx = gl_ctx if backend == "gl" else None
+    s = Session(cache, backend=backend, ctx=ctx)
+    try:
+        s.set_light("Key", energy=150.0)
+        for lv in range(4):
+            s.render(lv)
+        # Coarse levels shaded before the full trace used coarse shadows: once more.
+        s.set_light("Key", energy=160.0)
+        for lv in range(4):
+            s.render(lv)
+        passes = s.stats["shading_passes"]
+        for k, (col, e) in enumerate([((1.0, 0.4, 0.2), 90.0), ((0.2, 0.5, 1.0), 400.0)]):
+            s.set_light("Key", color=col, energy=e, exposure=0.5 * k)
+            imgs = [s.render(lv).image for lv in range(4)]
+        assert s.stats["shading_passes"] == passes  # rescaled, not shaded
+        s.set_light("Key", specular_factor=0.3)  # not a scale: shaded again
+        s.render(3)
+        assert s.stats["shading_passes"] == passes + 1
+        fresh = Session(cache, backend=backend, ctx=ctx)
+        try:
+            fresh.set_light("Key", color=(0.2, 0.5, 1.0), energy=400.0, exposure=0.5)
+            for lv in range(4):
+                _close(imgs[lv], fresh.render(lv).image, rtol=1e-5)
+        finally:
+            fresh.release()
+    finally:
+        s.release()
