@@ -264,6 +264,12 @@ class Session:
         # (key, colours, materials shaded).  Colour/energy edits only rescale it.
         self._unit: list[tuple[Any, np.ndarray, set[int]] | None] = [None] * LEVELS
         self._material_edits = 0
+        self._last_scaled: tuple[Any, np.ndarray] | None = None
+        # Per level, (unit entry, scale) when the unfrozen colours are exactly the unit
+        # contribution times a scale; the gather is linear, so the image is then the
+        # cache's image plus scale x the unit's image, each gathered once.
+        self._scaled: list[tuple[Any, np.ndarray] | None] = [None] * LEVELS
+        self._gathered: dict[tuple[str, int], tuple[Any, np.ndarray]] = {}
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
                                       "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0}
         self._gl = None
@@ -328,6 +334,7 @@ class Session:
                 self.graph.mark(f"light:{old}", "unfreeze", "unfreeze")  # not its shadows
         self.graph.mark("light_cache", ALL, "unfreeze")
         self._unfrozen_colors = [None] * LEVELS
+        self._scaled = [None] * LEVELS
         self.unfrozen = name
 
     def set_light(self, name: str, **props: Any) -> None:
@@ -617,11 +624,14 @@ class Session:
                        for s in self.graph.desc.successors(f"light:{u}")
                        if self.graph.desc.node(s).kind == "shade"}
             lit = mats & reached
+            self._scaled[level] = None
             if lit:
                 c = self._unfrozen_colors_for(level, u, lit)
                 for k in lit:
                     mb = self.bake.materials[k]
                     buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+                if lit == reached and self._last_scaled is not None:
+                    self._scaled[level] = self._last_scaled
             for k in mats - reached:
                 mb = self.bake.materials[k]
                 buf[mb.start:mb.start + mb.count] = 0.0
@@ -632,6 +642,7 @@ class Session:
         contribution (shaded once per shape, shading parameters and material inputs)
         times colour x energy x 2^exposure, which it is linear in.  Lights with a node
         tree are shaded every time (their output need not be linear)."""
+        self._last_scaled = None
         st = self._lights[name]
         scale = np.asarray(st.light.color, np.float32) * np.float32(
             st.light.energy * 2.0 ** getattr(st.light, "exposure", 0.0))
@@ -657,6 +668,7 @@ class Session:
                 entry[1][mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
             entry[2].update(todo)
         self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not todo)
+        self._last_scaled = (entry, scale)
         return entry[1] * scale
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
@@ -682,10 +694,35 @@ class Session:
     def _run_gather(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()
         colors = self.light_cache.colors(level)
-        if self.unfrozen is not None and self._unfrozen_colors[level] is not None:
-            colors = colors + self._unfrozen_colors[level]
-        self._images[level] = self._gather(colors, level, self.bake.background)
+        scaled = self._scaled[level] if self.unfrozen is not None else None
+        if scaled is not None:
+            # image = gather(cache) + scale * gather(unit): a colour or energy edit
+            # of the unfrozen light costs an image-sized multiply-add.
+            entry, scale = scaled
+            base = self._gathered_once("cache", level, colors, colors,
+                                       self.bake.background)
+            unit = self._gathered_once("unit", level, (entry[0], frozenset(entry[2])),
+                                       entry[1], (0.0, 0.0, 0.0))
+            img = base.copy()
+            img[..., :3] += unit[..., :3] * scale
+            self._images[level] = self._finite(img)
+        else:
+            if self.unfrozen is not None and self._unfrozen_colors[level] is not None:
+                colors = colors + self._unfrozen_colors[level]
+            self._images[level] = self._gather(colors, level, self.bake.background)
         self._tick("gather_s", t0)
+
+    def _gathered_once(self, what: str, level: int, key: Any, colors: np.ndarray,
+                       background: Any) -> np.ndarray:
+        """The gather of ``colors``, redone only when ``key`` changes (an array key is
+        compared by identity: the light cache makes a new array on every change)."""
+        old = self._gathered.get((what, level))
+        if old is not None and (old[0] is key if isinstance(key, np.ndarray)
+                                else old[0] == key):
+            return old[1]
+        img = self._gather(colors, level, background)
+        self._gathered[(what, level)] = (key, img)
+        return img
 
     def _gather(self, colors: np.ndarray, level: int, background: Any) -> np.ndarray:
         if self._gl is not None:
@@ -693,6 +730,9 @@ class Session:
                                   self.scene.render.film_transparent)
         else:
             img = bshade.gather(self.bake, colors.astype(np.float64), level, background)
+        return self._finite(img)
+
+    def _finite(self, img: np.ndarray) -> np.ndarray:
         bad = ~np.isfinite(img)
         if bad.any():  # never show NaN/Inf: report it
             img = np.where(bad, 0.0, img).astype(np.float32)
