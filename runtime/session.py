@@ -630,7 +630,9 @@ class Session:
                 for k in lit:
                     mb = self.bake.materials[k]
                     buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
-                if lit == reached and self._last_scaled is not None:
+                # The full level's gather is the expensive one (every IFB entry); the
+                # coarse levels' block gathers are cheaper than an image multiply-add.
+                if lit == reached and self._last_scaled is not None and level == LEVELS - 1:
                     self._scaled[level] = self._last_scaled
             for k in mats - reached:
                 mb = self.bake.materials[k]
