@@ -35,7 +35,7 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
-from shadow_rays_bench import build_geometry  # noqa: E402
+from shadow_rays_bench import _median, build_geometry  # noqa: E402
 
 from lightspeed.compiler import lights  # noqa: E402
 from lightspeed.compiler import scene as sc  # noqa: E402
@@ -60,15 +60,6 @@ def make_light(kind: str) -> sc.Light:
         return sc.Light("Bench", type="SPOT", matrix_world=m, radius=0.5,
                         spot_size=math.radians(120.0))
     return sc.Light("Bench", type="POINT", matrix_world=m, radius=0.5)
-
-
-def _median(f, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        f()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times))
 
 
 def run_case(ctx, geom, bvh, tracer, pts, kind: str, samples: int, args) -> dict:

@@ -25,7 +25,7 @@ LOCAL_SIZE = 256
 BLOCK_LOCAL_SIZE = 64  # coarse levels: one invocation per block (fewer invocations)
 LEVEL_BLOCKS = (4, 2, 1)  # as lightspeed.compiler.bake.ifb.LEVEL_BLOCKS
 
-_FULL_SRC = """
+FULL_SRC = """
 #version 430
 layout(local_size_x = %(local)d) in;
 layout(std430, binding = 0) readonly buffer Offsets { uint offsets[]; };
@@ -61,7 +61,7 @@ void main() {
 
 # One record per block: mono weights (sample bits, weight, background, 0); RGB weights
 # two vec4: (sample bits, weight rgb), (background rgb, 0).
-_BLOCK_SRC = """
+BLOCK_SRC = """
 #version 430
 layout(local_size_x = %(local)d) in;
 layout(std430, binding = 3) readonly buffer Colors { float colors[]; };
@@ -134,7 +134,7 @@ def records_rgb(ifb) -> bool:
 
 
 def level_records(ifb, level: int, rgb: bool) -> np.ndarray:
-    """The packed per-block records of coarse ``level`` (float32; see ``_BLOCK_SRC``)."""
+    """The packed per-block records of coarse ``level`` (float32; see ``BLOCK_SRC``)."""
     s = np.ascontiguousarray(ifb.level_sample[level], dtype=np.int32).view(np.float32)
     w = np.asarray(ifb.level_weight[level], dtype=np.float32)
     bg = np.asarray(ifb.level_background[level], dtype=np.float32)
@@ -161,14 +161,14 @@ class GpuGather:
         self._nbytes = 0
         try:
             rgb = "true" if ifb.colored else "false"
-            self.prog = self._keep(ctx.compute_shader(_FULL_SRC % {"local": LOCAL_SIZE,
+            self.prog = self._keep(ctx.compute_shader(FULL_SRC % {"local": LOCAL_SIZE,
                                                                    "rgb": rgb}))
             self.offsets = self._buf(ifb.offsets.astype(np.uint32))
             self.samples = self._buf(ifb.sample.astype(np.uint32))
             self.weights = self._buf(ifb.weight.astype(np.float32))
             self.background = self._buf(ifb.background.astype(np.float32))
             rgb_records = records_rgb(ifb)
-            self.block_prog = self._keep(ctx.compute_shader(_BLOCK_SRC % {
+            self.block_prog = self._keep(ctx.compute_shader(BLOCK_SRC % {
                 "local": BLOCK_LOCAL_SIZE, "rgb": "true" if rgb_records else "false"}))
             self.levels = [self._buf(level_records(ifb, k, rgb_records))
                            for k in range(len(ifb.level_sample))]

@@ -264,7 +264,6 @@ class Session:
         # (key, colours, materials shaded).  Colour/energy edits only rescale it.
         self._unit: list[tuple[Any, np.ndarray, set[int]] | None] = [None] * LEVELS
         self._material_edits = 0
-        self._last_scaled: tuple[Any, np.ndarray] | None = None
         # Per level, (unit entry, scale) when the unfrozen colours are exactly the unit
         # contribution times a scale; the gather is linear, so the image is then the
         # cache's image plus scale x the unit's image, each gathered once.
@@ -626,34 +625,37 @@ class Session:
             lit = mats & reached
             self._scaled[level] = None
             if lit:
-                c = self._unfrozen_colors_for(level, u, lit)
+                c, scaled = self._unfrozen_colors_for(level, u, lit)
                 for k in lit:
                     mb = self.bake.materials[k]
                     buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
                 # The full level's gather is the expensive one (every IFB entry); the
                 # coarse levels' block gathers are cheaper than an image multiply-add.
-                if lit == reached and self._last_scaled is not None and level == LEVELS - 1:
-                    self._scaled[level] = self._last_scaled
+                if lit == reached and level == LEVELS - 1:
+                    self._scaled[level] = scaled
             for k in mats - reached:
                 mb = self.bake.materials[k]
                 buf[mb.start:mb.start + mb.count] = 0.0
         self._tick("shade_s", t0)
 
-    def _unfrozen_colors_for(self, level: int, name: str, mats: set[int]) -> np.ndarray:
-        """The unfrozen light's colours over ``mats``: its unit-colour, unit-energy
-        contribution (shaded once per shape, shading parameters and material inputs)
-        times colour x energy x 2^exposure, which it is linear in.  Lights with a node
-        tree are shaded every time (their output need not be linear)."""
-        self._last_scaled = None
+    def _unfrozen_colors_for(self, level: int, name: str, mats: set[int]
+                             ) -> tuple[np.ndarray, tuple[Any, np.ndarray] | None]:
+        """The unfrozen light's colours over ``mats``, and (unit entry, scale) when they
+        are its unit contribution times a scale.
+
+        The unit-colour, unit-energy contribution is shaded once per shape, shading
+        parameters and material inputs, then multiplied by colour x energy x
+        2^exposure, which a light is linear in.  Lights with a node tree are shaded
+        every time (their output need not be linear).
+        """
         st = self._lights[name]
         scale = np.asarray(st.light.color, np.float32) * np.float32(
             st.light.energy * 2.0 ** getattr(st.light, "exposure", 0.0))
-        unit_light = copy.deepcopy(st.light)
-        unit_light.color, unit_light.energy, unit_light.exposure = (1.0, 1.0, 1.0), 1.0, 0.0
-        unit = self._instance_for(unit_light, st.instance.samples)
-        if unit.program is not light_instance(unit_light, st.instance.samples).program \
-                or not np.all(np.isfinite(scale)):
-            return self._shade(level, [name], materials=mats)  # a light node tree
+        plain = light_instance(st.light, st.instance.samples)  # params only: cheap
+        if (st.instance.program is not plain.program
+                or st.instance.params.keys() != plain.params.keys()
+                or not np.all(np.isfinite(scale))):
+            return self._shade(level, [name], materials=mats), None  # a light node tree
         vis = self._visibility(name, level)
         full = self._vis[(st.uid, st.shape_version)].done_full  # coarse shadows differ
         key = (st.uid, st.shading_version, st.shape_version, self._material_edits, full)
@@ -663,6 +665,9 @@ class Session:
             self._unit[level] = entry
         todo = mats - entry[2]
         if todo:
+            unit = nb.LightInstance(plain.program, {**plain.params, "color": (1.0, 1.0, 1.0),
+                                                    "energy": 1.0, "exposure": 0.0},
+                                    plain.samples, plain.name)
             coarse = level < LEVELS - 1 and not full
             c = self._shade_with(level, [unit], [vis], False, todo, coarse)
             for k in todo:
@@ -670,8 +675,7 @@ class Session:
                 entry[1][mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
             entry[2].update(todo)
         self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not todo)
-        self._last_scaled = (entry, scale)
-        return entry[1] * scale
+        return entry[1] * scale, (entry, scale)
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()

@@ -129,9 +129,9 @@ class TiledGLBackend(GLBackendBase):
                 [Tile(0, 0, ifb.width, ifb.height, np.arange(self.n), ifb.entries)]
             self._check_tiles()
             self._rgb_records = _gather.records_rgb(ifb)
-            self._full_prog = self._keep(self.ctx.compute_shader(_gather._FULL_SRC % {
+            self._full_prog = self._keep(self.ctx.compute_shader(_gather.FULL_SRC % {
                 "local": _gather.LOCAL_SIZE, "rgb": "true" if ifb.colored else "false"}))
-            self._block_prog = self._keep(self.ctx.compute_shader(_gather._BLOCK_SRC % {
+            self._block_prog = self._keep(self.ctx.compute_shader(_gather.BLOCK_SRC % {
                 "local": _gather.BLOCK_LOCAL_SIZE,
                 "rgb": "true" if self._rgb_records else "false"}))
             self.units = [self._plan(level) for level in range(LEVELS)]
