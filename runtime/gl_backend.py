@@ -175,6 +175,7 @@ class GLBackend(GLBackendBase):
 
     def __init__(self, bake: Any, ctx: Any = None) -> None:
         super().__init__(bake, ctx)
+        ctx = self.ctx  # the base made one when none was given
         try:
             self.channels = [self._keep(ctx.buffer(np.ascontiguousarray(
                 m.channels, dtype=np.float32).tobytes() or b"\0" * 4))

@@ -138,3 +138,20 @@ def test_edits_the_cache_cannot_serve_are_refused(cache) -> None:
         s.set_light("Key", energy=float("nan"))
     with pytest.raises(NeedsRebake, match="camera changed"):
         s.require_same("camera")
+
+
+def test_a_session_without_a_given_context_makes_its_own(cache) -> None:
+    # In a child process: a second context made current here would unseat the fixture's.
+    import subprocess
+    import sys
+
+    path, _ = cache
+    code = ("from lightspeed.runtime.session import Session\n"
+            f"s = Session({path!r}, backend='auto')\n"
+            "r = s.render(3)\n"
+            "print(s.backend, repr(s.backend_note), float(r.image[..., :3].max()) > 0)\n"
+            "s.release()\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["gl", "''", "True"], out.stdout + out.stderr
