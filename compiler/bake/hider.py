@@ -7,8 +7,12 @@ already carries the closure weights, as Cycles' transparent-closure mix does), a
 static opacity (scalar or RGB: ``1 - transparency``) scales what passes on, until the
 accumulated opacity reaches the threshold; what is left sees the background.  Each hit refers to
 shading samples: itself when the shading rate is 0, otherwise the three micro-vertices
-of the micro-triangle it falls in (a triangle is diced into ``n`` segments per edge so
-that a segment spans about ``rate`` pixels), with interpolation weights.  Every
+of the micro-triangle it falls in, with interpolation weights.  Dicing is local, as
+Reyes' split-then-dice is: around each hit the triangle is diced into ``n`` segments per
+edge so that there is about one micro-vertex per ``rate x rate`` pixels there (``n``
+from the screen derivatives at the hit, the nearest level of a ladder whose levels all
+divide one grid), so a floor quad reaching behind the camera gets its near tiles as finely diced as
+its far ones; vertices that two levels share are one shading sample.  Every
 subpixel sample then contributes to the pixels its filter reaches; weights are
 normalised per pixel by the filter mass of all subpixel samples (hit or not), so the
 result is the same linear combination Cycles estimates with its filter.
@@ -35,8 +39,14 @@ from .raster import PassSample, Rasterizer
 # opacity(instance_index, triangle, bary) -> (N,) or (N, 3) opacity in [0, 1]
 OpacityFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
-MAX_DICE = 256  # segments per triangle edge (a floor quad across a 960-pixel frame
-# at shading rate 1 wants several hundred; 64 blurred the demo's checker floor)
+#: Every dice level divides this grid, so a micro-vertex is keyed by its grid coordinates
+#: and vertices shared by two levels are one shading sample.
+DICE_GRID = 3 * 2 ** 14
+#: Allowed segments per edge: 2^k and 3 * 2^k (consecutive levels differ by <= 1.5x, so
+#: rounding up costs at most 1.5x the segments a level would need).
+DICE_LEVELS = np.array(sorted({2 ** k for k in range(15)} | {3 * 2 ** k for k in range(15)}),
+                       dtype=np.int64)
+MAX_DICE = int(DICE_LEVELS[-1])  # == DICE_GRID: segments per edge at most
 
 
 @dataclass
@@ -76,29 +86,53 @@ class Visibility:
         return self.entry_weight.ndim == 2
 
 
-def _dice_levels(scene: SceneSnapshot, rast: Rasterizer, inst_idx: np.ndarray,
-                 tri: np.ndarray, rate: float) -> np.ndarray:
-    """Segments per edge for the given (instance, triangle) pairs, from their pixel size."""
+#: A micro-triangle edge may stretch to this many times the shading rate where the
+#: surface is foreshortened (the area rule alone would leave grazing strips undiced).
+MAX_STRETCH = 4.0
+
+
+def _hit_levels(scene: SceneSnapshot, rast: Rasterizer, inst_idx: np.ndarray,
+                tri: np.ndarray, bary: np.ndarray, rate: float) -> np.ndarray:
+    """Segments per edge around each hit: the ladder level nearest to one micro-vertex
+    per ``rate x rate`` pixels there (Reyes' shading rate is an area).
+
+    The pixel-space derivatives of the hit's position along the two barycentric
+    directions come from the perspective projection at the hit, so the level follows
+    the triangle's local size on screen.  With ``Ju``, ``Jv`` those derivatives, the
+    unit barycentric triangle covers ``|Ju x Jv| / 2`` pixels and ``n`` segments per edge
+    put ``n^2 / 2`` vertices in it: ``n = sqrt(|Ju x Jv|) / rate``; no micro-edge is
+    allowed to be longer than ``MAX_STRETCH`` rates.
+    """
     cam = scene.camera
     view = np.linalg.inv(cam.matrix_world)
     proj = projection_matrix(cam, scene.render)
     w, h = scene.render.width, scene.render.height
-    levels = np.ones(len(tri), dtype=np.int64)
+    need = np.ones(len(tri))
     for k in np.unique(inst_idx):
-        sel = inst_idx == k
+        sel = np.nonzero(inst_idx == k)[0]
         inst = rast._by_name[rast.layout.instances[k]]
         mesh = scene.meshes[inst.mesh]
-        corners = mesh.positions[mesh.triangles[tri[sel]]].astype(np.float64)  # (n,3,3)
-        m = proj @ view @ inst.matrix_world
-        hom = np.concatenate([corners, np.ones(corners.shape[:2] + (1,))], -1) @ m.T
-        wcl = np.maximum(hom[..., 3:4], 1e-9)
-        xy = hom[..., :2] / wcl
-        px = np.stack([(xy[..., 0] + 1) * 0.5 * w, (1 - xy[..., 1]) * 0.5 * h], -1)
-        edges = np.stack([np.linalg.norm(px[:, 1] - px[:, 0], axis=-1),
-                          np.linalg.norm(px[:, 2] - px[:, 1], axis=-1),
-                          np.linalg.norm(px[:, 0] - px[:, 2], axis=-1)], -1).max(-1)
-        levels[sel] = np.clip(np.ceil(edges / rate), 1, MAX_DICE).astype(np.int64)
-    return levels
+        c = mesh.positions[mesh.triangles[tri[sel]]].astype(np.float64)  # (n, 3, 3)
+        m = proj @ view @ np.asarray(inst.matrix_world, np.float64)
+        e1, e2 = c[:, 1] - c[:, 0], c[:, 2] - c[:, 0]
+        p = c[:, 0] + bary[sel, :1] * e1 + bary[sel, 1:2] * e2
+        hom = p @ m[:, :3].T + m[:, 3]
+        wc = np.maximum(hom[:, 3:4], 1e-12)
+        jac = []
+        for e in (e1, e2):
+            d = e @ m[:, :3].T  # derivative of the clip position along e
+            dndc = (d[:, :2] * wc - hom[:, :2] * d[:, 3:4]) / (wc * wc)
+            jac.append(dndc * np.array([0.5 * w, -0.5 * h]))
+        ju, jv = jac
+        area = np.abs(ju[:, 0] * jv[:, 1] - ju[:, 1] * jv[:, 0])
+        longest = np.max([np.hypot(*ju.T), np.hypot(*jv.T), np.hypot(*(ju - jv).T)], axis=0)
+        need[sel] = np.maximum(np.sqrt(area), longest / MAX_STRETCH) / rate
+    need = np.clip(np.nan_to_num(need, nan=1.0, posinf=float(MAX_DICE)), 1.0, MAX_DICE)
+    # The nearest level in log scale (round up would cost up to 1.5x per edge).
+    lo = np.clip(np.searchsorted(DICE_LEVELS, need) - 1, 0, len(DICE_LEVELS) - 1)
+    hi = np.minimum(lo + 1, len(DICE_LEVELS) - 1)
+    up = np.log(DICE_LEVELS[hi] / need) < np.log(need / DICE_LEVELS[lo])
+    return np.where(up, DICE_LEVELS[hi], DICE_LEVELS[lo])
 
 
 def _microvertex_refs(bary: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -224,7 +258,8 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     norm = 0.0
     colored = False
     layers_used = 0
-    dice_cache: dict[int, int] = {}
+    tri_ids: dict[int, int] = {}  # (instance, triangle) -> dense id in the keys
+    finest: list[int] = []  # dense id -> finest level its hits used
     try:
         for ps in passes:
             gw, gh = rast.width, rast.height
@@ -266,10 +301,12 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 ii, tt, bb, lw = ii[keep], tt[keep], bb[keep], lw[keep]
                 hx, hy = sx[xx[keep]], sy[yy[keep]]
                 if diced:
-                    n = _dice_for(scene, rast, ii, tt, options.shading_rate, dice_cache)
-                    ij, iw = _microvertex_refs(bb, n)
-                    keys = _pack_key(ii[:, None], tt[:, None], ij[..., 0].astype(np.int64),
-                                     ij[..., 1].astype(np.int64))
+                    n = _hit_levels(scene, rast, ii, tt, bb, options.shading_rate)
+                    ij, iw = _microvertex_refs(bb, n.astype(np.float64))
+                    dense = _dense_ids(ii, tt, tri_ids, finest, n)
+                    step = (DICE_GRID // n)[:, None]
+                    keys = _pack_key(dense[:, None], ij[..., 0].astype(np.int64) * step,
+                                     ij[..., 1].astype(np.int64) * step)
                 else:
                     keys = (n_hits + np.arange(len(ii)))[:, None]
                     iw = np.ones((len(ii), 1))
@@ -293,12 +330,12 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
         # Shading samples: the keys some entry uses, numbered densely.
         ukey, smp = np.unique(key, return_inverse=True)
         if diced:
-            s_inst, s_tri, s_i, s_j = _unpack_key(ukey)
-            s_n = np.array([dice_cache[int(k)] for k in s_inst * (1 << 27) + s_tri],
-                           dtype=np.float64)
-            s_bary = np.stack([s_i / s_n, s_j / s_n], axis=1)
-            _, first = np.unique(s_inst * (1 << 27) + s_tri, return_index=True)
-            nt = s_n[first].astype(np.int64)
+            s_dense, s_i, s_j = _unpack_key(ukey)
+            by_id = np.array(sorted(tri_ids, key=tri_ids.__getitem__), dtype=np.int64)
+            s_inst, s_tri = by_id[s_dense] // (1 << 27), by_id[s_dense] % (1 << 27)
+            s_bary = np.stack([s_i, s_j], axis=1).astype(np.float64) / DICE_GRID
+            # What uniform dicing at each triangle's finest level would have made.
+            nt = np.asarray(finest, dtype=np.int64)
             diced_count = int(np.sum((nt + 1) * (nt + 2) // 2))
         else:
             all_inst = np.concatenate(hit_inst) if hit_inst else np.zeros(0, np.int64)
@@ -327,33 +364,41 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                "uses_time": uses_time, "uses_lens": uses_lens})
 
 
-_KEY_I = MAX_DICE + 1
-MAX_INSTANCES = (2 ** 63 - 1) // ((1 << 27) * _KEY_I * _KEY_I)  # keys fit in int64
+_KEY_I = DICE_GRID + 1
+#: Distinct triangles one bake may dice (keys fit in int64).
+MAX_DICED_TRIANGLES = (2 ** 63 - 1) // (_KEY_I * _KEY_I)
 
 
-def _pack_key(inst, tri, i, j) -> np.ndarray:
-    """One int64 per micro-vertex: (instance, triangle, i, j)."""
-    if len(inst) and int(np.max(inst)) >= MAX_INSTANCES:
-        raise ValueError(f"{int(np.max(inst)) + 1} instances: the hider handles at most "
-                         f"{MAX_INSTANCES} at a shading rate above 0")
-    return ((inst.astype(np.int64) * (1 << 27) + tri) * _KEY_I + i) * _KEY_I + j
+def _pack_key(dense, i, j) -> np.ndarray:
+    """One int64 per micro-vertex: (dense triangle id, grid i, grid j)."""
+    return (dense.astype(np.int64) * _KEY_I + i) * _KEY_I + j
 
 
 def _unpack_key(key: np.ndarray):
     j = key % _KEY_I
     rest = key // _KEY_I
-    i = rest % _KEY_I
-    rest //= _KEY_I
-    return rest // (1 << 27), rest % (1 << 27), i, j
+    return rest // _KEY_I, rest % _KEY_I, j
 
 
-def _dice_for(scene, rast, inst, tri, rate, cache: dict[int, int]) -> np.ndarray:
-    """Dice levels of (instance, triangle) pairs, computed once per triangle."""
-    tk = inst * (1 << 27) + tri
+def _dense_ids(inst: np.ndarray, tri: np.ndarray, ids: dict[int, int], finest: list[int],
+               levels: np.ndarray) -> np.ndarray:
+    """Dense ids of (instance, triangle) pairs, numbered as they first appear; records
+    each triangle's finest dice level."""
+    tk = inst.astype(np.int64) * (1 << 27) + tri
     uk, inv = np.unique(tk, return_inverse=True)
-    missing = [k for k in uk.tolist() if k not in cache]
-    if missing:
-        mk = np.asarray(missing, dtype=np.int64)
-        lv = _dice_levels(scene, rast, mk // (1 << 27), mk % (1 << 27), rate)
-        cache.update(zip(missing, lv.tolist()))
-    return np.array([cache[k] for k in uk.tolist()], dtype=np.int64)[inv]
+    out = np.empty(len(uk), dtype=np.int64)
+    for n, k in enumerate(uk.tolist()):
+        d = ids.get(k)
+        if d is None:
+            d = ids[k] = len(ids)
+            finest.append(1)
+        out[n] = d
+    if len(ids) > MAX_DICED_TRIANGLES:
+        raise ValueError(f"{len(ids)} diced triangles: the hider handles at most "
+                         f"{MAX_DICED_TRIANGLES} at a shading rate above 0")
+    top = np.zeros(len(uk), dtype=np.int64)
+    np.maximum.at(top, inv, levels)
+    for d, t in zip(out.tolist(), top.tolist()):
+        if t > finest[d]:
+            finest[d] = t
+    return out[inv]

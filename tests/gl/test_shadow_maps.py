@@ -84,7 +84,9 @@ SOFT = ("point_soft", "spot_soft", "area", "area_disk", "sun_soft")
 
 @pytest.fixture(scope="module")
 def baked(gl_ctx):
-    result = bake(_scene(), BakeOptions(spp=4, resolution=(96, 64)), ctx=gl_ctx)
+    # Shading rate 0.7: about two points per pixel, the spacing EDGE_BAND is stated for.
+    result = bake(_scene(), BakeOptions(spp=4, resolution=(96, 64), shading_rate=0.7),
+                  ctx=gl_ctx)
     pts = shade.shading_points(result)
     sctx = shade.shadow_context(result.scene, result, world=True)
     return result, pts, sctx

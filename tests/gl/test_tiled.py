@@ -23,7 +23,7 @@ from lightspeed.runtime.tiled import TiledGLBackend, aligned
 from synthetic import scene as _scene
 
 RES = (96, 64)
-BUDGET_MB = 0.5  # the 96x64 synthetic cache is ~2.9 MB: 12 tiles of 24x24
+BUDGET_MB = 0.3  # the 96x64 synthetic cache: 12 tiles of 24x24, one per full-level unit
 DYNAMIC = "Box.Principled BSDF.Roughness"
 TOL = 1e-5  # max_abs, as a fraction of the image max
 LIGHT_RECORDS = 4096  # bytes: the light records of one shade call (two lights here)
