@@ -34,7 +34,8 @@ from ..backends.numpy_backend import Env
 from ..passes.split import ChannelLayout, rebind_channels
 from ..program import CompiledMaterial, compile_material
 from ..scene import SceneSnapshot
-from .compress import Compression, compress_channels
+from .compress import ChannelStorage, Compression, apply_storage, choose_storage, \
+    compress_channels
 from .geometry import geometry_inputs
 from .hider import HiderOptions, Visibility, run_hider
 from .ifb import IndirectFramebuffer, build_ifb
@@ -59,7 +60,7 @@ class BakeOptions:
     seed: int = 0
     dynamic: tuple[str, ...] = ()  # editable material inputs, "Material.Node.Input"
     resolution: tuple[int, int] | None = None  # overrides the scene's (after percentage)
-    half_channels: bool = False  # store deep-framebuffer channels as float16
+    half_channels: bool = False  # float16 channels where float16 holds them (compress.py)
     compress: bool = True  # cache compression (constants inlined, duplicates merged)
     memory_budget_mb: float = 1024.0  # caches larger than this are cut into tiles
 
@@ -82,12 +83,15 @@ class MaterialBake:
     dynamic: ir.Program  # the dynamic program after compression
     layout: ChannelLayout  # the channels it still reads
     compression: Compression
-    channels: np.ndarray  # (samples, layout.scalars) float32 (or float16), sample-major
+    channels: np.ndarray  # (samples, layout.scalars) float32 view, sample-major
     start: int  # first ordered shading sample of this material
     count: int
     prefix: list[int]  # samples of this material each refinement level needs
     opaque: bool
     diagnostics: list[str] = field(default_factory=list)
+    # How each channel is stored in the cache (float16 or float32) and why; ``channels``
+    # holds the float16 ones already rounded, so it equals the cache loaded back.
+    storage: ChannelStorage = field(default_factory=ChannelStorage)
 
 
 @dataclass
@@ -451,32 +455,24 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
         else:
             dyn, layout = cm.dynamic, cm.layout
         packed = layout.pack({n: vals[n] for n in layout.names}, b - a)
-        if options.half_channels:
-            with np.errstate(over="ignore"):
-                half = packed.astype(np.float16)
-            over = np.isfinite(packed) & ~np.isfinite(half)
-            if over.any():  # beyond float16's range (65504): keep this material float32
-                col = int(np.argwhere(over)[0][1])
-                chan = next(c.name for c in layout.channels
-                            if c.offset <= col < c.offset + c.size)
-                diagnostics.append(f"material '{name}': cached channel '{chan}' reaches "
-                                   f"{float(np.abs(packed[:, col]).max()):.3g}, beyond "
-                                   f"float16's range: its channels are stored as float32")
-            else:
-                packed = half
-        bad = ~np.isfinite(packed.astype(np.float32))
+        bad = ~np.isfinite(packed)
         if bad.any():
             row, col = np.argwhere(bad)[0]
             chan = next(c.name for c in layout.channels if c.offset <= col < c.offset + c.size)
             raise BakeError(f"material '{name}': cached channel '{chan}' is not finite at "
                             f"{int(bad.any(axis=1).sum())} shading samples (NaN or Inf in a "
                             f"texture or an input); fix the input")
+        # Per-channel storage (compress.choose_storage): float16 only where it holds the
+        # channel; ``packed`` stays the float32 view, float16 channels rounded as stored.
+        storage = choose_storage(layout, packed, options.half_channels)
+        diagnostics += storage.diagnostics(name)
+        packed = apply_storage(layout, packed, storage)
         mats.append(MaterialBake(
             name=name, lowered=cm.lowered, static=cm.static,
             dynamic_params=frozenset(cm.dynamic_params), dynamic=dyn, layout=layout,
             compression=comp,
             channels=packed, start=a, count=b - a, prefix=[int(x) for x in ifb.group_prefix[g]],
-            opaque=opaque[name]))
+            opaque=opaque[name], storage=storage))
     timings["deep_framebuffer_s"] = time.perf_counter() - t3
 
     background = world_background(scene, diagnostics)

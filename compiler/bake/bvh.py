@@ -189,7 +189,9 @@ def occluded(bvh: BVH, origin: np.ndarray, direction: np.ndarray, tmax: np.ndarr
     o = np.asarray(origin, dtype=np.float32)
     d = np.asarray(direction, dtype=np.float32)
     tmax = np.broadcast_to(np.asarray(tmax, dtype=np.float32), (r,))
-    with np.errstate(divide="ignore", invalid="ignore"):
+    # A component below ~3e-39 overflows 1/d to +-Inf (float32): intended, the ray is
+    # parallel to that slab to float32 precision and the slab test below handles Inf.
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         inv = np.where(d != 0, 1.0 / d, np.float32(np.inf)).astype(np.float32)
     stack = np.zeros((r, STACK_DEPTH), dtype=np.int32)
     sp = np.ones(r, dtype=np.int32)  # stack[:, 0] = root

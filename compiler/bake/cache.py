@@ -7,7 +7,8 @@ Layout of ``CACHE/``::
                            and the checksum of every other file
     images/*.exr           image-shaped arrays (alpha, background weights, coarse levels)
                            as OpenEXR through OpenImageIO
-    arrays/*.npy           sample-shaped arrays (deep framebuffer channels, IFB lists)
+    arrays/*.npy           sample-shaped arrays (deep framebuffer channels: float32, and
+                           float16 where half storage holds a channel; IFB lists)
     shaders/*.glsl         generated GLSL
     docs/*.json            IR programs and other structured data
     blobs/*                opaque files (the scene snapshot)

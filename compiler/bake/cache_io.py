@@ -1,8 +1,10 @@
 """A bake to and from its cache directory (``cache.py`` does the atomic, checked I/O).
 
 What is stored (DESIGN.md section 3): the manifest (format, scene and option hashes,
-camera, resolution, channel layouts, refinement prefixes, statistics, timings, and what
-the scene needs), the deep framebuffer (one array per material), the indirect
+camera, resolution, channel layouts and per-channel storage types, refinement prefixes,
+statistics, timings, and what the scene needs), the deep framebuffer (per material its
+float32 channels in ``dfb_k`` and, with half storage, its float16 channels in
+``dfb_k_f16``; loading joins them into one float32 ``(n, k)`` array), the indirect
 framebuffer (CSR arrays and the coarse levels), the per-pixel coverage and background
 weights as OpenEXR images, every material's dynamic and lowered programs as IR JSON and
 its generated GLSL, the light GLSL, the computation graph, and the scene snapshot (so
@@ -23,7 +25,7 @@ from ..passes.split import ChannelLayout
 from ..scene import SceneSnapshot
 from .baker import BakeOptions, BakeResult, MaterialBake
 from .cache import CacheContents, CacheError, options_hash, read_cache, write_cache
-from .compress import Compression
+from .compress import FLOAT, HALF, ChannelStorage, Compression
 from .graphgen import scene_graph
 from .ifb import LEVELS, IndirectFramebuffer
 from .needs import needed_light_types, scene_report
@@ -70,6 +72,42 @@ def needs(result: BakeResult) -> dict[str, Any]:
     }
 
 
+def load_material_channels(path: str, x: dict[str, Any], layout: ChannelLayout,
+                           arrays: dict[str, np.ndarray]
+                           ) -> tuple[ChannelStorage, np.ndarray]:
+    """A material's storage and its float32 ``(n, k)`` channel view from the cache
+    (``x`` its manifest entry, ``arrays`` the cache's arrays); a mismatch raises
+    :class:`CacheError` ("bake again").
+
+    Caches written before per-channel storage have no ``channel_storage``: their one
+    array ``dfb_k`` is all float32 or all float16 (``channel_dtype``), and loads as such.
+    """
+    k, n = x["index"], int(x["count"])
+    where = f"{path}: material '{x['name'] or '(default)'}'"
+    if f"dfb_{k}" not in arrays:
+        raise CacheError(f"{where}: its channels (arrays/dfb_{k}.npy) are not listed; "
+                         f"bake again")
+    if "channel_storage" not in x:  # written before per-channel storage
+        a = arrays[f"dfb_{k}"]
+        dtype = str(a.dtype)
+        if dtype not in (HALF, FLOAT) or a.shape != (n, layout.scalars):
+            raise CacheError(f"{where}: channels are {dtype} {a.shape}, the layout needs "
+                             f"{(n, layout.scalars)} float16 or float32; bake again")
+        storage = ChannelStorage.uniform(layout, dtype, f"stored as {dtype} (cache written "
+                                         f"before per-channel storage)")
+        return storage, np.ascontiguousarray(a, dtype=np.float32)
+    try:
+        storage = ChannelStorage.from_json(x["channel_storage"])
+        unknown = sorted(set(storage.dtypes) - set(layout.names))
+        if unknown:
+            raise ValueError(f"storage names channel '{unknown[0]}', not in the layout")
+        half = arrays.get(f"dfb_{k}_f16", np.zeros((n, 0), np.float16))
+        return storage, storage.join(layout, half, arrays[f"dfb_{k}"], n)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CacheError(f"{where}: channel storage does not match its arrays ({exc}); "
+                         f"bake again") from exc
+
+
 def write_bake(result: BakeResult, path: str) -> None:
     """Write a bake's cache directory atomically."""
     w, h = result.width, result.height
@@ -92,7 +130,12 @@ def write_bake(result: BakeResult, path: str) -> None:
               "samples": int(len(t.samples))} for t in result.tiles]
     materials = []
     for k, m in enumerate(result.materials):
-        arrays[f"dfb_{k}"] = m.channels
+        # Per-channel storage: the float32 channels in ``dfb_k`` (all of them when half
+        # storage is off, as before), the float16 ones in ``dfb_k_f16`` (only if any).
+        half, full = m.storage.split(m.layout, m.channels)
+        arrays[f"dfb_{k}"] = full
+        if half.shape[1]:
+            arrays[f"dfb_{k}_f16"] = half
         docs[f"material{k}_dynamic"] = ir_json.program_to_json(m.dynamic)
         docs[f"material{k}_lowered"] = ir_json.program_to_json(m.lowered)
         docs[f"material{k}_static"] = ir_json.program_to_json(m.static)
@@ -104,7 +147,8 @@ def write_bake(result: BakeResult, path: str) -> None:
             "dynamic_params": sorted(m.dynamic_params),
             "compression": {"constants": m.compression.constants,
                             "aliases": m.compression.aliases, **m.compression.report()},
-            "channel_dtype": str(m.channels.dtype), "diagnostics": m.diagnostics})
+            "channel_dtype": m.storage.kind(m.layout),
+            "channel_storage": m.storage.to_json(), "diagnostics": m.diagnostics})
     for ltype in needed_light_types(result.scene, result.background):  # no unused types
         shaders[f"light_{ltype.lower()}"] = glsl.generate_light_glsl(
             light_program_for(ltype)).source
@@ -171,14 +215,15 @@ def load_bake(path: str, scene_hash: str | None = None,
                            scalars_unique=x["compression"]["unique"])
         layout = ChannelLayout.from_json(x["layout"])
         comp.kept = list(layout.names)
+        storage, channels = load_material_channels(path, x, layout, a)
         mats.append(MaterialBake(
             name=x["name"], lowered=ir_json.program_from_json(c.docs[f"material{k}_lowered"]),
             static=ir_json.program_from_json(c.docs[f"material{k}_static"]),
             dynamic_params=frozenset(x["dynamic_params"]),
             dynamic=ir_json.program_from_json(c.docs[f"material{k}_dynamic"]),
-            layout=layout, compression=comp, channels=a[f"dfb_{k}"], start=x["start"],
+            layout=layout, compression=comp, channels=channels, start=x["start"],
             count=x["count"], prefix=list(x["prefix"]), opaque=x["opaque"],
-            diagnostics=list(x.get("diagnostics", []))))
+            diagnostics=list(x.get("diagnostics", [])), storage=storage))
     scene = _snapshot_from(c.blobs["scene.lssnap"])
     opts = m["options"]
     options_obj = BakeOptions(**{**opts, "dynamic": tuple(opts["dynamic"]),

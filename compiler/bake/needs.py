@@ -9,8 +9,10 @@ can do, whether this scene needed it, why, and what it cost where that is known:
   samples, the shadow pass of each light (the world included), the shadow geometry,
   the world light, light- and shadow-linking masks, coloured IFB weights;
 * ``channels``: per material, its cached scalars (dynamic / varying / unique), the
-  bytes stored and their type (half or float), and per channel whether it was stored,
-  inlined as a constant or merged into a duplicate;
+  bytes stored and their type (float16, float32, or mixed), and per channel whether it
+  was stored (as float16 or float32, and why: ``compress.choose_storage``), inlined as a
+  constant or merged into a duplicate; ``half_storage`` lists which channels went to
+  float16, which stayed float32 and why, and the bytes saved against float32;
 * ``shader_variants``: the GLSL kernel of each material and the light code of each
   light type (the world's included);
 * ``sample_sets``: subpixel, time and lens samples, the samples of each light and of the
@@ -29,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from ..lights import light_instance
+from .compress import FLOAT, HALF
 from ..scene import Light, SceneSnapshot
 
 REPORT_FORMAT = 1
@@ -135,20 +138,36 @@ def _channels(result: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     compressed = bool(getattr(result.options, "compress", True))
     half = bool(getattr(result.options, "half_channels", False))
+    stored_bytes = [m.storage.nbytes(m.layout, m.count) for m in result.materials]
+    float_bytes = sum(4 * m.count * m.layout.scalars for m in result.materials)
+    half_ch = [f"{m.name or '(default)'}/{c}" for m in result.materials if m.count
+               for c in m.storage.names(m.layout, HALF)]
+    kept = {f"{m.name or '(default)'}/{c}": m.storage.why.get(c, "")
+            for m in result.materials if m.count for c in m.storage.names(m.layout, FLOAT)}
     out["half_storage"] = entry(
-        half, "float16 channels asked for (BakeOptions.half_channels)" if half
+        half, ("float16 channels asked for (BakeOptions.half_channels): float16 where it "
+               "holds a channel, float32 where not (compress.choose_storage)") if half
         else "channels stored as float32", materials=[
             m.name or "(default)" for m in result.materials
-            if np.dtype(m.channels.dtype) == np.float16])
-    for m in result.materials:
+            if m.count and m.storage.names(m.layout, HALF)],
+        channels_float16=half_ch,
+        channels_float32=kept, bytes=sum(stored_bytes),
+        bytes_float32=float_bytes, bytes_saved=float_bytes - sum(stored_bytes))
+    for k, m in enumerate(result.materials):
         name = m.name or "(default)"
         comp = m.compression
         stored = set(m.layout.names)
         per: dict[str, Any] = {}
         for cname in sorted(set(stored) | set(comp.constants) | set(comp.aliases)):
             if cname in stored:
-                per[cname] = entry(True, "varies over the frame: stored",
-                                   scalars=m.layout.channel(cname).size)
+                dtype = m.storage.dtype(cname)
+                size = m.layout.channel(cname).size
+                err = m.storage.half_error.get(cname)
+                per[cname] = entry(True, f"varies over the frame: "
+                                   f"{m.storage.why.get(cname, f'stored as {dtype}')}",
+                                   scalars=size, dtype=dtype,
+                                   bytes=m.count * size * (2 if dtype == HALF else 4),
+                                   half_error=None if err is None else float(f"{err:.3g}"))
             elif cname in comp.constants:
                 per[cname] = entry(False, "constant over the frame: inlined in the "
                                    "dynamic program")
@@ -162,8 +181,9 @@ def _channels(result: Any) -> dict[str, Any]:
             m.count > 0 and m.layout.scalars > 0, why,
             samples=m.count, dynamic=comp.scalars_dynamic, varying=comp.scalars_varying,
             unique=comp.scalars_unique, stored=m.layout.scalars,
-            bytes=int(np.asarray(m.channels).nbytes), dtype=str(np.dtype(m.channels.dtype)),
-            compressed=compressed)
+            bytes=stored_bytes[k], dtype=m.storage.kind(m.layout),
+            scalars_float16=m.storage.scalars(m.layout, HALF),
+            scalars_float32=m.storage.scalars(m.layout, FLOAT), compressed=compressed)
         out[f"material:{name}"]["channels"] = per
     return out
 
@@ -277,6 +297,8 @@ def _cost_text(cost: dict[str, Any]) -> str:
             v = f"{v:.3g}"
         elif isinstance(v, list):
             v = ",".join(f"{x:.4g}" if isinstance(x, float) else str(x) for x in v) or "-"
+        elif isinstance(v, dict):  # names -> details: the names (details are per channel)
+            v = ",".join(str(x) for x in v) or "-"
         parts.append(f"{k}={v}")
     return " ".join(parts)
 

@@ -181,5 +181,11 @@ def test_channel_storage_is_reported(gl_ctx, tmp_path, half) -> None:
     assert e["needed"] == half
     for m in result.materials:
         cost = report["channels"][f"material:{m.name}"]["cost"]
-        assert cost["dtype"] == ("float16" if half else "float32")
-        assert cost["bytes"] == m.channels.nbytes
+        # Half storage is per channel: points and directions stay float32.
+        assert cost["dtype"] == (m.storage.kind(m.layout) if half else "float32")
+        assert cost["bytes"] == m.storage.nbytes(m.layout, m.count)
+        for cname, ch in report["channels"][f"material:{m.name}"]["channels"].items():
+            if ch["needed"]:
+                assert ch["cost"]["dtype"] == m.storage.dtype(cname)
+        if half:
+            assert m.storage.dtype("geom.P") == "float32"
