@@ -12,6 +12,9 @@ On one machine and in one process (Cycles in Blender subprocesses):
   of an *all-lights edit* (every light changes), each image measured against the
   converged Cycles image and against the in-house reference (``lightspeed reference``
   with the session's sampling: the two must agree to float precision);
+* with ``--edit-kinds``, the same rows for other kinds of one-light edit
+  (:data:`EDIT_KINDS`: the key light's specular factor, a spot's blend, a point or an
+  area light moved, an area light's size), each with its speed ratio at equal error;
 * a **sweep** of the quality knobs, one at a time from the base settings: shading rate,
   subpixel samples, shadow mode, shadow quality (light samples), half- vs single-precision
   cache channels; for each the bake time, cache bytes, full-level one-light edit time and
@@ -57,6 +60,20 @@ CYCLES_SUFFIXES = (".blend", ".usd", ".usda", ".usdc")
 METRICS = ("rmse", "mean_8bit_pct")
 KNOBS = ("shading-rate", "spp", "shadow-mode", "light-samples", "half")
 ONE_LIGHT_BAR = 100.0  # DESIGN.md section 5: full refinement >= 100x faster than Cycles
+#: One-light edit kinds ``--edit-kinds`` measures (``color_energy`` is the one-light row).
+EDIT_KINDS: dict[str, str] = {
+    "color_energy": "colour and energy of the key light",
+    "specular": "specular factor of the key light",
+    "spot_blend": "blend of the first spot light",
+    "move_point": "the first point light moved by a few centimetres",
+    "move_area": "the first area light moved by a few centimetres",
+    "size_area": "size of the first area light",
+}
+#: Light type each kind edits (the others edit the key light).
+_KIND_TYPES = {"spot_blend": "SPOT", "move_point": "POINT", "move_area": "AREA",
+               "size_area": "AREA"}
+#: The move of ``move_*`` (m), scaled by 1, 2 on alternate changes.
+MOVE_OFFSET = (0.06, -0.04, 0.03)
 
 #: Sizes of a full run and of ``--quick`` (fits in a minute on 2 cores for the demo).
 if TYPE_CHECKING:  # numpy is imported where it is used: building the CLI parser stays light
@@ -340,6 +357,73 @@ def _edit_lights(session: Any, names: list[str]) -> Callable[[int], None]:
     return edit
 
 
+def parse_edit_kinds(text: str | None) -> list[str]:
+    """``--edit-kinds`` (comma list of :data:`EDIT_KINDS`, or ``all``) -> kinds, in order."""
+    if text is None or not text.strip():
+        return ["color_energy"]
+    out: list[str] = []
+    for part in text.split(","):
+        kind = part.strip().replace("-", "_")
+        if kind == "all":
+            out += list(EDIT_KINDS)
+        elif kind in EDIT_KINDS:
+            out.append(kind)
+        elif kind:
+            raise CommandError(f"--edit-kinds {text!r}: unknown kind '{kind}' (kinds: "
+                               f"{', '.join(EDIT_KINDS)}, all)")
+    if not out:
+        raise CommandError(f"--edit-kinds {text!r}: no kinds")
+    return [k for k in EDIT_KINDS if k in out]
+
+
+def kind_edit(session: Any, kind: str, key: str
+              ) -> tuple[str | None, Callable[[int], None] | None, str]:
+    """``(light, edit, note)`` for one :data:`EDIT_KINDS` kind; ``(None, None, why)`` when
+    the scene has no light of the type it edits.
+
+    As :func:`_edit_lights`: even ``r`` changes the light (two values alternating, so
+    consecutive changes differ), odd ``r`` restores the scene's value.
+    """
+    import numpy as np
+
+    from .bake import shade
+
+    if kind == "color_energy":
+        return key, _edit_lights(session, [key]), EDIT_KINDS[kind]
+    want = _KIND_TYPES.get(kind)
+    light = key
+    if want is not None:
+        light = next((n for n in session.lights if n != shade.WORLD_LIGHT
+                      and session.light(n).type == want), None)
+        if light is None:
+            return None, None, f"the scene has no {want.lower()} light"
+    orig = session.light(light)
+
+    def changed(r: int) -> dict[str, Any]:
+        step = 1.0 + 0.5 * (r % 4)  # 1 or 2: r is even
+        if kind == "specular":
+            base = orig.specular_factor if orig.specular_factor > 0 else 1.0
+            return {"specular_factor": base * (0.3 + 0.2 * step)}
+        if kind == "spot_blend":  # blend is in [0, 1]: widen a sharp one, sharpen a soft one
+            b = orig.spot_blend
+            return {"spot_blend": b * (1.0 + 0.5 * step) + 0.05 if b < 0.5
+                    else b * (1.0 - 0.2 * step)}
+        if kind == "size_area":
+            return {"size": orig.size * (1.0 + 0.2 * step) if orig.size > 0 else 0.1 * step}
+        return {"location": tuple(float(v) for v in
+                                  orig.location + np.asarray(MOVE_OFFSET) * step)}
+
+    restore = {"specular": {"specular_factor": orig.specular_factor},
+               "spot_blend": {"spot_blend": orig.spot_blend},
+               "size_area": {"size": orig.size}}.get(
+        kind, {"location": tuple(float(v) for v in orig.location)})
+
+    def edit(r: int) -> None:
+        session.set_light(light, **(changed(r) if r % 2 == 0 else restore))
+
+    return light, edit, EDIT_KINDS[kind]
+
+
 @dataclass
 class BakeRun:
     """One bake with its session inputs: what the sweep varies."""
@@ -429,27 +513,47 @@ def _edit_names(session: Any) -> tuple[str, list[str]]:
 
 def measure_edits(session: Any, levels: list[int], edits: int, converged: np.ndarray,
                   reference: Callable[[], np.ndarray] | None, out_dir: Path | None,
-                  progress: Progress, kinds: tuple[str, ...] = ("one_light", "all_lights")
-                  ) -> dict[str, Any]:
+                  progress: Progress, kinds: tuple[str, ...] = ("one_light", "all_lights"),
+                  edit_kinds: tuple[str, ...] = ()) -> dict[str, Any]:
     """Time one-light and all-lights edits per level; errors vs Cycles and the reference.
 
     ``2 * edits`` timed edits per kind (change, restore, ...) after one warm-up; the
     errors are those of the last restoring edit's images, whose lights are the scene's.
+    ``edit_kinds`` (:data:`EDIT_KINDS`) are measured the same way into ``kinds``
+    (``color_energy`` is the ``one_light`` measurement itself when that is made);
+    a kind the scene has no light for is in ``kinds_skipped`` with the reason.
     """
     from .imageio import write_image
 
     key, names = _edit_names(session)
     out: dict[str, Any] = {"light": key, "lights": names}
-    ref_img = None
+    # (store, name, progress label, edit)
+    plan: list[tuple[dict[str, Any], str, str, Callable[[int], None]]] = []
     for kind in kinds:
         targets = [key] if kind == "one_light" else names
+        what = ", ".join(targets) if kind == "one_light" else "every light"
+        plan.append((out, kind, f"{kind} edit ({what})", _edit_lights(session, targets)))
+    measured: dict[str, Any] = {}
+    skipped: dict[str, str] = {}
+    for kind in edit_kinds:
+        if kind == "color_energy" and "one_light" in kinds:
+            continue
+        light, edit, note = kind_edit(session, kind, key)
+        if edit is None:
+            skipped[kind] = note
+            progress(f"{kind} edit: skipped: {note}")
+            continue
+        plan.append((measured, kind, f"{kind} edit ({light}: {note})", edit))
+        measured.setdefault("_lights", {})[kind] = light
+    ref_img = None
+    for store, name, label, edit in plan:
         images: dict[int, np.ndarray] = {}
 
         def keep(r: int, lv: int, img: np.ndarray) -> None:
             if r % 2 == 1:
                 images[lv] = img
 
-        t = time_levels(session, _edit_lights(session, targets), levels, 2 * edits, True, keep)
+        t = time_levels(session, edit, levels, 2 * edits, True, keep)
         if reference is not None and ref_img is None:
             progress("reference: full shading of the same samples ...")
             t0 = time.perf_counter()
@@ -464,11 +568,60 @@ def measure_edits(session: Any, levels: list[int], edits: int, converged: np.nda
             if ref_img is not None:
                 rec["vs_reference"] = _metrics(images[lv], ref_img)
             if out_dir is not None:
-                write_image(str(out_dir / f"{kind}_L{lv}.exr"), images[lv])
-        out[kind] = t
-        progress(f"{kind} edit ({', '.join(targets) if kind == 'one_light' else 'every light'}"
-                 f"): " + ", ".join(f"L{lv} {t[f'level{lv}']['median_ms']:.1f} ms" for lv in
-                                    levels))
+                write_image(str(out_dir / f"{name}_L{lv}.exr"), images[lv])
+        store[name] = t
+        progress(f"{label}: " + ", ".join(f"L{lv} {t[f'level{lv}']['median_ms']:.1f} ms"
+                                          for lv in levels))
+    if edit_kinds:
+        lights = measured.pop("_lights", {})
+        out["kinds"] = {}
+        for kind in edit_kinds:
+            if kind == "color_energy" and "one_light" in out:
+                out["kinds"][kind] = {"light": key, "edit": EDIT_KINDS[kind],
+                                      "same_as": "one_light"}
+            elif kind in measured:
+                out["kinds"][kind] = {"light": lights[kind], "edit": EDIT_KINDS[kind],
+                                      **measured[kind]}
+        out["kinds_skipped"] = skipped
+    return out
+
+
+def kind_record(edits: dict[str, Any], kind: str) -> dict[str, Any] | None:
+    """The measurement of one edit kind (``color_energy`` points at ``one_light``)."""
+    rec = edits.get("kinds", {}).get(kind)
+    if rec is not None and rec.get("same_as"):
+        return edits[rec["same_as"]]
+    return rec
+
+
+def add_speed_ratios(rec: dict[str, Any], levels: list[int], series: list[dict],
+                     metric: str) -> None:
+    """Speed ratios at equal error for each level of one edit measurement, in place."""
+    for lv in levels:
+        r = rec[f"level{lv}"]
+        r["speed_ratio"] = ratio_at(series, r["vs_cycles"][metric], metric,
+                                    r["median_ms"] / 1e3)
+        r["speed_ratio_cumulative"] = ratio_at(series, r["vs_cycles"][metric], metric,
+                                               r["cumulative_median_ms"] / 1e3)
+        r["speed_ratio_by_metric"] = {
+            m: ratio_at(series, r["vs_cycles"][m], m, r["median_ms"] / 1e3) for m in METRICS}
+
+
+def edit_kind_summary(report: dict[str, Any]) -> list[str]:
+    """One line per ``--edit-kinds`` kind: its speed ratio at equal error, full level."""
+    e = report["lightspeed"]["edits"]
+    full = max(report["levels"])
+    out = []
+    for kind in report["settings"].get("edit_kinds", []):
+        rec = kind_record(e, kind)
+        if rec is None:
+            why = e.get("kinds_skipped", {}).get(kind, "not measured")
+            out.append(f"speed ratio at equal error, {kind} at full refinement: skipped ({why})")
+            continue
+        r = rec[f"level{full}"]
+        out.append(f"speed ratio at equal error, {kind} at full refinement: "
+                   f"{r['speed_ratio']['text']}x ({r['median_ms']:.2f} ms, {report['metric']} "
+                   f"{r['vs_cycles'][report['metric']]:.4g})")
     return out
 
 
@@ -705,6 +858,27 @@ def _f(x: Any, fmt: str = ".3g") -> str:
     return "-" if x is None else format(x, fmt)
 
 
+def _edit_head(metric: str, other: str) -> list[str]:
+    """The header of a Markdown table of edit rows (:func:`_edit_row`)."""
+    return ["| edit | level | ms | cumulative ms | rmse | mean_8bit_pct | p99_8bit_pct | "
+            f"max_rel vs reference | Cycles s at equal {metric} | Cycles spp | "
+            f"speed ratio ({metric}) | speed ratio ({other}) |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
+            "| ---: |"]
+
+
+def _edit_row(name: str, lv: int, rec: dict[str, Any], other: str) -> str:
+    """One Markdown row of an edit measurement at one level."""
+    sr = rec["speed_ratio"]
+    vr = rec.get("vs_reference", {})
+    return (f"| {name} | {lv} | {rec['median_ms']:.2f} | "
+            f"{rec['cumulative_median_ms']:.2f} | {rec['vs_cycles']['rmse']:.4g} | "
+            f"{rec['vs_cycles']['mean_8bit_pct']:.3g} | "
+            f"{rec['vs_cycles']['p99_8bit_pct']:.3g} | {_f(vr.get('max_rel'))} | "
+            f"{_f(sr['time_s'])} | {_f(sr['spp'], '.0f')} | {sr['text']} | "
+            f"{rec['speed_ratio_by_metric'][other]['text']} |")
+
+
 def markdown(report: dict[str, Any]) -> str:
     """The bench's tables (what ``bench.md`` holds and the command prints)."""
     metric = report["metric"]
@@ -733,30 +907,27 @@ def markdown(report: dict[str, Any]) -> str:
     lines += ["", f"## Lightspeed (bake {ls['base']['spp']} spp, shading rate "
               f"{ls['base']['shading_rate']:g}, light samples "
               f"{ls['base']['light_samples'] or 'default'}; {reps} edits, median)", "",
-              "| edit | level | ms | cumulative ms | rmse | mean_8bit_pct | p99_8bit_pct | "
-              f"max_rel vs reference | Cycles s at equal {metric} | Cycles spp | "
-              f"speed ratio ({metric}) | speed ratio ({other}) |",
-              "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: "
-              "| ---: |"]
+              *_edit_head(metric, other)]
     for kind in ("one_light", "all_lights"):
         name = f"one light ({ls['edits']['light']})" if kind == "one_light" else "all lights"
-        for lv in report["levels"]:
-            rec = ls["edits"][kind][f"level{lv}"]
-            sr = rec["speed_ratio"]
-            vr = rec.get("vs_reference", {})
-            lines.append(
-                f"| {name} | {lv} | {rec['median_ms']:.2f} | "
-                f"{rec['cumulative_median_ms']:.2f} | {rec['vs_cycles']['rmse']:.4g} | "
-                f"{rec['vs_cycles']['mean_8bit_pct']:.3g} | "
-                f"{rec['vs_cycles']['p99_8bit_pct']:.3g} | {_f(vr.get('max_rel'))} | "
-                f"{_f(sr['time_s'])} | {_f(sr['spp'], '.0f')} | {sr['text']} | "
-                f"{rec['speed_ratio_by_metric'][other]['text']} |")
+        lines += [_edit_row(name, lv, ls["edits"][kind][f"level{lv}"], other)
+                  for lv in report["levels"]]
     e = ls["edits"]
     if "reference_s" in e:
         rv = e["reference_vs_cycles"]
         lines.append(f"| reference (full shading) | - | {e['reference_s'] * 1e3:.0f} | - | "
                      f"{rv['rmse']:.4g} | {rv['mean_8bit_pct']:.3g} | {rv['p99_8bit_pct']:.3g}"
                      f" | 0 | - | - | - | - |")
+    kinds = report["settings"].get("edit_kinds", [])
+    if kinds:
+        # color_energy is the one-light row above: not repeated.
+        rows = [_edit_row(f"{kind} ({e['kinds'][kind]['light']})", lv,
+                          e["kinds"][kind][f"level{lv}"], other)
+                for kind in kinds if kind in e.get("kinds", {})
+                and not e["kinds"][kind].get("same_as") for lv in report["levels"]]
+        lines += ["", "## One-light edits by kind (`--edit-kinds`)", ""]
+        lines += [*_edit_head(metric, other), *rows, ""] if rows else []
+        lines += [f"* {line}" for line in report.get("edit_kind_summary", [])]
     bb = ls["bake_vs_cycles"]
     lines += ["", f"Bake: {b['bake_s']:.2f} s (+ {b['write_s']:.2f} s write; first render, "
               f"every light's shadows: {ls['first_render_s']:.2f} s), cache "
@@ -875,6 +1046,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
     if args.light_samples is not None and args.light_samples < 1:
         raise CommandError("--light-samples must be at least 1")
     s["sweep"] = parse_sweep(args.sweep, args.no_sweep, p["sweep"])
+    s["edit_kinds"] = parse_edit_kinds(getattr(args, "edit_kinds", None))
     return s
 
 
@@ -922,21 +1094,16 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         progress(f"session ({args.backend}): first render of every level {first_s:.2f} s "
                  f"(traces every light's shadows)")
         edits = measure_edits(session, levels, st["edits"], converged,
-                              _reference_fn(result, session, ctx), images, progress)
+                              _reference_fn(result, session, ctx), images, progress,
+                              edit_kinds=tuple(st["edit_kinds"]))
         session.release()
         session = None
         del result
-        for kind in ("one_light", "all_lights"):
-            for lv in levels:
-                rec = edits[kind][f"level{lv}"]
-                rec["speed_ratio"] = ratio_at(series, rec["vs_cycles"][metric], metric,
-                                              rec["median_ms"] / 1e3)
-                rec["speed_ratio_cumulative"] = ratio_at(
-                    series, rec["vs_cycles"][metric], metric,
-                    rec["cumulative_median_ms"] / 1e3)
-                rec["speed_ratio_by_metric"] = {
-                    m: ratio_at(series, rec["vs_cycles"][m], m, rec["median_ms"] / 1e3)
-                    for m in METRICS}
+        for rec in [edits[k] for k in ("one_light", "all_lights")] + [
+                r for r in edits.get("kinds", {}).values() if not r.get("same_as")]:
+            add_speed_ratios(rec, levels, series, metric)
+        notes += [f"edit kind {k}: skipped: {why}"
+                  for k, why in edits.get("kinds_skipped", {}).items()]
         top = edits["one_light"][f"level{full}"]
         at = cycles_time_at(series, top["vs_cycles"][metric], metric)
         bake_vs = {**at, "cycles_time_s": at["time_s"],
@@ -985,6 +1152,7 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     report["pareto_labels"] = [f"{report['points'][i]['group']}:{report['points'][i]['label']}"
                                for i in report["pareto_front"]]
     report["verdicts"] = verdicts(report)
+    report["edit_kind_summary"] = edit_kind_summary(report)
     return report
 
 
@@ -1018,7 +1186,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
     text = write_outputs(report, out_dir)
     progress(f"wrote {out_dir / 'bench.json'}, {out_dir / 'bench.md'}"
              + (f", {report['plot']}" if report.get("plot") else ""))
-    _emit(args, report, text + f"\n{report['verdicts'][0]}\nrun time {report['total_s']:.1f} s")
+    summary = "".join(f"\n{line}" for line in report.get("edit_kind_summary", []))
+    _emit(args, report, text + f"\n{report['verdicts'][0]}{summary}\n"
+                               f"run time {report['total_s']:.1f} s")
     return 0
 
 
@@ -1057,6 +1227,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"knobs to sweep, one at a time (repeatable; {', '.join(KNOBS)}, all;"
                         f" default: all, with the preset's values)")
     p.add_argument("--no-sweep", action="store_true", help="no sweep")
+    p.add_argument("--edit-kinds", default=None, metavar="KIND[,KIND]",
+                   help=f"one-light edit kinds to time per level, each with its speed ratio "
+                        f"at equal error ({', '.join(EDIT_KINDS)}, all; default "
+                        f"color_energy, the one-light row)")
     p.add_argument("--metric", choices=METRICS, default="mean_8bit_pct",
                    help="error for the plot and the headline speed ratios (both are in the "
                         "JSON and the table); default mean_8bit_pct: rmse is dominated by "

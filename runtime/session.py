@@ -14,6 +14,10 @@ the stale nodes the level needs:
   the light cache (``light_cache.LightCache``) holds the sum of all the others per level,
   patched (subtract old, add new) only when one of them changes, and refreshed only over
   the samples of a material whose input changed;
+* the unfrozen light's contribution is linear in colour x energy x 2^exposure and, per
+  lobe class, in its diffuse and specular factors: it is shaded at unit colour and
+  energy, and an edit of only those properties recombines what was shaded
+  (:func:`factor_terms`) instead of shading again;
 * ``gather`` through the indirect framebuffer makes the image of the level; ``display``
   keeps it, so asking again for a current level costs nothing.
 
@@ -59,6 +63,11 @@ LIGHT_PROPS = ("color", "energy", "exposure", "location", "rotation", "matrix_wo
 #: Properties a light's contribution is linear in (colour x energy x 2^exposure): an edit
 #: of only these rescales the unfrozen light's cached unit contribution, no shading.
 SCALE_PROPS = ("color", "energy", "exposure")
+#: The light's factors: the contribution is ``diffuse_factor * D + specular_factor * S``
+#: (``compiler.closures.lower_closure``: diffuse lobes, translucent and sheen included,
+#: read the diffuse factor, glossy lobes the specular one), so an edit of only these
+#: and SCALE_PROPS recombines cached contributions (:func:`factor_terms`), no shading.
+FACTOR_PROPS = ("diffuse_factor", "specular_factor")
 #: Properties that move or reshape a light (its shadows must be traced again).
 SHAPE_PROPS = ("location", "rotation", "matrix_world", "radius", "size", "size_y", "shape",
                "angle", "use_soft_falloff", "cast_shadow")
@@ -93,7 +102,7 @@ class _LightState:
     # One per light added (a light removed and added again under its name is another
     # light: its shadows and cached contribution must not be the old one's).
     uid: int = field(default_factory=lambda: next(_UIDS))
-    shading_version: int = 0  # bumps on edits other than colour/energy/exposure
+    shading_version: int = 0  # bumps on edits other than SCALE_PROPS and FACTOR_PROPS
 
 
 def _euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -175,6 +184,59 @@ def coarse_shadow_samples(level: int, samples: int) -> int:
     return max(1, samples >> (2 * (LEVELS - 1 - level)))
 
 
+Factors = tuple[float, float]  # (diffuse_factor, specular_factor)
+
+
+def factor_terms(f: Factors, bases: list[Factors], tol: float = 1e-9
+                 ) -> list[tuple[Factors, float]] | None:
+    """How factors ``f`` combine from contributions shaded at factors ``bases``.
+
+    A light's contribution at factors ``(d, s)`` is ``d D + s S``, so the one shaded at
+    ``b`` is ``b . (D, S)``; returns ``[(basis, coefficient)]`` with
+    ``sum coefficient * basis == f`` (``[]`` for zero factors: no contribution), or None
+    when ``bases`` do not span ``f`` (shade :func:`next_basis` first).  One basis
+    parallel to ``f`` (a factor edit that scales both, or a scene where one component
+    is zero) is a plain rescale; otherwise the best-conditioned independent pair.
+    """
+    if f[0] == 0.0 and f[1] == 0.0:
+        return []
+    nf = math.hypot(*f)
+    for b in bases:
+        nb_ = math.hypot(*b)
+        if abs(b[0] * f[1] - b[1] * f[0]) <= tol * nb_ * nf:
+            return [(b, (b[0] * f[0] + b[1] * f[1]) / (b[0] * b[0] + b[1] * b[1]))]
+    best = None
+    for i, b1 in enumerate(bases):
+        for b2 in bases[i + 1:]:
+            det = b1[0] * b2[1] - b1[1] * b2[0]
+            q = abs(det) / (math.hypot(*b1) * math.hypot(*b2))
+            if q > tol and (best is None or q > best[0]):
+                best = (q, b1, b2, det)
+    if best is None:
+        return None
+    _, b1, b2, det = best
+    terms = [(b1, (f[0] * b2[1] - f[1] * b2[0]) / det),
+             (b2, (b1[0] * f[1] - b1[1] * f[0]) / det)]
+    return [(b, a) for b, a in terms if a != 0.0]
+
+
+def next_basis(f: Factors, bases: list[Factors]) -> Factors:
+    """The factors to shade next so that :func:`factor_terms` can make ``f``.
+
+    The first is ``f`` itself (one pass, as an edit that reshades anyway costs); the
+    second is the unit vector of the factor that changed (``f = b + (f - b)_k e_k``),
+    or, when both changed, the one better conditioned against the first.
+    """
+    if not bases:
+        return f
+    b = bases[0]
+    if f[0] == b[0]:
+        return (0.0, 1.0)
+    if f[1] == b[1]:
+        return (1.0, 0.0)
+    return (0.0, 1.0) if abs(b[0]) >= abs(b[1]) else (1.0, 0.0)
+
+
 class _Visibility:
     """One light shape's shadow visibility, traced level by level as it is needed.
 
@@ -247,6 +309,13 @@ class Session:
         self._param_material = {p: k for k, m in enumerate(self.bake.materials)
                                 for p in m.dynamic_params}
         self._editable = set(self._param_material)
+        # Per material, the light factors its shading reads: a factor no material a
+        # light reaches reads (no glossy lobe, say) is a component that is identically
+        # zero, never shaded nor gathered.
+        self._factor_inputs = [frozenset(
+            nd.attr("name") for nd in mb.dynamic.nodes
+            if nd.op == "light" and nd.attr("name") in FACTOR_PROPS)
+            for mb in self.bake.materials]
         self.unfrozen: str | None = None
         self._points = bshade.shading_points(self.bake)
         self._shadow_ctx = None
@@ -260,15 +329,21 @@ class Session:
         self._images: list[np.ndarray | None] = [None] * LEVELS
         # Per level, materials whose cached slice must be re-summed (an input changed).
         self._stale_slices: list[set[int]] = [set() for _ in range(LEVELS)]
-        # Per level, the unfrozen light's contribution at unit colour and energy:
-        # (key, colours, materials shaded).  Colour/energy edits only rescale it.
-        self._unit: list[tuple[Any, np.ndarray, set[int]] | None] = [None] * LEVELS
+        # Per level, the unfrozen light's contributions at unit colour and energy:
+        # (key, {factors: (colours, materials shaded)}), one per factor vector shaded.
+        # Colour/energy/factor edits only recombine them.
+        self._unit: list[tuple[Any, dict[Factors, tuple[np.ndarray, set[int]]]] | None] = \
+            [None] * LEVELS
         self._material_edits = 0
-        # Per level, (unit entry, scale) when the unfrozen colours are exactly the unit
-        # contribution times a scale; the gather is linear, so the image is then the
-        # cache's image plus scale x the unit's image, each gathered once.
-        self._scaled: list[tuple[Any, np.ndarray] | None] = [None] * LEVELS
-        self._gathered: dict[tuple[str, int], tuple[Any, np.ndarray]] = {}
+        # Per level, (unit entry, [(factors, weight)]) when the unfrozen colours are
+        # exactly a weighted sum of the unit contributions; the gather is linear, so the
+        # image is then the cache's image plus each weight x that unit's image, each
+        # gathered once.
+        self._scaled: list[tuple[Any, list[tuple[Factors, np.ndarray]]] | None] = \
+            [None] * LEVELS
+        # ("cache", level) -> (key, image); ("unit", level) -> (unit key, {factors:
+        # (materials shaded, image)}).
+        self._gathered: dict[tuple[str, int], tuple[Any, Any]] = {}
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
                                       "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0}
         self._gl = None
@@ -351,7 +426,7 @@ class Session:
         st.version += 1
         if moved:
             st.shape_version += 1
-        if any(k not in SCALE_PROPS for k in props):
+        if any(k not in SCALE_PROPS + FACTOR_PROPS for k in props):
             st.shading_version += 1
         self._unfreeze(name)
         self.graph.mark(f"light:{name}", graphgen.SHAPE_ASPECT if moved else "color",
@@ -625,7 +700,7 @@ class Session:
             lit = mats & reached
             self._scaled[level] = None
             if lit:
-                c, scaled = self._unfrozen_colors_for(level, u, lit)
+                c, scaled = self._unfrozen_colors_for(level, u, lit, reached)
                 for k in lit:
                     mb = self.bake.materials[k]
                     buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
@@ -638,15 +713,18 @@ class Session:
                 buf[mb.start:mb.start + mb.count] = 0.0
         self._tick("shade_s", t0)
 
-    def _unfrozen_colors_for(self, level: int, name: str, mats: set[int]
-                             ) -> tuple[np.ndarray, tuple[Any, np.ndarray] | None]:
-        """The unfrozen light's colours over ``mats``, and (unit entry, scale) when they
-        are its unit contribution times a scale.
+    def _unfrozen_colors_for(self, level: int, name: str, mats: set[int], reached: set[int]
+                             ) -> tuple[np.ndarray, tuple[Any, list] | None]:
+        """The unfrozen light's colours over ``mats``, and (unit entry, [(factors,
+        weight)]) when they are a weighted sum of its unit contributions.
 
-        The unit-colour, unit-energy contribution is shaded once per shape, shading
-        parameters and material inputs, then multiplied by colour x energy x
-        2^exposure, which a light is linear in.  Lights with a node tree are shaded
-        every time (their output need not be linear).
+        The contribution at unit colour and energy is shaded once per shape, shading
+        parameters, material inputs and factor vector (:func:`next_basis`: the light's
+        own factors, then, at the first factor edit, the factor that changed), then
+        combined with weights colour x energy x 2^exposure x :func:`factor_terms`: the
+        light is linear in each.  A factor that no material in ``reached`` reads counts
+        as zero.  Lights with a node tree are shaded every time (their output need not
+        be linear).
         """
         st = self._lights[name]
         scale = np.asarray(st.light.color, np.float32) * np.float32(
@@ -656,26 +734,45 @@ class Session:
                 or st.instance.params.keys() != plain.params.keys()
                 or not np.all(np.isfinite(scale))):
             return self._shade(level, [name], materials=mats), None  # a light node tree
+        read = frozenset().union(*(self._factor_inputs[k] for k in reached))
+        f = tuple(float(getattr(st.light, p)) if p in read else 0.0 for p in FACTOR_PROPS)
         vis = self._visibility(name, level)
         full = self._vis[(st.uid, st.shape_version)].done_full  # coarse shadows differ
         key = (st.uid, st.shading_version, st.shape_version, self._material_edits, full)
         entry = self._unit[level]
         if entry is None or entry[0] != key:
-            entry = (key, np.zeros((self.n, 3), np.float32), set())
+            entry = (key, {})
             self._unit[level] = entry
-        todo = mats - entry[2]
-        if todo:
-            unit = nb.LightInstance(plain.program, {**plain.params, "color": (1.0, 1.0, 1.0),
-                                                    "energy": 1.0, "exposure": 0.0},
-                                    plain.samples, plain.name)
-            coarse = level < LEVELS - 1 and not full
+        bases = entry[1]
+        terms = factor_terms(f, list(bases))
+        if terms is None:
+            bases[next_basis(f, list(bases))] = (np.zeros((self.n, 3), np.float32), set())
+            terms = factor_terms(f, list(bases))
+        shaded = False
+        coarse = level < LEVELS - 1 and not full
+        for basis, _ in terms:
+            colors, done = bases[basis]
+            todo = mats - done
+            if not todo:
+                continue
+            unit = nb.LightInstance(plain.program, {
+                **plain.params, "color": (1.0, 1.0, 1.0), "energy": 1.0, "exposure": 0.0,
+                "diffuse_factor": basis[0], "specular_factor": basis[1]},
+                plain.samples, plain.name)
             c = self._shade_with(level, [unit], [vis], False, todo, coarse)
             for k in todo:
                 mb = self.bake.materials[k]
-                entry[1][mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
-            entry[2].update(todo)
-        self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not todo)
-        return entry[1] * scale, (entry, scale)
+                colors[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+            done.update(todo)
+            shaded = True
+        self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not shaded)
+        weights = [(basis, scale * np.float32(a)) for basis, a in terms]
+        if not weights:  # zero factors, or none that a reached material reads
+            return np.zeros((self.n, 3), np.float32), (entry, weights)
+        out = bases[weights[0][0]][0] * weights[0][1]
+        for basis, w in weights[1:]:
+            out += bases[basis][0] * w
+        return out, (entry, weights)
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()
@@ -702,21 +799,35 @@ class Session:
         colors = self.light_cache.colors(level)
         scaled = self._scaled[level] if self.unfrozen is not None else None
         if scaled is not None:
-            # image = gather(cache) + scale * gather(unit): a colour or energy edit
-            # of the unfrozen light costs an image-sized multiply-add.
-            entry, scale = scaled
+            # image = gather(cache) + sum_b weight_b * gather(unit_b): a colour, energy
+            # or factor edit of the unfrozen light costs image-sized multiply-adds.
+            entry, weights = scaled
             base = self._gathered_once("cache", level, colors, colors,
                                        self.bake.background)
-            unit = self._gathered_once("unit", level, (entry[0], frozenset(entry[2])),
-                                       entry[1], (0.0, 0.0, 0.0))
             img = base.copy()
-            img[..., :3] += unit[..., :3] * scale
+            for basis, w in weights:
+                img[..., :3] += self._unit_gathered(level, entry, basis)[..., :3] * w
             self._images[level] = self._finite(img)
         else:
             if self.unfrozen is not None and self._unfrozen_colors[level] is not None:
                 colors = colors + self._unfrozen_colors[level]
             self._images[level] = self._gather(colors, level, self.bake.background)
         self._tick("gather_s", t0)
+
+    def _unit_gathered(self, level: int, entry: tuple[Any, dict], basis: Factors
+                       ) -> np.ndarray:
+        """The gather of one unit contribution, redone only when it changes (the
+        entry's key or the materials shaded); images of replaced entries are dropped."""
+        colors, done = entry[1][basis]
+        old = self._gathered.get(("unit", level))
+        if old is None or old[0] != entry[0]:
+            old = (entry[0], {})
+            self._gathered[("unit", level)] = old
+        got = old[1].get(basis)
+        if got is None or got[0] != done:
+            got = (frozenset(done), self._gather(colors, level, (0.0, 0.0, 0.0)))
+            old[1][basis] = got
+        return got[1]
 
     def _gathered_once(self, what: str, level: int, key: Any, colors: np.ndarray,
                        background: Any) -> np.ndarray:

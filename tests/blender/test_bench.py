@@ -11,7 +11,8 @@ import OpenImageIO as oiio
 import pytest
 
 from lightspeed.compiler import cli
-from lightspeed.compiler.benchmark import cycles_time_at, pareto_front, ratio_at
+from lightspeed.compiler.benchmark import (EDIT_KINDS, cycles_time_at, kind_edit,
+                                           pareto_front, parse_edit_kinds, ratio_at)
 
 
 def _series(*pts: tuple[int, float, float]) -> list[dict]:
@@ -43,11 +44,12 @@ def test_pareto_front_keeps_only_undominated_points() -> None:
 
 
 def test_bench_tiny_run(tmp_path, capsys) -> None:
-    """The basic scene at 48x27: JSON fields, the Markdown table and the plot."""
+    """The basic scene at 48x27: JSON fields, the Markdown table and the plot; every
+    edit kind (basic has a point, a spot, an area light and a sun)."""
     out = tmp_path / "bench"
     rc = cli.main(["bench", "basic", "-o", str(out), "--res", "48x27", "--cycles-spp", "1,4",
                    "--converged-spp", "16", "--spp", "2", "--edits", "1",
-                   "--sweep", "light-samples=4", "--json", "--quiet"])
+                   "--sweep", "light-samples=4", "--edit-kinds", "all", "--json", "--quiet"])
     captured = capsys.readouterr()
     assert rc == 0, captured.err
     report = json.loads(captured.out)
@@ -94,7 +96,34 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
         p = pts[i]
         assert not any(q["time_s"] < p["time_s"] and q[metric] < p[metric] for q in pts)
 
+    kinds = ls["edits"]["kinds"]
+    assert set(kinds) == set(EDIT_KINDS) and ls["edits"]["kinds_skipped"] == {}
+    assert kinds["color_energy"]["same_as"] == "one_light"  # not timed twice
+    assert [kinds[k]["light"] for k in ("specular", "spot_blend", "move_point", "move_area",
+                                        "size_area")] == ["Key", "Spot", "Key", "Area", "Area"]
+    for kind in EDIT_KINDS:
+        rec = ls["edits"]["one_light"] if kind == "color_energy" else kinds[kind]
+        for lv in (0, 1, 2, 3):
+            r = rec[f"level{lv}"]
+            assert math.isfinite(r["median_ms"]) and r["median_ms"] > 0
+            assert math.isfinite(r["vs_cycles"]["mean_8bit_pct"])
+            ratio = r["speed_ratio"]
+            assert ratio["ratio"] is not None and math.isfinite(ratio["ratio"]), (kind, lv)
+            assert ratio["ratio"] > 0
+        # Restored: the scene's own lights, so the full level equals the reference.
+        assert rec["level3"]["vs_reference"]["max_rel"] <= 1e-4, kind
+    # Moves retrace the moved light's shadows on every edit; a specular edit never does.
+    assert all(n > 0 for n in kinds["move_area"]["shadow_passes_per_edit"])
+    assert all(n == 0 for n in kinds["specular"]["shadow_passes_per_edit"])
+    summary = report["edit_kind_summary"]
+    assert len(summary) == len(EDIT_KINDS) and all(
+        line.startswith(f"speed ratio at equal error, {k} at full refinement: ")
+        and line.split(": ", 1)[1][0] in "<>0123456789" for line, k in zip(summary, EDIT_KINDS))
+
     md = (out / "bench.md").read_text()
+    assert "## One-light edits by kind" in md
+    assert md.count("| move_area (Area) |") == 4 and md.count("| specular (Key) |") == 4
+    assert all(line in md for line in summary)
     assert "| spp | render s | rmse |" in md and "speed ratio" in md
     assert "light-samples=4" in md and "bar >= 100x" in md
     assert ls["edits"]["light"] == "Key"  # basic has a light named Key: it is the one edited
@@ -125,3 +154,25 @@ def test_bench_bad_scene_is_a_clear_error(tmp_path, capsys) -> None:
     err = capsys.readouterr().err
     assert rc == cli.EXIT_ERROR
     assert "no_such_scene" in err and "bundled" in err and "demo" in err
+
+
+def test_edit_kinds_flag_and_a_kind_the_scene_lacks() -> None:
+    """Default: only the colour/energy edit; ``all``: every kind; no spot: skipped."""
+    from lightspeed.compiler.cli import CommandError
+    from lightspeed.compiler.scene import Light
+
+    assert parse_edit_kinds(None) == ["color_energy"]
+    assert parse_edit_kinds("all") == list(EDIT_KINDS)
+    assert parse_edit_kinds("move_area,specular") == ["specular", "move_area"]
+    with pytest.raises(CommandError, match="unknown kind 'spin'"):
+        parse_edit_kinds("spin")
+
+    class Lights:  # what kind_edit reads of a session
+        lights = ["Key", "Fill"]
+
+        @staticmethod
+        def light(name: str) -> Light:
+            return Light(name, type="POINT")
+
+    light, edit, note = kind_edit(Lights(), "spot_blend", "Key")
+    assert light is None and edit is None and note == "the scene has no spot light"

@@ -7,7 +7,7 @@ import pytest
 
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
-from lightspeed.compiler.scene import LinkSet
+from lightspeed.compiler.scene import Link, LinkSet, Material, Node, NodeTree, Socket
 from lightspeed.runtime import session as session_mod
 from lightspeed.runtime.session import Session
 
@@ -220,7 +220,7 @@ def test_colour_and_energy_edits_rescale_without_shading(cache, gl_ctx, backend)
             s.set_light("Key", color=col, energy=e, exposure=0.5 * k)
             imgs = [s.render(lv).image for lv in range(4)]
         assert s.stats["shading_passes"] == passes  # rescaled, not shaded
-        s.set_light("Key", specular_factor=0.3)  # not a scale: shaded again
+        s.set_light("Key", specular_factor=0.3)  # the specular component: shaded once
         s.render(3)
         assert s.stats["shading_passes"] == passes + 1
         fresh = Session(cache, backend=backend, ctx=ctx)
@@ -232,3 +232,146 @@ def test_colour_and_energy_edits_rescale_without_shading(cache, gl_ctx, backend)
             fresh.release()
     finally:
         s.release()
+
+
+# --------------------------------------------------------------------------- light factors
+
+
+def test_factor_terms_make_every_factor_vector_from_at_most_two_bases() -> None:
+    from lightspeed.runtime.session import factor_terms, next_basis
+
+    rng = np.random.default_rng(7)
+    values = [0.0, 0.25, 1.0, 2.5, -0.5]
+    for _ in range(300):
+        bases: list[tuple[float, float]] = []
+        for _ in range(8):
+            f = (float(rng.choice(values)), float(rng.choice(values)))
+            terms = factor_terms(f, bases)
+            if terms is None:
+                new = next_basis(f, bases)
+                assert new == f if not bases else new in ((1.0, 0.0), (0.0, 1.0))
+                bases.append(new)
+                terms = factor_terms(f, bases)
+            assert terms is not None and len(bases) <= 2
+            got = sum((np.array(b) * a for b, a in terms), np.zeros(2))
+            assert np.allclose(got, f, rtol=0, atol=1e-12), (f, bases, terms)
+    # Only the specular factor changed: its unit vector is the one shaded next.
+    assert next_basis((1.0, 0.3), [(1.0, 1.0)]) == (0.0, 1.0)
+    assert next_basis((0.2, 1.0), [(1.0, 1.0)]) == (1.0, 0.0)
+    assert factor_terms((0.5, 0.5), [(1.0, 1.0)]) == [((1.0, 1.0), 0.5)]  # a plain scale
+    assert factor_terms((0.0, 0.0), [(1.0, 1.0)]) == []
+
+
+def _levels(s: Session) -> list[np.ndarray]:
+    return [s.render(lv).image for lv in range(4)]
+
+
+#: A sequence of factor and colour edits of Key; each is served from what is shaded.
+FACTOR_EDITS = [dict(specular_factor=0.7), dict(diffuse_factor=0.5),
+                dict(color=(0.3, 0.6, 1.0), energy=220.0),
+                dict(diffuse_factor=1.6, specular_factor=0.0),
+                dict(diffuse_factor=0.0, specular_factor=0.0),
+                dict(specular_factor=1.2, exposure=0.5),
+                dict(diffuse_factor=0.8, specular_factor=2.0)]
+
+
+def _fresh_levels(cache: str, backend: str, ctx, props: dict,
+                  inputs: dict | None = None) -> list[np.ndarray]:
+    fresh = Session(cache, backend=backend, ctx=ctx)
+    try:
+        fresh.set_light("Key", **props)
+        for name, value in (inputs or {}).items():
+            fresh.set_material_input(name, value)
+        return _levels(fresh)
+    finally:
+        fresh.release()
+
+
+def test_diffuse_and_specular_factor_edits_recombine_without_shading(cache, gl_ctx) -> None:
+    finals = {}
+    for backend in ("numpy", "gl"):
+        ctx = gl_ctx if backend == "gl" else None
+        s = Session(cache, backend=backend, ctx=ctx)
+        try:
+            s.set_light("Key", energy=150.0)
+            _levels(s)
+            s.set_light("Key", energy=160.0)  # coarse levels again, with the full shadows
+            _levels(s)
+            shading, shadows = s.stats["shading_passes"], s.stats["shadow_passes"]
+            s.set_light("Key", specular_factor=0.4)  # the first: the specular component
+            _levels(s)
+            assert s.stats["shading_passes"] == shading + 4  # once per level
+            assert s.stats["shadow_passes"] == shadows
+            state = {"energy": 160.0, "specular_factor": 0.4}
+            for props in FACTOR_EDITS:
+                shading, rescaled = s.stats["shading_passes"], s.stats["rescaled"]
+                s.set_light("Key", **props)
+                imgs = _levels(s)
+                state.update(props)
+                assert s.stats["shading_passes"] == shading, (backend, props)
+                assert s.stats["rescaled"] == rescaled + 4, (backend, props)
+                assert s.stats["shadow_passes"] == shadows
+                assert not any(t.startswith("shadow") for t in s.graph.trail)
+                for lv, ref in enumerate(_fresh_levels(cache, backend, ctx, state)):
+                    _close(imgs[lv], ref, rtol=1e-5)
+            assert len(s._unit[3][1]) == 2  # the light's own factors and the specular unit
+            s.set_material_input(ROUGH, 0.8)  # new contributions, shaded for the box only
+            _levels(s)
+            s.set_light("Key", specular_factor=0.5)  # the floor's too, and the unit
+            imgs = _levels(s)
+            state["specular_factor"] = 0.5
+            for lv, ref in enumerate(_fresh_levels(cache, backend, ctx, state, {ROUGH: 0.8})):
+                _close(imgs[lv], ref, rtol=1e-5)
+            finals[backend] = imgs
+        finally:
+            s.release()
+    for lv in range(4):
+        _close(finals["gl"][lv], finals["numpy"][lv], rtol=1e-4)
+
+
+def _diffuse_only(name: str, color: tuple[float, float, float]) -> Material:
+    """A material of one Diffuse BSDF: no glossy lobe, so no specular component."""
+    bsdf = Node("Diffuse BSDF", "ShaderNodeBsdfDiffuse", inputs=[
+        Socket("Color", "Color", "RGBA", (*color, 1.0)),
+        Socket("Roughness", "Roughness", "VALUE", 0.0)],
+        outputs=[Socket("BSDF", "BSDF", "SHADER")])
+    out = Node("Material Output", "ShaderNodeOutputMaterial",
+               inputs=[Socket("Surface", "Surface", "SHADER", linked=True)])
+    return Material(name, NodeTree(name, [bsdf, out],
+                                   [Link("Diffuse BSDF", "BSDF", "Material Output", "Surface")]))
+
+
+def test_a_factor_no_material_reads_is_neither_shaded_nor_gathered(tmp_path, gl_ctx) -> None:
+    sc = _scene()
+    sc.materials = {"Floor": _diffuse_only("Floor", (0.6, 0.6, 0.6)),
+                    "Box": _diffuse_only("Box", (0.8, 0.2, 0.1))}
+    path = str(tmp_path / "c")
+    write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
+    finals = {}
+    for backend in ("numpy", "gl"):
+        ctx = gl_ctx if backend == "gl" else None
+        s = Session(path, backend=backend, ctx=ctx)
+        try:
+            assert s._factor_inputs == [frozenset({"diffuse_factor"})] * len(s.bake.materials)
+            s.set_light("Key", energy=150.0)
+            _levels(s)
+            s.set_light("Key", energy=160.0)
+            before = _levels(s)
+            shading = s.stats["shading_passes"]
+            s.set_light("Key", specular_factor=0.2)  # no glossy lobe: changes nothing
+            same = _levels(s)
+            assert s.stats["shading_passes"] == shading
+            assert all(np.array_equal(a, b) for a, b in zip(same, before))
+            s.set_light("Key", diffuse_factor=0.3)  # a rescale of the one component
+            imgs = _levels(s)
+            assert s.stats["shading_passes"] == shading
+            assert list(s._unit[3][1]) == [(1.0, 0.0)]  # one contribution shaded...
+            assert list(s._gathered[("unit", 3)][1]) == [(1.0, 0.0)]  # ...and gathered
+            ref = _fresh_levels(path, backend, ctx, {"energy": 160.0, "specular_factor": 0.2,
+                                                     "diffuse_factor": 0.3})
+            for lv in range(4):
+                _close(imgs[lv], ref[lv], rtol=1e-5)
+            finals[backend] = imgs
+        finally:
+            s.release()
+    _close(finals["gl"][3], finals["numpy"][3], rtol=1e-4)
