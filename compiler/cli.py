@@ -470,7 +470,8 @@ def _bake_options(args: argparse.Namespace):
                        opacity_threshold=args.opacity_threshold,
                        dynamic=tuple(args.dynamic or ()), resolution=parse_res(args.res),
                        half_channels=getattr(args, "half", False),
-                       memory_budget_mb=args.memory_budget)
+                       memory_budget_mb=args.memory_budget,
+                       ifb_min_weight=args.ifb_min_weight)
 
 
 def _progress(args: argparse.Namespace):
@@ -549,7 +550,9 @@ def cmd_info(args: argparse.Namespace) -> int:
     lines = [f"cache {args.cache}: {st.get('resolution')}, scene {m['scene_hash'][:12]}, "
              f"options {m['options_hash'][:12]}",
              f"  subpixel samples {st.get('subpixel_samples')} -> IFB entries "
-             f"{st.get('ifb_entries')} ({st.get('entries_per_subpixel', 0):.3f} per subpixel)",
+             f"{st.get('ifb_entries')} ({st.get('entries_per_subpixel', 0):.3f} per subpixel; "
+             f"{st.get('ifb_entries_pruned', 0)} pruned, a pixel moved "
+             f"<= {st.get('ifb_pruned_max_fraction', 0.0):.2e} of its weight)",
              f"  shading samples diced {st.get('shading_samples_diced')} -> kept "
              f"{st.get('shading_samples_kept')}",
              "  material                 samples  dynamic  varying  unique  ops(static/dyn)"]
@@ -671,6 +674,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help='editable material input "Mat.Node.Input" (repeatable)')
     sampling.add_argument("--memory-budget", type=float, default=1024.0,
                           help="MB; larger caches are cut into screen tiles")
+    sampling.add_argument("--ifb-min-weight", type=float, default=1e-4,
+                          help="prune IFB entries lighter than this share of their "
+                               "pixel's weight (0: exact)")
 
     s = sub.add_parser("bake", parents=[common, sampling],
                        help="compile and bake a scene's caches")

@@ -63,6 +63,10 @@ class BakeOptions:
     half_channels: bool = False  # float16 channels where float16 holds them (compress.py)
     compress: bool = True  # cache compression (constants inlined, duplicates merged)
     memory_budget_mb: float = 1024.0  # caches larger than this are cut into tiles
+    # IFB entries lighter than this share of their pixel's surface weight are pruned
+    # (ifb.prune; the filter's far tails: ~38% of entries on the demo, each pixel
+    # keeping >= 99.9% of its weight); 0 keeps the IFB exact.
+    ifb_min_weight: float = 1e-4
 
     def to_json(self) -> dict[str, Any]:
         """JSON-able form (for the manifest and the options hash)."""
@@ -137,6 +141,8 @@ class BakeResult:
             "shading_samples_kept": int(len(self.sample_triangle)),
             "ifb_entries_raw": vs["raw_entries"],
             "ifb_entries": self.ifb.entries,
+            "ifb_entries_pruned": int(vs.get("ifb_pruned", 0)),
+            "ifb_pruned_max_fraction": float(vs.get("ifb_pruned_max_fraction", 0.0)),
             "entries_per_subpixel": self.ifb.entries / max(vs["subpixel_samples"], 1),
             "colored_weights": self.ifb.colored,
             "level_prefix": list(self.ifb.prefix),
@@ -354,6 +360,9 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
         shader_cache = from_env()
 
     options = options or BakeOptions()
+    if not 0.0 <= options.ifb_min_weight <= 0.1:  # also refuses NaN
+        raise BakeError(f"ifb_min_weight must be in [0, 0.1] (a share of a pixel's "
+                        f"weight), not {options.ifb_min_weight!r}")
     scene = with_resolution(scene, options.resolution)
     scene.validate()
     own_ctx = ctx is None
@@ -424,7 +433,8 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
                              vis.sample_triangle.astype(np.int64), names)
     ifb = build_ifb(vis.width, vis.height, vis.entry_pixel, vis.entry_sample,
                     vis.entry_weight, vis.background_weight, len(vis.sample_triangle),
-                    groups=s_mat, n_groups=len(names))
+                    groups=s_mat, n_groups=len(names), min_weight=options.ifb_min_weight,
+                    stats=vis.stats)
     order = ifb.order
     s_inst = vis.sample_instance[order]
     s_tri = vis.sample_triangle[order]

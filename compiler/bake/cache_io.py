@@ -226,6 +226,7 @@ def load_bake(path: str, scene_hash: str | None = None,
             diagnostics=list(x.get("diagnostics", [])), storage=storage))
     scene = _snapshot_from(c.blobs["scene.lssnap"])
     opts = m["options"]
+    opts = {"ifb_min_weight": 0.0, **opts}  # caches from before pruning are exact
     options_obj = BakeOptions(**{**opts, "dynamic": tuple(opts["dynamic"]),
                                  "resolution": tuple(opts["resolution"])
                                  if opts["resolution"] else None})
@@ -235,7 +236,9 @@ def load_bake(path: str, scene_hash: str | None = None,
                  "uses_time": vs.get("time_samples", False),
                  "uses_lens": vs.get("lens_samples", False),
                  "diced_samples": vs["shading_samples_diced"],
-                 "raw_entries": vs["ifb_entries_raw"]}
+                 "raw_entries": vs["ifb_entries_raw"],
+                 "ifb_pruned": vs.get("ifb_entries_pruned", 0),
+                 "ifb_pruned_max_fraction": vs.get("ifb_pruned_max_fraction", 0.0)}
     result = BakeResult(scene=scene, options=options_obj, visibility_stats=vis_stats,
                         ifb=ifb, materials=mats, sample_instance=a["sample_instance"],
                         sample_triangle=a["sample_triangle"], sample_bary=a["sample_bary"],

@@ -4,6 +4,12 @@ Paper sections 4.1, 4.2 and 5.2.  Every pixel is a fixed linear combination of s
 sample colours plus a background term.  Building the IFB from the hider's raw entries:
 
 1. *coalesce*: entries for the same shading sample at the same pixel are summed;
+1b. *prune* (lossy, bounded): entries lighter than ``min_weight`` of their pixel's
+   surface weight -- the far tails of the pixel filter, over a third of a Blackman-Harris
+   IFB at 1e-4 -- are dropped and their weight given to the pixel's other entries in
+   proportion, so every pixel keeps its total surface weight (alpha, flat fields and
+   the coarse levels are unchanged) and moves by at most the pruned fraction times the
+   spread of the colours it sees;
 2. *cull*: shading samples no entry references are dropped, the rest renumbered;
 3. *order*: entries of each pixel are sorted by weight (heaviest first) and stored as a
    CSR list; shading samples are renumbered so each refinement level needs a prefix:
@@ -70,18 +76,58 @@ def coalesce(pixel: np.ndarray, sample: np.ndarray, weight: np.ndarray,
     return uniq // max(n_samples, 1), uniq % max(n_samples, 1), w
 
 
+def prune(pix: np.ndarray, smp: np.ndarray, w: np.ndarray, npix: int, min_weight: float
+          ) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, float]]:
+    """Drop coalesced entries lighter than ``min_weight`` x their pixel's surface weight
+    and rescale the pixel's kept entries so its surface weight (per channel) is kept.
+
+    Returns the kept entries and ``{"pruned": count, "max_fraction": the largest share of
+    a pixel's surface weight that was moved}``.
+    """
+    if min_weight <= 0.0 or len(pix) == 0:
+        return pix, smp, w, {"pruned": 0, "max_fraction": 0.0}
+    w2 = w[:, None] if w.ndim == 1 else w
+    mag = w2.sum(axis=1)
+    total = np.bincount(pix, weights=mag, minlength=npix)
+    drop = mag < min_weight * total[pix]
+    # A pixel whose entries would all go (more than 1/min_weight of them) keeps them.
+    gone = (np.bincount(pix[~drop], minlength=npix) == 0) & (total > 0)
+    drop &= ~gone[pix]
+    if not drop.any():
+        return pix, smp, w, {"pruned": 0, "max_fraction": 0.0}
+    moved = np.bincount(pix[drop], weights=mag[drop], minlength=npix)
+    keep = ~drop
+    kept_c = np.stack([np.bincount(pix[keep], weights=w2[keep, c], minlength=npix)
+                       for c in range(w2.shape[1])], axis=1)
+    total_c = np.stack([np.bincount(pix, weights=w2[:, c], minlength=npix)
+                        for c in range(w2.shape[1])], axis=1)
+    scale = np.divide(total_c, kept_c, out=np.ones_like(total_c), where=kept_c > 0)
+    w2 = w2[keep] * scale[pix[keep]]
+    frac = np.divide(moved, total, out=np.zeros(npix), where=total > 0)
+    out = w2[:, 0] if w.ndim == 1 else w2
+    return pix[keep], smp[keep], out, {"pruned": int(drop.sum()),
+                                       "max_fraction": float(frac.max())}
+
+
 def build_ifb(width: int, height: int, pixel: np.ndarray, sample: np.ndarray,
               weight: np.ndarray, background: np.ndarray, n_samples: int,
-              groups: np.ndarray | None = None, n_groups: int = 1) -> IndirectFramebuffer:
-    """Coalesce, cull and order raw entries into an IFB (see the module docstring).
+              groups: np.ndarray | None = None, n_groups: int = 1,
+              min_weight: float = 0.0, stats: dict | None = None) -> IndirectFramebuffer:
+    """Coalesce, prune, cull and order raw entries into an IFB (see the module docstring).
 
     ``groups`` (per input sample, ``0 <= g < n_groups``) keeps samples of one group
     (material) contiguous; within a group they are ordered by refinement level.
+    ``min_weight`` > 0 prunes entries lighter than that share of their pixel's surface
+    weight (:func:`prune`; 0 keeps the IFB exact); what it did goes into ``stats``.
     Returns the IFB; ``ifb.order`` maps ordered shading samples to the input ones (the
     deep framebuffer is permuted with it).
     """
     npix = width * height
     pix, smp, w = coalesce(pixel, sample, weight, n_samples)
+    pix, smp, w, pruned = prune(pix, smp, w, npix, min_weight)
+    if stats is not None:
+        stats.update({"ifb_pruned": pruned["pruned"],
+                      "ifb_pruned_max_fraction": pruned["max_fraction"]})
     mag = w if w.ndim == 1 else w.sum(axis=1)
     # Sort by pixel, then by weight (heaviest first), ties by sample for determinism.
     idx = np.lexsort((smp, -mag, pix))

@@ -84,9 +84,10 @@ SOFT = ("point_soft", "spot_soft", "area", "area_disk", "sun_soft")
 
 @pytest.fixture(scope="module")
 def baked(gl_ctx):
-    # Shading rate 0.7: about two points per pixel, the spacing EDGE_BAND is stated for.
-    result = bake(_scene(), BakeOptions(spp=4, resolution=(96, 64), shading_rate=0.7),
-                  ctx=gl_ctx)
+    # Shading rate 0.7 and the exact IFB: about two points per pixel, the point set and
+    # spacing that EDGE_BAND and HARD_AGREEMENT are stated for.
+    result = bake(_scene(), BakeOptions(spp=4, resolution=(96, 64), shading_rate=0.7,
+                                        ifb_min_weight=0.0), ctx=gl_ctx)
     pts = shade.shading_points(result)
     sctx = shade.shadow_context(result.scene, result, world=True)
     return result, pts, sctx

@@ -105,3 +105,46 @@ def test_tiled_resolve_equals_the_whole_image_at_every_level() -> None:
     for level in range(LEVELS):
         np.testing.assert_allclose(resolve_tiled(ifb, tiles, cols, np.ones(3), level),
                                    resolve(ifb, cols, np.ones(3), level), rtol=1e-12)
+
+
+def _tailed(rng, colored: bool, w=8, h=6, s=60):
+    """Raw entries with a few heavy entries per pixel and many light 'filter tails'."""
+    pix = np.concatenate([np.repeat(np.arange(w * h), 3), rng.integers(0, w * h, 2000)])
+    smp = rng.integers(0, s, len(pix))
+    heavy = rng.random((w * h * 3, 3) if colored else w * h * 3) + 0.5
+    light = rng.random((2000, 3) if colored else 2000) * 1e-4
+    return pix, smp, np.concatenate([heavy, light]), np.zeros((w * h, 3) if colored else w * h)
+
+
+def test_pruning_keeps_each_pixels_weight_and_bounds_the_change() -> None:
+    from lightspeed.compiler.bake.ifb import prune
+
+    rng = np.random.default_rng(5)
+    for colored in (False, True):
+        pix, smp, wt, bg = _tailed(rng, colored)
+        exact = build_ifb(8, 6, pix, smp, wt, bg, 60)
+        stats: dict = {}
+        pruned = build_ifb(8, 6, pix, smp, wt, bg, 60, min_weight=1e-3, stats=stats)
+        assert 0 < stats["ifb_pruned"] and pruned.entries == exact.entries - stats["ifb_pruned"]
+        frac = stats["ifb_pruned_max_fraction"]
+        assert 0 < frac < 1e-3 * 12  # at most (entries of a pixel) x min_weight
+        # Every pixel keeps its surface weight per channel: a flat colour is exact.
+        flat = [resolve(f, np.full((len(f.order), 3), 0.7), np.zeros(3))
+                for f in (exact, pruned)]
+        np.testing.assert_allclose(flat[1], flat[0], rtol=1e-6)
+        # Any colours: a pixel moves by at most 2 x the moved share x its weight x max|c|.
+        cols = rng.random((60, 3)) * 5.0
+        a = resolve(exact, cols[exact.order], np.zeros(3))
+        b = resolve(pruned, cols[pruned.order], np.zeros(3))
+        ww = exact.weight if exact.weight.ndim == 1 else exact.weight.sum(axis=1)
+        tot = np.add.reduceat(ww.astype(np.float64), exact.offsets[:-1]).reshape(6, 8)
+        assert np.all(np.abs(a - b) <= 2 * frac * tot[..., None] * 5.0 + 1e-6)
+    # Nothing lighter than the threshold: nothing pruned, the IFB is unchanged.
+    p0, s0, w0, b0 = _raw(np.random.default_rng(2))
+    st: dict = {}
+    same = build_ifb(8, 6, p0, s0, w0 + 1.0, b0, 40, min_weight=1e-6, stats=st)
+    assert st["ifb_pruned"] == 0 and same.entries == build_ifb(8, 6, p0, s0, w0 + 1.0,
+                                                               b0, 40).entries
+    # A pixel all of whose entries are under the threshold keeps them all.
+    p, s, w, n = prune(np.zeros(20, np.int64), np.arange(20), np.full(20, 0.05), 1, 0.1)
+    assert len(p) == 20 and n["pruned"] == 0
