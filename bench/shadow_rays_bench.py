@@ -153,14 +153,14 @@ def main() -> None:
         ctx_np = shade.ShadowContext(bvh, {}, int(geom.object_id.max()))
         t0 = time.perf_counter()
         ref = shade.light_visibility(ctx_np, sc.SceneSnapshot(), lt, li,
-                                     Pm.astype(np.float64), Ngm.astype(np.float64), None)
+                                     Pm.astype(np.float64), Ngm.astype(np.float64), None, sel)
         np_light_s = time.perf_counter() - t0
         mismatch_light = int((gpu_vis[:, sel] != ref.T).sum())
 
         # The same rays, raw.
         o, d, tm = [], [], []
         for j in range(args.samples):
-            lo = nb.evaluate_light(li, Pm, j)
+            lo = nb.evaluate_light(li, Pm, j, sel)
             L = nb.full(np.asarray(lo["L"], np.float64), m)
             dist = nb.full(np.asarray(lo["distance"], np.float64), m).reshape(m)
             o.append(shade.ray_offset(Pm.astype(np.float64), Ngm.astype(np.float64), L))

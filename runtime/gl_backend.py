@@ -107,10 +107,17 @@ class GLBackendBase:
                       if isinstance(v, (tuple, list)) else v)
 
     def _dispatch(self, prog, kern: glsl.GlslKernel, count: int, out_offset: int,
-                  light_count: int, vis_stride: int, emission: bool) -> None:
-        """Run a material kernel over ``count`` samples (buffers already bound)."""
+                  light_count: int, vis_stride: int, emission: bool,
+                  first_index: int | None = None, use_index: bool = False) -> None:
+        """Run a material kernel over ``count`` samples (buffers already bound).
+
+        ``first_index``: the bake index of the first sample (its light-sample rotation;
+        default ``out_offset``); ``use_index``: the indices are in the buffer bound at 5.
+        """
         self._set(prog, "u_n", count)
         self._set(prog, "u_out_offset", out_offset)
+        self._set(prog, "u_first_index", out_offset if first_index is None else first_index)
+        self._set(prog, "u_use_index", 1 if use_index else 0)
         self._set(prog, "u_light_first", 0)
         self._set(prog, "u_light_count", light_count)
         self._set(prog, "u_vis_first", 0)
@@ -127,18 +134,23 @@ class GLBackendBase:
         return max(points, 1)
 
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
-                   subset: bool = False) -> np.ndarray | None:
+                   subset: bool = False, index: np.ndarray | None = None
+                   ) -> np.ndarray | None:
         """Visibility ``(n, samples)`` of one light at every shading sample.
 
         Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
         unless some material casts transparent shadows, which only the numpy tracer
         evaluates so far.  Points are traced in chunks of :meth:`_visibility_chunk`
-        (rays are independent: the chunking does not change the result).
+        (rays are independent: the chunking does not change the result).  ``index``:
+        the points' bake indices (their light-sample rotation), needed for a subset;
+        None: the points are every sample, in order.
         """
+        if subset and index is None:
+            raise ValueError("a subset of the shading samples needs their bake indices")
         if shadow_ctx is None or not st.light.cast_shadow or shadow_ctx.transparent is not None:
             return bshade.light_visibility(shadow_ctx, self.bake.scene, st.light, st.instance,
                                            points["P"].astype(np.float64),
-                                           points["Ng"].astype(np.float64), receive)
+                                           points["Ng"].astype(np.float64), receive, index)
         from .shadow_rays import GpuShadowTracer
 
         if self._tracer is None:
@@ -162,7 +174,8 @@ class GLBackendBase:
             b = min(a + step, n)
             recv = receive if receive is None or (a == 0 and b == n) else receive[a:b]
             res = self._tracer.light_visibility(module, record, samples, P[a:b], Ng[a:b],
-                                                blocker_mask=mask, receiver_mask=recv)
+                                                blocker_mask=mask, receiver_mask=recv,
+                                                index=a if index is None else index[a:b])
             try:
                 parts.append(np.ascontiguousarray(res.read().T))
             finally:

@@ -567,11 +567,12 @@ class Session:
             # sun's map is fitted to every receiver, not to one level's subset.
             part = self._shadow_maps().visibility(light, inst, self._points, vis.receive, idx)
         elif self._gl is not None and light.cast_shadow:
-            part = self._gl.visibility(st, pts, self._shadow_ctx, recv, subset=idx is not None)
+            part = self._gl.visibility(st, pts, self._shadow_ctx, recv,
+                                       subset=idx is not None, index=idx)
         else:
             part = bshade.light_visibility(self._shadow_ctx, self.scene, light, inst,
                                            pts["P"].astype(np.float64),
-                                           pts["Ng"].astype(np.float64), recv)
+                                           pts["Ng"].astype(np.float64), recv, idx)
         if part is not None and inst.samples < total:
             part = np.ascontiguousarray(np.concatenate(
                 [part, np.repeat(part.mean(axis=1, keepdims=True), total - inst.samples, 1)],
@@ -652,7 +653,8 @@ class Session:
             if n == 0 or (materials is not None and k not in materials):
                 continue
             chans = mb.layout.unpack(mb.channels[:n].astype(np.float32))
-            env = nb.Env(n=n, channels=chans, params=self.material_params)
+            env = nb.Env(n=n, channels=chans, params=self.material_params,
+                         sample_index=np.arange(mb.start, mb.start + n))
             v = [None if x is None else x[mb.start:mb.start + n] for x in vis]
             out[mb.start:mb.start + n] = nb.shade(mb.dynamic, env, lights, v,
                                                   include_emission=emission)

@@ -592,8 +592,7 @@ void main() {
         vec3 Po = P;
         if (project(P, t, d0, tw)) Po = P + Ng * (side * u_normal_offset * tw * sine);
         // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
-        precise vec2 uj = vec2(0.5) + float(j) * %(r2)s;
-        uj = uj - floor(uj);
+        vec2 uj = ls_sample_u(j, p);
         float acc = 0.0;
         for (int k = 0; k < u_taps; ++k) {
             vec2 u = uj;

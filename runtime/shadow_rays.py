@@ -41,7 +41,6 @@ import numpy as np
 from lightspeed.compiler import ir
 from lightspeed.compiler.backends.glsl import (GLSL_TYPES, HELPERS, GlslLightModule,
                                                float_literal)
-from lightspeed.compiler.backends.numpy_backend import R2_STEP
 from lightspeed.compiler.nodelib import glsl_source
 
 LOCAL_SIZE = 256
@@ -175,11 +174,14 @@ layout(std430, binding = 4) readonly buffer Points { float p_data[]; };
 layout(std430, binding = 5) readonly buffer Normals { float ng_data[]; };
 layout(std430, binding = 6) readonly buffer Receivers { uint receivers[]; };
 layout(std430, binding = 7) writeonly buffer Visibility { float vis[]; };
+layout(std430, binding = 8) readonly buffer Index { uint index_data[]; };
 uniform uint u_n;
 uniform uint u_rays;
 uniform uint u_first;
 uniform uint u_out_offset;
 uniform int u_use_receivers;
+uniform uint u_first_index;  // the bake index of point 0 (its light-sample rotation)
+uniform int u_use_index;     // 1: the bake index of point i is index_data[i]
 float ls_light(int k) { return light_data[k]; }
 %(struct)s%(helpers)s%(libs)s
 %(light)s
@@ -195,8 +197,8 @@ void main() {
         vec3 P = vec3(p_data[3u * i], p_data[3u * i + 1u], p_data[3u * i + 2u]);
         vec3 Ng = vec3(ng_data[3u * i], ng_data[3u * i + 1u], ng_data[3u * i + 2u]);
         // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
-        precise vec2 u = vec2(0.5) + float(j) * %(r2)s;
-        u = u - floor(u);
+        uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
+        vec2 u = ls_sample_u(int(j), gi);
         LightSample ls = %(function)s(P, u, 0);
         // shade.ray_offset and the tmax shortening in double, as numpy computes them,
         // so that the float32 ray equals numpy's bit for bit given the same L.
@@ -241,9 +243,8 @@ def rays_source(local_size: int = LOCAL_SIZE) -> str:
 def light_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.light_visibility` for one light type."""
     libs = glsl_source(module.lib_funcs) if module.lib_funcs else ""
-    r2 = f"vec2({float_literal(R2_STEP[0])}, {float_literal(R2_STEP[1])})"
     main = _LIGHT_MAIN % {"struct": _light_struct(), "helpers": HELPERS, "libs": libs,
-                          "light": module.source, "function": module.function, "r2": r2,
+                          "light": module.source, "function": module.function,
                           "shorten": f"{1.0 - 1e-4!r}LF"}
     return _header(local_size) + _traversal_source() + main
 
@@ -543,12 +544,14 @@ class GpuShadowTracer:
                          P: Any, Ng: Any, n: int | None = None,
                          blocker_mask: np.ndarray | None = None,
                          receiver_mask: Any = None, out: Any = None,
-                         out_offset: int = 0) -> ShadowVisibility:
+                         out_offset: int = 0, index: Any = 0) -> ShadowVisibility:
         """Shadow-ray visibility of one light's ``samples`` samples at ``n`` points.
 
         The GPU twin of :func:`lightspeed.compiler.bake.shade.light_visibility` (which
-        returns the transpose): sample ``j`` uses the shading kernel's sample numbers
-        ``fract(0.5 + j * R2_STEP)``, the light function gives ``L`` and the distance,
+        returns the transpose): sample ``j`` of point ``i`` uses the shading kernel's
+        sample numbers ``light_sample_uv(j, index)`` (``index``: the points' bake
+        indices, an int for ``index .. index + n - 1`` or an array of ``n``), the light
+        function gives ``L`` and the distance,
         the origin is ``shade.ray_offset(P, Ng, L)`` and ``tmax = distance (1 - 1e-4)``.
 
         ``module``/``record``: the light's :class:`GlslLightModule` and its packed
@@ -609,6 +612,17 @@ class GpuShadowTracer:
             nbuf.bind_to_storage_buffer(5)
             rbuf.bind_to_storage_buffer(6)
             out.bind_to_storage_buffer(7)
+            if isinstance(index, (int, np.integer)):
+                self._no_mask.bind_to_storage_buffer(8)  # not read
+                self._set(prog, "u_first_index", int(index))
+                self._set(prog, "u_use_index", 0)
+            else:
+                ix = np.asarray(index)
+                if ix.shape != (n,):
+                    raise ShadowRayError(f"index has shape {ix.shape}, expected ({n},)")
+                temps.upload(ix.astype(np.uint32)).bind_to_storage_buffer(8)
+                self._set(prog, "u_first_index", 0)
+                self._set(prog, "u_use_index", 1)
             self._set(prog, "u_n", n)
             self._set(prog, "u_rays", rays)
             self._set(prog, "u_out_offset", int(out_offset))

@@ -334,8 +334,10 @@ class TiledGLBackend(GLBackendBase):
                     lbuf = self.ctx.buffer(records)
                     self._temp_bytes += len(records)
                     self._note()
-                per = mb.layout.scalars * 4 + rows * 4 + 12
-                step = max(1, (self.capacity - 3 * SSBO_ALIGN) // per)
+                # Channels, visibility rows, output, and the bake index when scattered.
+                per = (mb.layout.scalars * 4 + rows * 4 + 12
+                       + (0 if isinstance(sel, slice) else 4))
+                step = max(1, (self.capacity - 4 * SSBO_ALIGN) // per)
                 if isinstance(sel, slice):
                     chunks = [slice(a, min(a + step, sel.stop))
                               for a in range(sel.start, sel.stop, step)]
@@ -363,19 +365,26 @@ class TiledGLBackend(GLBackendBase):
             vrows = glsl.visibility_rows(lights, [None if v is None else v[g] for v in vis], m)
         else:
             vrows = np.ones(m, np.float32)  # read with a row stride of 0
+        # The samples' bake indices (their light-sample rotation) when not contiguous.
+        gidx = None if contiguous else np.ascontiguousarray(g, dtype=np.uint32)
         c_off = 0
         v_off = c_off + aligned(max(chans.nbytes, 4))
         o_off = v_off + aligned(max(vrows.nbytes, 4))
-        arena = self._arena_buffer(o_off + aligned(m * 12))
+        i_off = o_off + aligned(m * 12)
+        arena = self._arena_buffer(i_off + (aligned(gidx.nbytes) if gidx is not None else 0))
         if chans.nbytes:
             arena.write(chans, offset=c_off)
         arena.write(vrows, offset=v_off)
+        if gidx is not None:
+            arena.write(gidx, offset=i_off)
+            arena.bind_to_storage_buffer(5, offset=i_off, size=max(gidx.nbytes, 4))
         arena.bind_to_storage_buffer(0, offset=c_off, size=max(chans.nbytes, 4))
         lbuf.bind_to_storage_buffer(1)
         arena.bind_to_storage_buffer(2, offset=o_off, size=m * 12)
         arena.bind_to_storage_buffer(3, offset=v_off, size=vrows.nbytes)
         arena.bind_to_storage_buffer(4, offset=c_off, size=max(chans.nbytes, 4))  # unused base
-        self._dispatch(prog, kern, m, 0, len(lights), m if shadowed else 0, emission)
+        self._dispatch(prog, kern, m, 0, len(lights), m if shadowed else 0, emission,
+                       first_index=g.start if contiguous else 0, use_index=not contiguous)
         res = np.empty((m, 3), np.float32)
         arena.read_into(res, size=m * 12, offset=o_off)
         out[g] = res
@@ -439,19 +448,20 @@ class TiledGLBackend(GLBackendBase):
     # ------------------------------------------------------------------ shadows
 
     def _visibility_chunk(self, samples: int, points: int) -> int:
-        """Points per tracer call: their rays' buffers (P, Ng, receiver flag, one
-        visibility per light sample) fit the arena's bytes."""
-        step = max(1, self.capacity // (28 + 4 * samples))
-        self._temp_bytes = min(step, max(points, 1)) * (28 + 4 * samples)
+        """Points per tracer call: their rays' buffers (P, Ng, receiver flag, bake
+        index, one visibility per light sample) fit the arena's bytes."""
+        step = max(1, self.capacity // (32 + 4 * samples))
+        self._temp_bytes = min(step, max(points, 1)) * (32 + 4 * samples)
         self._note()
         return step
 
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
-                   subset: bool = False) -> np.ndarray | None:
+                   subset: bool = False, index: np.ndarray | None = None
+                   ) -> np.ndarray | None:
         """Visibility ``(n, samples)`` of one light, traced in budget-sized chunks (the
         arena is released meanwhile; the next stage makes it again)."""
         self._drop_arena()
         try:
-            return super().visibility(st, points, shadow_ctx, receive, subset)
+            return super().visibility(st, points, shadow_ctx, receive, subset, index)
         finally:
             self._temp_bytes = 0

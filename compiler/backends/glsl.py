@@ -44,7 +44,7 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
-from .numpy_backend import R2_STEP, LightInstance, light_dependent
+from .numpy_backend import R2_STEP, ROTATION_SALT, LightInstance, light_dependent
 
 if TYPE_CHECKING:
     from ..passes.split import ChannelLayout
@@ -192,7 +192,26 @@ def _vector_helpers() -> str:
     return "\n".join(out)
 
 
-HELPERS = _HELPERS_SCALAR + _vector_helpers() + "\n"
+def _sample_helpers() -> str:
+    # numpy_backend.light_sample_uv(j, index): the R2 pattern rotated per shading sample.
+    # precise: no contraction into FMAs, so the numbers equal numpy's bit for bit.
+    r2 = f"vec2({R2_STEP[0]!r}, {R2_STEP[1]!r})"
+    return f"""uint ls_hash(uint x) {{
+    x ^= x >> 16u; x *= 0x7feb352du; x ^= x >> 15u; x *= 0x846ca68bu; x ^= x >> 16u;
+    return x;
+}}
+vec2 ls_sample_u(int j, uint index) {{
+    precise vec2 u = vec2(0.5) + float(j) * {r2};
+    u = u - floor(u);
+    uint h1 = ls_hash(index);
+    uint h2 = ls_hash(h1 ^ {ROTATION_SALT:#x}u);
+    precise vec2 s = u + vec2(float(h1 >> 8u), float(h2 >> 8u)) * (1.0 / 16777216.0);
+    return s - floor(s);
+}}
+"""
+
+
+HELPERS = _HELPERS_SCALAR + _vector_helpers() + "\n" + _sample_helpers()
 
 
 def supports(node: Node) -> bool:
@@ -582,7 +601,6 @@ def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
     vis = "shadow_data[(vrow + j) * int(u_vis_stride) + int(i)]" if shadows else "1.0"
     shadow_decl = ("layout(std430, binding = 3) readonly buffer Shadow { float shadow_data[]; };\n"
                    if shadows else "")
-    r2 = f"vec2({float_literal(R2_STEP[0])}, {float_literal(R2_STEP[1])})"
     s = surface
     src = f"""#version 430
 layout(local_size_x = {local_size}) in;
@@ -590,8 +608,11 @@ layout(std430, binding = 0) readonly buffer Channels {{ float ch_data[]; }};
 layout(std430, binding = 1) readonly buffer Lights {{ float light_data[]; }};
 layout(std430, binding = 2) writeonly buffer Output {{ float out_rgb[]; }};
 {shadow_decl}layout(std430, binding = 4) readonly buffer Base {{ float base_rgb[]; }};
+layout(std430, binding = 5) readonly buffer Index {{ uint index_data[]; }};
 uniform uint u_n;
 uniform uint u_out_offset;  // first output (and base) sample this dispatch writes
+uniform uint u_first_index;  // the bake index of this dispatch's first shading sample
+uniform int u_use_index;     // 1: the bake index of sample i is index_data[i] instead
 uniform int u_light_first;
 uniform int u_light_count;
 uniform int u_vis_first;
@@ -611,14 +632,14 @@ void main() {{
     vec3 P = position_{s.name}(s);
     vec3 rgb = vec3(0.0);
     int vrow = u_vis_first;
+    uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;  // its light samples
     for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
         int base = l * {record};
         int type = int(light_data[base]);
         int ns = int(light_data[base + 1]);
         vec3 acc = vec3(0.0);
         for (int j = 0; j < ns; ++j) {{
-            vec2 u = vec2(0.5) + float(j) * {r2};
-            u = u - floor(u);
+            vec2 u = ls_sample_u(j, gi);
             LightSample ls;
 {chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'}
             ls.visibility = {vis};

@@ -34,6 +34,34 @@ DTYPES: dict[str, Any] = {
 
 #: Additive recurrence (R2 sequence) for light samples; shared with the GLSL kernel.
 R2_STEP = (0.7548776662466927, 0.5698402909980532)
+#: Constant mixed into the second rotation hash (glsl.HELPERS ``ls_sample_u``).
+ROTATION_SALT = 0x9E3779B9
+
+
+def _hash32(x: np.ndarray) -> np.ndarray:
+    """A 32-bit integer mix (the 'lowbias32' constants); GLSL's ``ls_hash``."""
+    x = np.asarray(x).astype(np.uint32)
+    x = x ^ (x >> np.uint32(16))
+    x = x * np.uint32(0x7FEB352D)
+    x = x ^ (x >> np.uint32(15))
+    x = x * np.uint32(0x846CA68B)
+    return x ^ (x >> np.uint32(16))
+
+
+def sample_rotation(index: np.ndarray) -> np.ndarray:
+    """Per shading sample ``index`` the ``(N, 2)`` float32 offset in [0, 1) added to its
+    light samples' numbers: 24 bits of two hashes of the index (exact in float32).
+
+    Every shading sample sees the same R2 pattern shifted by its own offset (a
+    Cranley-Patterson rotation), so light samples are decorrelated between neighbouring
+    shading samples: soft shadows, area-light highlights and the world's occlusion
+    become noise that the pixel filter averages instead of copies of the pattern.
+    """
+    h1 = _hash32(index)
+    h2 = _hash32(h1 ^ np.uint32(ROTATION_SALT))
+    scale = np.float32(2.0 ** -24)
+    return np.stack([(h1 >> np.uint32(8)).astype(np.float32) * scale,
+                     (h2 >> np.uint32(8)).astype(np.float32) * scale], axis=1)
 
 
 class EvaluationError(ir.IRError):
@@ -47,7 +75,9 @@ class Env:
     ``geom`` geometry inputs by name, ``params`` parameter values by name (defaults
     otherwise), ``channels`` cached values by channel name, ``light`` the current light's
     :data:`ir.LIGHT_INPUTS`, ``light_sample`` the ``(1, 2)`` or ``(N, 2)`` sample numbers,
-    ``images`` texture arrays ``(H, W, C)`` (row 0 at v = 0) by image id.
+    ``images`` texture arrays ``(H, W, C)`` (row 0 at v = 0) by image id,
+    ``sample_index`` the shading samples' indices in the bake (their light-sample
+    rotation, :func:`sample_rotation`; None: ``0 .. n - 1``).
     """
 
     n: int = 1
@@ -57,6 +87,7 @@ class Env:
     light: Mapping[str, Any] = field(default_factory=dict)
     light_sample: Any = None
     images: Mapping[str, np.ndarray] = field(default_factory=dict)
+    sample_index: Any = None
 
 
 # --------------------------------------------------------------------------- values
@@ -437,10 +468,16 @@ class LightInstance:
     name: str = ""
 
 
-def light_sample_uv(j: int) -> np.ndarray:
-    """Sample ``j``'s random numbers, ``fract(0.5 + j * R2_STEP)`` in float32 (as GLSL)."""
+def light_sample_uv(j: int, index: np.ndarray | None = None) -> np.ndarray:
+    """Sample ``j``'s random numbers, ``fract(0.5 + j * R2_STEP)`` in float32 (as GLSL),
+    ``(1, 2)``; with the shading samples' ``index``, rotated per sample (``(N, 2)``:
+    ``fract(that + sample_rotation(index))``, GLSL's ``ls_sample_u``)."""
     s = np.float32(0.5) + np.float32(j) * np.asarray(R2_STEP, dtype=np.float32)
-    return (s - np.floor(s)).astype(np.float32)[None, :]
+    u = (s - np.floor(s)).astype(np.float32)[None, :]
+    if index is None:
+        return u
+    r = u + sample_rotation(index)
+    return (r - np.floor(r)).astype(np.float32)
 
 
 def light_dependent(program: Program) -> set[Node]:
@@ -452,9 +489,13 @@ def light_dependent(program: Program) -> set[Node]:
     return dep
 
 
-def evaluate_light(light: LightInstance, P: np.ndarray, j: int) -> dict[str, np.ndarray]:
-    """Light program outputs for sample ``j`` at positions ``P`` ``(N, 3)``."""
-    env = Env(n=len(P), geom={"P": P}, params=light.params, light_sample=light_sample_uv(j))
+def evaluate_light(light: LightInstance, P: np.ndarray, j: int,
+                   index: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Light program outputs for sample ``j`` at positions ``P`` ``(N, 3)``; ``index``:
+    the points' shading-sample indices (their rotation; None: the unrotated pattern,
+    the same numbers at every point)."""
+    env = Env(n=len(P), geom={"P": P}, params=light.params,
+              light_sample=light_sample_uv(j, index))
     return evaluate(light.program, env)
 
 
@@ -464,7 +505,8 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
     """RGB ``(N, 3)`` of a lowered surface program (full or dynamic) against ``lights``.
 
     ``emission + sum over lights of (sum over samples of direct) / samples``, where
-    ``direct`` is evaluated with the light inputs of each sample; ``visibility[i]`` is the
+    ``direct`` is evaluated with the light inputs of each sample (sample ``j`` of shading
+    sample ``env.sample_index[k]`` at ``light_sample_uv(j, index)``); ``visibility[i]`` is the
     shadow term of light ``i`` per shading sample ``(N,)`` or per shading sample and light
     sample ``(N, samples)`` (1 when absent).  This is exactly the
     order of operations of the GLSL kernel.
@@ -480,11 +522,14 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
         per_light = [x for x in order if x in dep]
         run(base, env, memo)
         P = evaluate(program, env, ["P"])["P"]
+        index = np.arange(n) if env.sample_index is None else np.asarray(env.sample_index)
+        if index.shape != (n,):
+            raise EvaluationError(f"sample_index has shape {index.shape}, expected ({n},)")
         for i, light in enumerate(lights):
             vis = None if visibility is None else visibility[i]
             acc = np.zeros((n, 3), np.float32)
             for j in range(light.samples):
-                lo = evaluate_light(light, P, j)
+                lo = evaluate_light(light, P, j, index)
                 lin = {k: lo[k] for k in ir.LIGHT_INPUTS if k in lo}
                 # Visibility is per shading sample, or per shading and light sample.
                 v = None if vis is None else np.asarray(vis, np.float32)

@@ -138,9 +138,15 @@ def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
 
 def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Light,
                      li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
-                     receive: np.ndarray | None) -> np.ndarray | None:
-    """Visibility ``(n, samples)`` of one light at points P (None when fully visible)."""
+                     receive: np.ndarray | None, index: np.ndarray | None = None
+                     ) -> np.ndarray | None:
+    """Visibility ``(n, samples)`` of one light at points P (None when fully visible).
+
+    ``index``: the points' shading-sample indices, whose rotated light samples the
+    shading uses (:func:`numpy_backend.sample_rotation`; None: ``0 .. n - 1``).
+    """
     n = len(P)
+    index = np.arange(n) if index is None else np.asarray(index)
     if ctx is None or not light.cast_shadow:
         ctx = None
     if ctx is None and receive is None:
@@ -149,7 +155,7 @@ def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Lig
     if ctx is not None and light.cast_shadow and n:
         mask = blocker_mask(ctx, scene, light)
         for j in range(li.samples):
-            lo = nb.evaluate_light(li, P.astype(np.float32), j)
+            lo = nb.evaluate_light(li, P.astype(np.float32), j, index)
             L = nb.full(np.asarray(lo["L"], np.float64), n)
             dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
             dist = np.where(np.isfinite(dist), dist, 1e30)
@@ -307,7 +313,8 @@ def reference_colors(result: BakeResult, lights: list[nb.LightInstance],
         geom = geometry_inputs(scene, result.instances, result.sample_instance[a:b],
                                result.sample_triangle[a:b], result.sample_bary[a:b],
                                _geom_names(prog))
-        env = nb.Env(n=b - a, geom=geom, images=load_images(scene, _images(prog), images))
+        env = nb.Env(n=b - a, geom=geom, images=load_images(scene, _images(prog), images),
+                     sample_index=np.arange(a, b))
         vis = [None if v is None else v[a:b] for v in visibility]
         return nb.shade(prog, env, lights, vis)
 
@@ -327,7 +334,7 @@ def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
         if m == 0:
             return out
         chans = mb.layout.unpack(mb.channels[:m].astype(np.float32))
-        env = nb.Env(n=m, channels=chans, params=params or {})
+        env = nb.Env(n=m, channels=chans, params=params or {}, sample_index=np.arange(a, a + m))
         vis = [None if v is None else v[a:a + m] for v in visibility]
         out[:m] = nb.shade(mb.dynamic, env, lights, vis)
         return out

@@ -438,3 +438,27 @@ def test_light_subsets_sum_to_the_whole(gl_ctx) -> None:
     np.testing.assert_allclose(parts, whole, rtol=1e-5, atol=1e-6 * float(whole.max()))
     ref_em = nb.shade(cm.lowered, nb.Env(n=n, geom=geom), [])
     np.testing.assert_allclose(emission, ref_em, rtol=1e-5, atol=1e-7)
+
+
+def test_rotated_light_sample_numbers_equal_numpy_bit_for_bit(gl_ctx) -> None:
+    # Shading, shadow rays and shadow maps all take their numbers from ls_sample_u.
+    src = ("#version 430\nlayout(local_size_x = 64) in;\n"
+           "layout(std430, binding = 0) writeonly buffer Out { vec2 out_u[]; };\n"
+           "uniform uint u_n;\n" + glsl.HELPERS +
+           "void main() { uint g = gl_GlobalInvocationID.x; if (g >= u_n) return;\n"
+           "  uint i = g / 7u; int j = int(g - i * 7u);\n"
+           "  out_u[g] = ls_sample_u(j, i * 7919u + 3u); }\n")
+    n_idx, n_j = 4000, 7
+    prog = gl_ctx.compute_shader(src)
+    buf = gl_ctx.buffer(reserve=n_idx * n_j * 8)
+    try:
+        prog["u_n"].value = n_idx * n_j
+        buf.bind_to_storage_buffer(0)
+        prog.run(group_x=(n_idx * n_j + 63) // 64)
+        got = np.frombuffer(buf.read(), np.float32).reshape(n_idx, n_j, 2)
+    finally:
+        buf.release()
+        prog.release()
+    idx = np.arange(n_idx) * 7919 + 3
+    for j in range(n_j):
+        np.testing.assert_array_equal(got[:, j], nb.light_sample_uv(j, idx))

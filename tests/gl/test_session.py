@@ -51,7 +51,7 @@ def _reference(result, session: Session) -> np.ndarray:
             g = geometry_inputs(result.scene, result.instances, result.sample_instance[a:b],
                                 result.sample_triangle[a:b], result.sample_bary[a:b],
                                 {n.attr("name") for n in mb.lowered.nodes if n.op == "geom"})
-            env = nb.Env(n=b - a, geom=g, params=params)
+            env = nb.Env(n=b - a, geom=g, params=params, sample_index=np.arange(a, b))
             out[a:b] = nb.shade(mb.lowered, env, lights, [None if v is None else v[a:b]
                                                           for v in vis])
         return out

@@ -427,7 +427,7 @@ def _numpy_rays(li, P, Ng, pairs):
     """numpy's shadow rays (origin, direction, tmax) for (point, sample) pairs."""
     o, d, t = [], [], []
     for i, j in pairs:
-        lo = nb.evaluate_light(li, P[i:i + 1], int(j))
+        lo = nb.evaluate_light(li, P[i:i + 1], int(j), np.array([i]))
         L = nb.full(np.asarray(lo["L"], np.float64), 1)
         dist = float(nb.full(np.asarray(lo["distance"], np.float64), 1).reshape(-1)[0])
         dist = dist if np.isfinite(dist) else 1e30

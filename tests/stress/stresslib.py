@@ -186,7 +186,8 @@ class Reference:
         for mb in self.result.materials:
             a, b = mb.start, mb.start + mb.count
             if b > a:
-                env = nb.Env(n=b - a, geom=self.geom[mb.name], params=params)
+                env = nb.Env(n=b - a, geom=self.geom[mb.name], params=params,
+                             sample_index=np.arange(a, b))
                 out[a:b] = nb.shade(mb.lowered, env, lights,
                                     [None if v is None else v[a:b] for v in vis],
                                     include_emission=emission)

@@ -32,6 +32,24 @@ def test_first_sample_is_the_light_centre() -> None:
     assert np.all((nb.light_sample_uv(7) >= 0) & (nb.light_sample_uv(7) < 1))
 
 
+def test_light_samples_are_rotated_per_shading_sample() -> None:
+    idx = np.arange(4096)
+    for j in (0, 1, 5):
+        u = nb.light_sample_uv(j, idx)
+        assert u.shape == (4096, 2) and u.dtype == np.float32
+        assert np.all((u >= 0) & (u < 1))
+        # Neighbouring samples see different numbers, spread over the square ...
+        assert len(np.unique(u[:, 0])) > 4000
+        hist = np.histogram2d(u[:, 0], u[:, 1], bins=4, range=[[0, 1], [0, 1]])[0]
+        assert hist.min() > 4096 / 16 * 0.7
+        # ... and each sample's numbers are the R2 pattern shifted by its own offset.
+        d = (nb.light_sample_uv(j + 1, idx) - u) % 1.0
+        np.testing.assert_allclose(np.minimum(d, 1 - d).std(axis=0), 0, atol=5e-5)  # float32
+    # A sample's numbers depend on its index only, not on where it sits in an array.
+    np.testing.assert_array_equal(nb.light_sample_uv(3, idx[100:200]),
+                                  nb.light_sample_uv(3, idx)[100:200])
+
+
 def test_point_light_inverse_square() -> None:
     loc = np.array([0.5, 1.0, 3.0])
     s = sample(lights.point_light(), {"location": tuple(loc), "energy": 100.0,
