@@ -4,8 +4,9 @@ The definition is :func:`lightspeed.compiler.bake.bvh.occluded` (any hit, Mölle
 double-sided, ``tmin < t < tmax``) walking the flat BVH of
 :class:`lightspeed.compiler.bake.bvh.BVH`, and, for lights,
 :func:`lightspeed.compiler.bake.shade.light_visibility`.  This module walks the same
-arrays with the same float32 arithmetic in a GLSL 4.30 compute shader: an iterative
-traversal over a fixed-size stack (:data:`STACK_DEPTH`), the same slab test (numpy's
+arrays with the same float32 arithmetic in a GLSL 4.30 compute shader: a stackless walk
+over the nodes in depth-first order with miss links (:func:`pack_nodes`; BVHs deeper
+than the numpy tracer's :data:`STACK_DEPTH` are refused for parity), the same slab test (numpy's
 ``0 * inf`` NaNs replaced the same way) and the same triangle test, term by term in
 numpy's evaluation order and marked ``precise`` so that the compiler neither fuses
 multiply-adds nor reassociates.  The result does not depend on the visiting order, so
@@ -49,8 +50,9 @@ MAX_GROUPS = 65535  # the GL minimum for GL_MAX_COMPUTE_WORK_GROUP_COUNT[0]
 NODE_BYTES = 32  # struct BvhNode in std430: vec3 + int, vec3 + int
 TRIANGLE_BYTES = 48  # struct Tri in std430: three vec3 padded to 16 bytes
 
-_NODE_DTYPE = np.dtype([("bmin", "<f4", 3), ("left", "<i4"), ("bmax", "<f4", 3),
-                        ("right", "<i4")])
+_NODE_DTYPE = np.dtype([("bmin", "<f4", 3), ("miss", "<i4"), ("bmax", "<f4", 3),
+                        ("leaf", "<i4")])
+LEAF_BITS = 4  # a leaf's packed record: first triangle << LEAF_BITS | count
 _TRI_DTYPE = np.dtype([("v0", "<f4", 3), ("object_id", "<i4"), ("e1", "<f4", 3),
                        ("pad1", "<f4"), ("e2", "<f4", 3), ("pad2", "<f4")])
 assert _NODE_DTYPE.itemsize == NODE_BYTES and _TRI_DTYPE.itemsize == TRIANGLE_BYTES
@@ -64,7 +66,7 @@ class ShadowRayError(ValueError):
 
 _TRAVERSAL = """
 #define INF uintBitsToFloat(0x7f800000u)
-struct BvhNode { vec3 bmin; int left; vec3 bmax; int right; };
+struct BvhNode { vec3 bmin; int miss; vec3 bmax; int leaf; };
 struct Tri { vec3 v0; int object_id; vec3 e1; float pad1; vec3 e2; float pad2; };
 layout(std430, binding = 0) readonly buffer Nodes { BvhNode nodes[]; };
 layout(std430, binding = 1) readonly buffer Tris { Tri tris[]; };
@@ -97,9 +99,8 @@ bool hit_triangle(vec3 o, vec3 d, Tri tr, float tmax) {
     return u >= 0.0 && v >= 0.0 && uv <= 1.0 && t > u_tmin && t < tmax;
 }
 
-// numpy's slab test of node ni (its ok for one ray).
-bool hit_node(int ni, vec3 o, vec3 inv, bvec3 dz, float tmax) {
-    BvhNode nd = nodes[ni];
+// numpy's slab test of node nd (its ok for one ray).
+bool hit_node(BvhNode nd, vec3 o, vec3 inv, bvec3 dz, float tmax) {
     precise vec3 dlo = nd.bmin - o;
     precise vec3 dhi = nd.bmax - o;
     precise vec3 lo = dlo * inv;
@@ -117,35 +118,38 @@ bool hit_node(int ni, vec3 o, vec3 inv, bvec3 dz, float tmax) {
     return tf >= max(tn, u_tmin) && tn <= tmax;
 }
 
-// Any hit with u_tmin < t < tmax (numpy's occluded for one ray).  A node is visited
-// iff it and all its ancestors pass the slab test, as in numpy; children are tested
-// before they are pushed (measured ~18%% faster on llvmpipe than testing on pop).
+// Any hit with u_tmin < t < tmax (numpy's occluded for one ray).  Nodes are stored in
+// depth-first order with a miss link (the node after their subtree), so the walk needs
+// no stack: a node that passes its slab test continues with its first child (the next
+// node) or, for a leaf, its triangles then its miss link; one that fails jumps to its
+// miss link.  A node is tested iff its parent passed, as in numpy, and an any-hit
+// answer does not depend on the order.  (Measured 4 %% faster on llvmpipe than a
+// per-invocation stack: the demo's rays visit ~37 nodes and ~7 triangles each.)
 bool occluded_ray(vec3 o, vec3 d, float tmax) {
     if (u_nodes == 0) return false;
     bvec3 dz = equal(d, vec3(0.0));
     // numpy: 1 / d where d != 0, else +inf.
     precise vec3 inv = vec3(dz.x ? INF : 1.0 / d.x, dz.y ? INF : 1.0 / d.y,
                             dz.z ? INF : 1.0 / d.z);
-    if (!hit_node(0, o, inv, dz, tmax)) return false;
-    int stack[%(stack)d];
-    int sp = 1;
-    stack[0] = 0;
-    while (sp > 0) {
-        int ni = stack[--sp];
-        int left = nodes[ni].left;
-        int right = nodes[ni].right;
-        if (left >= 0) {
-            // Inner node (the stack depth is checked on upload).
-            if (hit_node(left, o, inv, dz, tmax)) stack[sp++] = left;
-            if (hit_node(right, o, inv, dz, tmax)) stack[sp++] = right;
+    int ni = 0;
+    while (ni >= 0) {
+        BvhNode nd = nodes[ni];
+        if (!hit_node(nd, o, inv, dz, tmax)) {
+            ni = nd.miss;
             continue;
         }
-        int count = -left - 1;  // leaves store left = -(count + 1)
+        if (nd.leaf < 0) {
+            ++ni;  // the first child
+            continue;
+        }
+        int first = nd.leaf >> %(leaf_bits)d;
+        int count = nd.leaf & %(leaf_mask)d;
         for (int k = 0; k < count; ++k) {
-            Tri tr = tris[right + k];
+            Tri tr = tris[first + k];
             if (u_use_blockers != 0 && blockers[tr.object_id] == 0u) continue;
             if (hit_triangle(o, d, tr, tmax)) return true;  // any hit: done
         }
+        ni = nd.miss;
     }
     return false;
 }
@@ -225,7 +229,8 @@ def _header(local_size: int) -> str:
 
 
 def _traversal_source() -> str:
-    return _TRAVERSAL % {"eps": float_literal(1e-12), "stack": STACK_DEPTH}
+    return _TRAVERSAL % {"eps": float_literal(1e-12), "leaf_bits": LEAF_BITS,
+                         "leaf_mask": (1 << LEAF_BITS) - 1}
 
 
 def _light_struct() -> str:
@@ -271,14 +276,39 @@ def bvh_depth(bvh: Any) -> int:
 
 
 def pack_nodes(bvh: Any) -> np.ndarray:
-    """The BVH nodes as std430 ``BvhNode`` records (leaves: ``left = -(count + 1)``)."""
+    """The BVH nodes as std430 ``BvhNode`` records in depth-first order, each with its
+    miss link (the next node after its subtree, -1 at the end) and, for a leaf, its
+    triangles packed as ``first << LEAF_BITS | count`` (-1 for inner nodes)."""
     n = bvh.node_count
     out = np.zeros(n, _NODE_DTYPE)
-    out["bmin"] = bvh.bmin
-    out["bmax"] = bvh.bmax
-    leaf = np.asarray(bvh.left) < 0
-    out["left"] = np.where(leaf, -(np.asarray(bvh.count) + 1), bvh.left)
-    out["right"] = bvh.right
+    if n == 0:
+        return out
+    left, right, count = (np.asarray(x) for x in (bvh.left, bvh.right, bvh.count))
+    order, stack = [], [0]
+    while stack:  # preorder: a node, its left subtree, its right subtree
+        ni = stack.pop()
+        order.append(ni)
+        if left[ni] >= 0:
+            stack.append(int(right[ni]))
+            stack.append(int(left[ni]))
+    order = np.asarray(order, np.int64)
+    if len(order) != n:
+        raise ShadowRayError(f"the BVH's {n} nodes are not one tree ({len(order)} reached)")
+    size = np.ones(n, np.int64)  # subtree sizes, children before parents
+    for ni in order[::-1]:
+        if left[ni] >= 0:
+            size[ni] += size[left[ni]] + size[right[ni]]
+    pos = np.arange(n)
+    miss = pos + size[order]
+    leaf = left[order] < 0
+    if np.any(count[order][leaf] >= 1 << LEAF_BITS) or \
+            np.any(right[order][leaf] >= 1 << (31 - LEAF_BITS)):
+        raise ShadowRayError(f"BVH leaves must hold fewer than {1 << LEAF_BITS} triangles "
+                             f"and start below {1 << (31 - LEAF_BITS)}")
+    out["bmin"] = np.asarray(bvh.bmin)[order]
+    out["bmax"] = np.asarray(bvh.bmax)[order]
+    out["miss"] = np.where(miss < n, miss, -1)
+    out["leaf"] = np.where(leaf, (right[order] << LEAF_BITS) | count[order], -1)
     return out
 
 
