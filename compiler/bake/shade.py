@@ -246,6 +246,12 @@ def terminator_offset(result: BakeResult, view_ng: np.ndarray) -> np.ndarray:
         tri = result.sample_triangle[sel]
         V = mesh.positions[mesh.triangles[tri]].astype(np.float64)  # (k, 3 corners, 3)
         N = mesh.corner_normals[tri].astype(np.float64)
+        # Cycles' vertex normals are unit; a snapshot's may not be (zero or scaled
+        # custom normals): the lift is made from their directions, zero stays zero.
+        # Unit ones are kept bit for bit.
+        length = np.linalg.norm(N, axis=2, keepdims=True)
+        scaled = np.divide(N, length, out=np.zeros_like(N), where=length > 0)
+        N = np.where(np.abs(length - 1.0) <= 1e-6, N, scaled)
         u, v, t = w[sel, 0], w[sel, 1], w[sel, 2]
         p = np.einsum("kc,kcd->kd", w[sel], V)
         n = np.einsum("kc,kcd->kd", w[sel], N)  # not normalised, as Cycles

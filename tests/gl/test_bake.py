@@ -108,3 +108,32 @@ def test_a_small_memory_budget_tiles_the_cache(gl_ctx, tmp_path) -> None:
     np.testing.assert_allclose(resolve_tiled(back.ifb, back.tiles, cols, np.zeros(3)),
                                resolve(result.ifb, cols, np.zeros(3)), rtol=1e-6)
     assert len(bake(_scene(), BakeOptions(spp=4), ctx=gl_ctx).tiles) == 1
+
+
+def test_scaled_vertex_normals_lift_shadow_rays_as_unit_ones(gl_ctx) -> None:
+    # The terminator offset is made from the normals' directions: custom normals scaled
+    # by 1e30 (or 1e-30) used to lift shadow-ray origins to infinity.
+    import copy
+    import dataclasses
+
+    result = bake(_scene(), BakeOptions(spp=1, resolution=(24, 16)), ctx=gl_ctx)
+    # Smooth-shading normals tilted away from each mesh's centre: a non-zero lift.
+    meshes = {}
+    for k, m in result.scene.meshes.items():
+        corners = m.positions[m.triangles].astype(np.float64)
+        tilt = m.corner_normals + 0.5 * (corners - corners.reshape(-1, 3).mean(axis=0))
+        unit = tilt / np.linalg.norm(tilt, axis=2, keepdims=True)
+        meshes[k] = dataclasses.replace(m, corner_normals=unit.astype(np.float32))
+    result = copy.copy(result)
+    result.scene = dataclasses.replace(result.scene, meshes=meshes)
+    ref = shade.shading_points(result)["P"]
+    assert np.abs(shade.terminator_offset(result, np.tile([0.0, 0.0, 1.0], (len(ref), 1)))
+                  ).max() > 1e-4, "a meaningful test needs a lift"
+    for factor in (1e30, 1e-30, 3.0):
+        res = copy.copy(result)
+        meshes = {k: dataclasses.replace(m, corner_normals=(m.corner_normals.astype(
+            np.float64) * factor).astype(np.float32)) for k, m in result.scene.meshes.items()}
+        res.scene = dataclasses.replace(result.scene, meshes=meshes)
+        with np.errstate(all="raise"):
+            got = shade.shading_points(res)["P"]
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
