@@ -227,11 +227,21 @@ def light_program_for(light_type: str) -> Program:
         raise ir.IRError(f"unsupported light type '{light_type}'") from None
 
 
+def emitted_color(light: Any) -> tuple[float, float, float]:
+    """The light's colour as it emits: ``color``, times Blender's blackbody
+    ``temperature_color`` when ``use_temperature`` is on (Blender 4.x)."""
+    c = tuple(float(x) for x in light.color)
+    if getattr(light, "use_temperature", False):
+        t = getattr(light, "temperature_color", (1.0, 1.0, 1.0))
+        c = tuple(a * float(b) for a, b in zip(c, t))
+    return c  # type: ignore[return-value]
+
+
 def light_params(light: Any) -> dict[str, Any]:
     """Parameter values of a :class:`compiler.scene.Light` for its light program."""
     m = np.asarray(light.matrix_world, dtype=np.float64)
     values: dict[str, Any] = {
-        "color": tuple(light.color), "energy": float(light.energy),
+        "color": emitted_color(light), "energy": float(light.energy),
         "exposure": float(getattr(light, "exposure", 0.0)),
         "diffuse_factor": float(light.diffuse_factor),
         "specular_factor": float(light.specular_factor),

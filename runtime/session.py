@@ -46,7 +46,7 @@ from lightspeed.compiler.bake import graphgen
 from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.cache_io import load_bake
 from lightspeed.compiler.bake.ifb import LEVELS
-from lightspeed.compiler.lights import light_instance
+from lightspeed.compiler.lights import emitted_color, light_instance
 from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 
 from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
@@ -729,7 +729,7 @@ class Session:
         be linear).
         """
         st = self._lights[name]
-        scale = np.asarray(st.light.color, np.float32) * np.float32(
+        scale = np.asarray(emitted_color(st.light), np.float32) * np.float32(
             st.light.energy * 2.0 ** getattr(st.light, "exposure", 0.0))
         plain = light_instance(st.light, st.instance.samples)  # params only: cheap
         if (st.instance.program is not plain.program

@@ -234,6 +234,27 @@ def test_colour_and_energy_edits_rescale_without_shading(cache, gl_ctx, backend)
         s.release()
 
 
+def test_a_colour_temperature_light_is_tinted_and_rescales(cache, gl_ctx) -> None:
+    import dataclasses
+
+    s = Session(cache, backend="gl", ctx=gl_ctx)
+    plain = Session(cache, backend="gl", ctx=gl_ctx)
+    try:
+        key = s.light("Key")
+        s.add_light(dataclasses.replace(key, name="Warm", use_temperature=True,
+                                        temperature_color=(1.5, 0.8, 0.3)))
+        s.render(3)
+        passes = s.stats["shading_passes"]
+        s.set_light("Warm", color=(0.5, 1.0, 1.0))
+        img = s.render(3).image
+        assert s.stats["shading_passes"] == passes  # a colour edit: rescaled
+        plain.add_light(dataclasses.replace(key, name="Warm", color=(0.75, 0.8, 0.3)))
+        _close(img, plain.render(3).image)
+    finally:
+        s.release()
+        plain.release()
+
+
 # --------------------------------------------------------------------------- light factors
 
 

@@ -127,3 +127,11 @@ def test_light_params_from_snapshot_lights() -> None:
         assert set(inst.params) <= set(inst.program.params())
     with pytest.raises(ir.IRError):
         lights.light_program_for("MESH")
+
+
+def test_colour_temperature_tints_the_emitted_colour() -> None:
+    warm = Light("Warm", type="POINT", color=(1.0, 0.5, 0.25), use_temperature=True,
+                 temperature=3000.0, temperature_color=(1.6, 0.9, 0.4))
+    np.testing.assert_allclose(lights.light_params(warm)["color"], (1.6, 0.45, 0.1))
+    off = Light("Off", type="POINT", color=(1.0, 0.5, 0.25), temperature_color=(1.6, 0.9, 0.4))
+    assert lights.light_params(off)["color"] == (1.0, 0.5, 0.25)
