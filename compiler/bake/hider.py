@@ -11,8 +11,8 @@ of the micro-triangle it falls in, with interpolation weights.  Dicing is local,
 Reyes' split-then-dice is: around each hit the triangle is diced into ``n`` segments per
 edge so that there is about one micro-vertex per ``rate x rate`` pixels there (``n``
 from the screen derivatives at the hit, the nearest level of a ladder whose levels all
-divide one grid), so a floor quad reaching behind the camera gets its near tiles as finely diced as
-its far ones; vertices that two levels share are one shading sample.  Every
+divide one grid), so a floor quad reaching behind the camera is as dense on screen near
+the camera as far from it; vertices that two levels share are one shading sample.  Every
 subpixel sample then contributes to the pixels its filter reaches; weights are
 normalised per pixel by the filter mass of all subpixel samples (hit or not), so the
 result is the same linear combination Cycles estimates with its filter.
@@ -42,8 +42,8 @@ OpacityFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 #: Every dice level divides this grid, so a micro-vertex is keyed by its grid coordinates
 #: and vertices shared by two levels are one shading sample.
 DICE_GRID = 3 * 2 ** 14
-#: Allowed segments per edge: 2^k and 3 * 2^k (consecutive levels differ by <= 1.5x, so
-#: rounding up costs at most 1.5x the segments a level would need).
+#: Allowed segments per edge: 2^k and 3 * 2^k (from 2 on, consecutive levels differ by
+#: at most 1.5x, so the nearest is within sqrt(1.5) of the segments a hit needs).
 DICE_LEVELS = np.array(sorted({2 ** k for k in range(15)} | {3 * 2 ** k for k in range(15)}),
                        dtype=np.int64)
 MAX_DICE = int(DICE_LEVELS[-1])  # == DICE_GRID: segments per edge at most
@@ -128,10 +128,10 @@ def _hit_levels(scene: SceneSnapshot, rast: Rasterizer, inst_idx: np.ndarray,
         longest = np.max([np.hypot(*ju.T), np.hypot(*jv.T), np.hypot(*(ju - jv).T)], axis=0)
         need[sel] = np.maximum(np.sqrt(area), longest / MAX_STRETCH) / rate
     need = np.clip(np.nan_to_num(need, nan=1.0, posinf=float(MAX_DICE)), 1.0, MAX_DICE)
-    # The nearest level in log scale (round up would cost up to 1.5x per edge).
+    # The nearest level in log scale: above the geometric mean of the two around it.
     lo = np.clip(np.searchsorted(DICE_LEVELS, need) - 1, 0, len(DICE_LEVELS) - 1)
     hi = np.minimum(lo + 1, len(DICE_LEVELS) - 1)
-    up = np.log(DICE_LEVELS[hi] / need) < np.log(need / DICE_LEVELS[lo])
+    up = need * need > DICE_LEVELS[lo] * DICE_LEVELS[hi]
     return np.where(up, DICE_LEVELS[hi], DICE_LEVELS[lo])
 
 
@@ -331,7 +331,7 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
         ukey, smp = np.unique(key, return_inverse=True)
         if diced:
             s_dense, s_i, s_j = _unpack_key(ukey)
-            by_id = np.array(sorted(tri_ids, key=tri_ids.__getitem__), dtype=np.int64)
+            by_id = np.array(list(tri_ids), dtype=np.int64)  # ids are insertion order
             s_inst, s_tri = by_id[s_dense] // (1 << 27), by_id[s_dense] % (1 << 27)
             s_bary = np.stack([s_i, s_j], axis=1).astype(np.float64) / DICE_GRID
             # What uniform dicing at each triangle's finest level would have made.

@@ -87,22 +87,24 @@ def prune(pix: np.ndarray, smp: np.ndarray, w: np.ndarray, npix: int, min_weight
     if min_weight <= 0.0 or len(pix) == 0:
         return pix, smp, w, {"pruned": 0, "max_fraction": 0.0}
     w2 = w[:, None] if w.ndim == 1 else w
-    mag = w2.sum(axis=1)
-    total = np.bincount(pix, weights=mag, minlength=npix)
-    drop = mag < min_weight * total[pix]
+
+    def per_pixel(sel) -> np.ndarray:  # (npix, channels) sums of the selected entries
+        return np.stack([np.bincount(pix[sel], weights=w2[sel, c], minlength=npix)
+                         for c in range(w2.shape[1])], axis=1)
+
+    total_c = per_pixel(slice(None))
+    total = total_c.sum(axis=1)
+    drop = w2.sum(axis=1) < min_weight * total[pix]
     # A pixel whose entries would all go (more than 1/min_weight of them) keeps them.
     gone = (np.bincount(pix[~drop], minlength=npix) == 0) & (total > 0)
     drop &= ~gone[pix]
     if not drop.any():
         return pix, smp, w, {"pruned": 0, "max_fraction": 0.0}
-    moved = np.bincount(pix[drop], weights=mag[drop], minlength=npix)
     keep = ~drop
-    kept_c = np.stack([np.bincount(pix[keep], weights=w2[keep, c], minlength=npix)
-                       for c in range(w2.shape[1])], axis=1)
-    total_c = np.stack([np.bincount(pix, weights=w2[:, c], minlength=npix)
-                        for c in range(w2.shape[1])], axis=1)
+    kept_c = per_pixel(keep)
     scale = np.divide(total_c, kept_c, out=np.ones_like(total_c), where=kept_c > 0)
     w2 = w2[keep] * scale[pix[keep]]
+    moved = total - kept_c.sum(axis=1)
     frac = np.divide(moved, total, out=np.zeros(npix), where=total > 0)
     out = w2[:, 0] if w.ndim == 1 else w2
     return pix[keep], smp[keep], out, {"pruned": int(drop.sum()),

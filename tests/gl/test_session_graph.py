@@ -29,6 +29,23 @@ def _close(a: np.ndarray, b: np.ndarray, rtol: float = 1e-5) -> None:
     assert np.abs(a - b).max() <= rtol * max(np.abs(b).max(), 1e-12)
 
 
+def _levels(s: Session) -> list[np.ndarray]:
+    return [s.render(lv).image for lv in range(4)]
+
+
+def _fresh_levels(cache: str, backend: str, ctx, props: dict,
+                  inputs: dict | None = None) -> list[np.ndarray]:
+    """Every level of a new session with only Key's ``props`` and ``inputs`` set."""
+    fresh = Session(cache, backend=backend, ctx=ctx)
+    try:
+        fresh.set_light("Key", **props)
+        for name, value in (inputs or {}).items():
+            fresh.set_material_input(name, value)
+        return _levels(fresh)
+    finally:
+        fresh.release()
+
+
 def test_the_cache_graph_has_what_the_scene_needs(cache, gl_ctx) -> None:
     s = Session(cache, backend="gl", ctx=gl_ctx)
     try:
@@ -87,14 +104,9 @@ def test_material_edit_with_the_cache_built_patches_it_exactly(cache, gl_ctx) ->
             s.set_material_input(ROUGH, value)
             for lv in range(4):
                 img = s.render(lv).image
-        ref = Session(cache, backend="numpy")
-        try:
-            ref.set_light("Key", energy=123.0)
-            ref.set_material_input(ROUGH, 0.4)
-            for lv in range(4):
-                _close(img if lv == 3 else s.render(lv).image, ref.render(lv).image)
-        finally:
-            ref.release()
+        ref = _fresh_levels(cache, "numpy", None, {"energy": 123.0}, {ROUGH: 0.4})
+        for lv in range(4):
+            _close(img if lv == 3 else s.render(lv).image, ref[lv])
     finally:
         s.release()
 
@@ -218,18 +230,15 @@ def test_colour_and_energy_edits_rescale_without_shading(cache, gl_ctx, backend)
         passes = s.stats["shading_passes"]
         for k, (col, e) in enumerate([((1.0, 0.4, 0.2), 90.0), ((0.2, 0.5, 1.0), 400.0)]):
             s.set_light("Key", color=col, energy=e, exposure=0.5 * k)
-            imgs = [s.render(lv).image for lv in range(4)]
+            imgs = _levels(s)
         assert s.stats["shading_passes"] == passes  # rescaled, not shaded
         s.set_light("Key", specular_factor=0.3)  # the specular component: shaded once
         s.render(3)
         assert s.stats["shading_passes"] == passes + 1
-        fresh = Session(cache, backend=backend, ctx=ctx)
-        try:
-            fresh.set_light("Key", color=(0.2, 0.5, 1.0), energy=400.0, exposure=0.5)
-            for lv in range(4):
-                _close(imgs[lv], fresh.render(lv).image, rtol=1e-5)
-        finally:
-            fresh.release()
+        ref = _fresh_levels(cache, backend, ctx,
+                            {"color": (0.2, 0.5, 1.0), "energy": 400.0, "exposure": 0.5})
+        for lv in range(4):
+            _close(imgs[lv], ref[lv], rtol=1e-5)
     finally:
         s.release()
 
@@ -283,10 +292,6 @@ def test_factor_terms_make_every_factor_vector_from_at_most_two_bases() -> None:
     assert factor_terms((0.0, 0.0), [(1.0, 1.0)]) == []
 
 
-def _levels(s: Session) -> list[np.ndarray]:
-    return [s.render(lv).image for lv in range(4)]
-
-
 #: A sequence of factor and colour edits of Key; each is served from what is shaded.
 FACTOR_EDITS = [dict(specular_factor=0.7), dict(diffuse_factor=0.5),
                 dict(color=(0.3, 0.6, 1.0), energy=220.0),
@@ -294,18 +299,6 @@ FACTOR_EDITS = [dict(specular_factor=0.7), dict(diffuse_factor=0.5),
                 dict(diffuse_factor=0.0, specular_factor=0.0),
                 dict(specular_factor=1.2, exposure=0.5),
                 dict(diffuse_factor=0.8, specular_factor=2.0)]
-
-
-def _fresh_levels(cache: str, backend: str, ctx, props: dict,
-                  inputs: dict | None = None) -> list[np.ndarray]:
-    fresh = Session(cache, backend=backend, ctx=ctx)
-    try:
-        fresh.set_light("Key", **props)
-        for name, value in (inputs or {}).items():
-            fresh.set_material_input(name, value)
-        return _levels(fresh)
-    finally:
-        fresh.release()
 
 
 def test_diffuse_and_specular_factor_edits_recombine_without_shading(cache, gl_ctx) -> None:
