@@ -40,7 +40,7 @@ def main() -> int:
 
     from lightspeed.compiler.bake import shade
     from lightspeed.compiler.bake.baker import BakeOptions, bake
-    from lightspeed.compiler.benchmark import build_bundled_scene, cycles_series
+    from lightspeed.cli.bench import build_bundled_scene, cycles_series
     from lightspeed.compiler.blendfile import load_blend
     from lightspeed.compiler.metrics import compare_images
 

@@ -47,10 +47,11 @@ import numpy as np
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.bake.raster import create_context
-from lightspeed.compiler.benchmark import dir_bytes as _dir_bytes
-from lightspeed.compiler.benchmark import time_levels as _time_levels
+from lightspeed.cli.bench import dir_bytes as _dir_bytes
+from lightspeed.cli.bench import time_levels as _time_levels
 from lightspeed.compiler.blendfile import load_scene
-from lightspeed.compiler.cli import _build_demo_blend, parse_res
+from lightspeed.cli.common import parse_res
+from lightspeed.cli.demo import build_demo_blend as _build_demo_blend
 from lightspeed.compiler.lights import light_instance
 from lightspeed.runtime.session import Session
 

@@ -140,7 +140,7 @@ def _load(args: argparse.Namespace, out_dir: Path):
     from lightspeed.compiler.blendfile import load_scene
 
     if args.scene == "demo":
-        from lightspeed.compiler.cli import _build_demo_blend
+        from lightspeed.cli.demo import build_demo_blend as _build_demo_blend
 
         out_dir.mkdir(parents=True, exist_ok=True)
         return load_scene(str(_build_demo_blend(out_dir)))

@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from lightspeed.compiler.bake.cache import CacheError, options_hash, read_manifest
-from lightspeed.compiler.service_client import (TERMINAL_STATES, Client, ServiceError,
+from lightspeed.compiler.service.client import (TERMINAL_STATES, Client, ServiceError,
                                                 ServiceProcess, start_service)
 
 from .updates import scene_key

@@ -353,7 +353,7 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
     through EGL when None and released again); ``shader_cache`` a
     ``shader_cache.ShaderCache`` (default: the one ``$LIGHTSPEED_SHADER_CACHE`` names,
     else none)."""
-    from ..shader_cache import from_env
+    from ..service.shader_cache import from_env
     from .raster import create_context
 
     if shader_cache is None:

@@ -10,8 +10,8 @@ import numpy as np
 import OpenImageIO as oiio
 import pytest
 
-from lightspeed.compiler import cli
-from lightspeed.compiler.benchmark import (EDIT_KINDS, cycles_time_at, kind_edit,
+from lightspeed.cli import common, main as cli
+from lightspeed.cli.bench import (EDIT_KINDS, cycles_time_at, kind_edit,
                                            pareto_front, parse_edit_kinds, ratio_at)
 
 
@@ -152,13 +152,13 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
 def test_bench_bad_scene_is_a_clear_error(tmp_path, capsys) -> None:
     rc = cli.main(["bench", "no_such_scene", "-o", str(tmp_path / "b"), "--quick"])
     err = capsys.readouterr().err
-    assert rc == cli.EXIT_ERROR
+    assert rc == common.EXIT_ERROR
     assert "no_such_scene" in err and "bundled" in err and "demo" in err
 
 
 def test_edit_kinds_flag_and_a_kind_the_scene_lacks() -> None:
     """Default: only the colour/energy edit; ``all``: every kind; no spot: skipped."""
-    from lightspeed.compiler.cli import CommandError
+    from lightspeed.cli.common import CommandError
     from lightspeed.compiler.scene import Light
 
     assert parse_edit_kinds(None) == ["color_energy"]

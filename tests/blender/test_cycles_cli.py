@@ -20,7 +20,7 @@ def test_cycles_command_renders_a_scene(tmp_path) -> None:
                           cwd=str(blender_scenes.__path__[0] + "/.."))
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "c.exr"
-    proc = subprocess.run([sys.executable, "-m", "lightspeed.compiler.cli", "cycles", str(blend),
+    proc = subprocess.run([sys.executable, "-m", "lightspeed.cli", "cycles", str(blend),
                            "-o", str(out), "--spp", "4", "--res", "48x27", "--json"],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr

@@ -13,7 +13,7 @@ from lightspeed.compiler.usd_io import read_usd
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "lightspeed.compiler.cli", *args],
+    return subprocess.run([sys.executable, "-m", "lightspeed.cli", *args],
                           capture_output=True, text=True, timeout=300)
 
 

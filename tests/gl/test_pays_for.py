@@ -149,7 +149,7 @@ def test_one_material_and_one_light_type_generate_one_of_each(gl_ctx, tmp_path) 
 
 
 def test_the_report_is_complete_and_info_prints_it(gl_ctx, tmp_path) -> None:
-    from lightspeed.compiler.cli import main
+    from lightspeed.cli.main import main
 
     path, result, report, _ = _baked(gl_ctx, tmp_path, _scene(alpha=0.5))
     for section in SECTIONS:

@@ -17,8 +17,8 @@ import pytest
 from lightspeed.compiler import ir_json
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import load_bake
-from lightspeed.compiler.service_client import ServiceError, start_service
-from lightspeed.compiler.shader_cache import ShaderCache
+from lightspeed.compiler.service.client import ServiceError, start_service
+from lightspeed.compiler.service.shader_cache import ShaderCache
 
 sys.path.insert(0, str(Path(__file__).parent))
 import synthetic  # noqa: E402

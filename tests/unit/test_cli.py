@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from lightspeed.compiler import cli
+from lightspeed.cli import main as cli
 
 
 def test_console_script_is_installed() -> None:

@@ -34,6 +34,8 @@ def test_every_compiler_and_runtime_module_imports_without_bpy() -> None:
         names = []
         for pkg in (lightspeed.compiler, lightspeed.runtime):
             for info in pkgutil.walk_packages(pkg.__path__, pkg.__name__ + '.'):
+                if info.name.endswith('.__main__'):
+                    continue  # runs its command when imported
                 importlib.import_module(info.name)
                 names.append(info.name)
         assert not [m for m in sys.modules if m.split('.')[0] == 'bpy']

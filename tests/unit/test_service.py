@@ -14,15 +14,16 @@ import time
 import numpy as np
 import pytest
 
-from lightspeed.compiler import cli, ir_json
+from lightspeed.cli import main as cli
+from lightspeed.compiler import ir_json
 from lightspeed.compiler.bake.baker import compile_scene_materials, used_materials
 from lightspeed.compiler.scene import (Camera, Image, Instance, Link, Material, Mesh, Node,
                                        NodeTree, RenderSettings, SceneSnapshot, Socket)
-from lightspeed.compiler.service import (Handler, RequestError, make_server, peer_is_loopback,
+from lightspeed.compiler.service.server import (Handler, RequestError, make_server, peer_is_loopback,
                                          validate_job)
-from lightspeed.compiler.service_client import (TOKEN_HEADER, Client, ServiceError,
+from lightspeed.compiler.service.client import (TOKEN_HEADER, Client, ServiceError,
                                                 start_service)
-from lightspeed.compiler.shader_cache import ShaderCache
+from lightspeed.compiler.service.shader_cache import ShaderCache
 
 # --------------------------------------------------------------------------- scenes
 
@@ -204,7 +205,7 @@ def test_corrupt_and_mismatched_entries_are_ignored_and_rewritten(tmp_path) -> N
 
 
 def test_shader_cache_directory_follows_the_environment(tmp_path, monkeypatch) -> None:
-    from lightspeed.compiler import shader_cache
+    from lightspeed.compiler.service import shader_cache
 
     monkeypatch.setenv("LIGHTSPEED_SHADER_CACHE", str(tmp_path / "env"))
     assert shader_cache.default_dir() == str(tmp_path / "env")

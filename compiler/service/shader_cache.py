@@ -40,13 +40,13 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from . import __version__, ir_json
-from .passes.dependence import analyse
-from .passes.manager import Rewrite
-from .passes.split import ChannelLayout
-from .ir import Program
-from .program import CompiledMaterial
-from .scene import SceneSnapshot
+from .. import __version__, ir_json
+from ..passes.dependence import analyse
+from ..passes.manager import Rewrite
+from ..passes.split import ChannelLayout
+from ..ir import Program
+from ..program import CompiledMaterial
+from ..scene import SceneSnapshot
 
 ENTRY_FORMAT = 1
 MAX_VARIANTS = 8  # entries kept per key (e.g. one camera-dependent material, 8 cameras)
@@ -76,7 +76,7 @@ def from_env() -> "ShaderCache | None":
 @lru_cache(maxsize=1)
 def compiler_version() -> str:
     """Package version plus a hash of every source file of ``lightspeed.compiler``."""
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parent.parent  # the whole compiler package
     h = hashlib.sha256(__version__.encode())
     for p in sorted(root.rglob("*.py")):
         h.update(str(p.relative_to(root)).encode())

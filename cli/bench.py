@@ -53,7 +53,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from .cli import REPO_ROOT, CommandError, _emit, parse_res
+from .common import CommandError, emit, parse_res
+from .demo import REPO_ROOT
 
 SCENE_SUFFIXES = (".blend", ".usd", ".usda", ".usdc", ".lssnap")
 CYCLES_SUFFIXES = (".blend", ".usd", ".usda", ".usdc")
@@ -184,7 +185,7 @@ def dir_bytes(path: Path) -> int:
 
 
 def _metrics(img: np.ndarray, ref: np.ndarray) -> dict[str, float]:
-    from .metrics import compare_images
+    from lightspeed.compiler.metrics import compare_images
 
     m = compare_images(img[..., :3], ref[..., :3])
     return {k: m[k] for k in ("rmse", "mean_8bit_pct", "p99_8bit_pct", "max_abs", "max_rel")}
@@ -200,8 +201,8 @@ def cycles_series(scene: Path, spps: list[int], res: tuple[int, int] | None, out
     ``spp, render_s, wall_s, output`` and (series) the error metrics against the converged
     image.  Different seeds keep the series' noise independent of the converged image's.
     """
-    from .cycles import CyclesError, render_cycles
-    from .imageio import read_image
+    from lightspeed.compiler.cycles import CyclesError, render_cycles
+    from lightspeed.compiler.imageio import read_image
 
     out_dir.mkdir(parents=True, exist_ok=True)
 
@@ -386,7 +387,7 @@ def kind_edit(session: Any, kind: str, key: str
     """
     import numpy as np
 
-    from .bake import shade
+    from lightspeed.compiler.bake import shade
 
     if kind == "color_energy":
         return key, _edit_lights(session, [key]), EDIT_KINDS[kind]
@@ -452,9 +453,9 @@ def shadow_modes_supported() -> bool:
 
 def _bake(snap: Any, run: BakeRun, res: tuple[int, int] | None, ctx: Any, cache: Path,
           progress: Progress) -> tuple[Any, dict[str, Any]]:
-    from .bake.baker import BakeError, BakeOptions, bake
-    from .bake.cache_io import write_bake
-    from .bake.needs import scene_report
+    from lightspeed.compiler.bake.baker import BakeError, BakeOptions, bake
+    from lightspeed.compiler.bake.cache_io import write_bake
+    from lightspeed.compiler.bake.needs import scene_report
 
     opts = BakeOptions(spp=run.spp, shading_rate=run.shading_rate, resolution=res,
                        half_channels=run.half)
@@ -486,7 +487,7 @@ def _bake(snap: Any, run: BakeRun, res: tuple[int, int] | None, ctx: Any, cache:
 def _open_session(cache: Path, backend: str, ctx: Any, run: BakeRun) -> Any:
     from lightspeed.runtime.session import Session, SessionError
 
-    from .bake.cache import CacheError
+    from lightspeed.compiler.bake.cache import CacheError
 
     try:
         return Session(str(cache), backend=backend, ctx=ctx if backend == "gl" else None,
@@ -503,7 +504,7 @@ def _first_render(session: Any, levels: list[int]) -> float:
 
 
 def _edit_names(session: Any) -> tuple[str, list[str]]:
-    from .bake import shade
+    from lightspeed.compiler.bake import shade
 
     names = [n for n in session.lights if n != shade.WORLD_LIGHT]
     if not names:
@@ -523,7 +524,7 @@ def measure_edits(session: Any, levels: list[int], edits: int, converged: np.nda
     (``color_energy`` is the ``one_light`` measurement itself when that is made);
     a kind the scene has no light for is in ``kinds_skipped`` with the reason.
     """
-    from .imageio import write_image
+    from lightspeed.compiler.imageio import write_image
 
     key, names = _edit_names(session)
     out: dict[str, Any] = {"light": key, "lights": names}
@@ -626,7 +627,7 @@ def edit_kind_summary(report: dict[str, Any]) -> list[str]:
 
 
 def _reference_fn(result: Any, session: Any, ctx: Any) -> Callable[[], np.ndarray]:
-    from .cli import demo_reference
+    from .demo import demo_reference
 
     return lambda: demo_reference(result, session, ctx, "gl" if ctx is not None else "numpy")
 
@@ -955,7 +956,7 @@ def markdown(report: dict[str, Any]) -> str:
                          f"{row['speed_ratio_by_metric'][other]['text']} | |")
     pays = report.get("lightspeed", {}).get("bake", {}).get("pays_for")
     if pays:
-        from .bake.needs import format_report
+        from lightspeed.compiler.bake.needs import format_report
 
         lines += ["", "## What the scene pays for (the base bake)", "", "```"]
         lines += format_report(pays) + ["```"]
@@ -1052,10 +1053,10 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     """The whole benchmark (see the module docstring); returns the report."""
-    from .bake.raster import RasterError, create_context
-    from .blendfile import load_scene
-    from .imageio import write_image
-    from .metrics import heatmap
+    from lightspeed.compiler.bake.raster import RasterError, create_context
+    from lightspeed.compiler.blendfile import load_scene
+    from lightspeed.compiler.imageio import write_image
+    from lightspeed.compiler.metrics import heatmap
 
     st = _settings(args)
     spec_name = Path(args.scene).stem if Path(args.scene).suffix else args.scene
@@ -1110,7 +1111,7 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
                    "ratio": binfo["bake_s"] / at["time_s"] if at["time_s"] else None,
                    "with_first_render_ratio": (binfo["bake_s"] + first_s) / at["time_s"]
                    if at["time_s"] else None}
-        from .imageio import read_image
+        from lightspeed.compiler.imageio import read_image
 
         write_image(str(images / f"heatmap_one_light_L{full}_vs_cycles.png"),
                     heatmap(read_image(str(images / f"one_light_L{full}.exr")), converged))
@@ -1187,7 +1188,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     progress(f"wrote {out_dir / 'bench.json'}, {out_dir / 'bench.md'}"
              + (f", {report['plot']}" if report.get("plot") else ""))
     summary = "".join(f"\n{line}" for line in report.get("edit_kind_summary", []))
-    _emit(args, report, text + f"\n{report['verdicts'][0]}{summary}\n"
+    emit(args, report, text + f"\n{report['verdicts'][0]}{summary}\n"
                                f"run time {report['total_s']:.1f} s")
     return 0
 
@@ -1240,3 +1241,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cycles-scene", default=None,
                    help="the .blend/USD Cycles renders (needed for a .lssnap SCENE)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    """Register ``lightspeed bench``."""
+    s = sub.add_parser("bench", parents=parents, help="run time against error")
+    add_arguments(s)
+    s.set_defaults(func=cmd_bench)

@@ -17,7 +17,7 @@ Endpoints::
     POST /shutdown           cancel every job and exit
 
 A job (:meth:`Job.to_json`) is ``queued``, ``running``, ``done``, ``failed`` or
-``cancelled``.  Each bake runs in its own process (``service_job``), so a crash there
+``cancelled``.  Each bake runs in its own process (``job``), so a crash there
 (exception, MemoryError, segfault, kill) marks the job ``failed`` with the error text and
 the service keeps serving.  One job per cache directory at a time: a new submission for
 a cache cancels the older job (the add-on re-bakes whenever the camera moves; only the
@@ -28,7 +28,7 @@ does not wait for Python and the GL driver to start.
 
 Compiled materials are reused across bakes through ``shader_cache`` (directory:
 ``--shader-cache``, else ``$LIGHTSPEED_SHADER_CACHE``, else ``~/.cache/lightspeed/shaders``).
-The client side (what the add-on imports) is ``service_client``.
+The client side (what the add-on imports) is ``client``.
 """
 
 from __future__ import annotations
@@ -51,8 +51,8 @@ from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
-from . import __version__
-from .service_client import TOKEN_HEADER, TERMINAL_STATES, ServiceError
+from .. import __version__
+from .client import TOKEN_HEADER, TERMINAL_STATES, ServiceError
 
 SCENE_EXTENSIONS = (".blend", ".usd", ".usda", ".usdc", ".lssnap")
 MAX_BODY = 1 << 20
@@ -408,7 +408,7 @@ class Service:
 
     def _spawn(self) -> subprocess.Popen:
         """A bake process; it imports the baker, then waits for its job on stdin."""
-        cmd = [self.python, "-m", "lightspeed.compiler.service_job",
+        cmd = [self.python, "-m", "lightspeed.compiler.service.job",
                "--shader-cache", self.shader_cache]
         # Its own process group, so a kill also ends what it started (Blender for a .blend).
         return subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -661,19 +661,8 @@ def serve(host: str = "127.0.0.1", port: int = 0, shader_cache: str | None = Non
     return 0
 
 
-def cmd_serve(args: argparse.Namespace) -> int:
-    """``lightspeed serve``: run the compiler service (loopback only)."""
-    from .cli import CommandError
-
-    try:
-        return serve(args.host, args.port, args.shader_cache, args.max_jobs,
-                     getattr(args, "watch_stdin", False))
-    except ServiceError as exc:
-        raise CommandError(str(exc)) from exc
-
-
 def build_parser() -> argparse.ArgumentParser:
-    """Arguments of ``python -m lightspeed.compiler.service`` (those of ``lightspeed serve``)."""
+    """Arguments of ``python -m lightspeed.compiler.service.server`` (those of ``lightspeed serve``)."""
     p = argparse.ArgumentParser(prog="lightspeed serve", description=__doc__.split("\n")[0])
     add_arguments(p)
     return p
@@ -693,7 +682,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m lightspeed.compiler.service``."""
+    """``python -m lightspeed.compiler.service.server``."""
     args = build_parser().parse_args(argv)
     try:
         return serve(args.host, args.port, args.shader_cache, args.max_jobs, args.watch_stdin)

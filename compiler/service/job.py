@@ -1,6 +1,6 @@
 """One bake job of the compiler service, in its own process.
 
-``python -m lightspeed.compiler.service_job [--shader-cache DIR]`` reads the job as one
+``python -m lightspeed.compiler.service.job [--shader-cache DIR]`` reads the job as one
 JSON line on stdin (``{"scene", "cache", "options"}``, already validated by the
 service), then
 
@@ -54,7 +54,7 @@ def _watch_parent(fd: int) -> None:
 
 def bake_options(options: dict[str, Any]):
     """BakeOptions from the job's (validated) options."""
-    from .bake.baker import BakeOptions
+    from ..bake.baker import BakeOptions
 
     kw = dict(options)
     if "dynamic" in kw:
@@ -68,10 +68,11 @@ def preload() -> Any:
     """Import the baker and make its GL context before the job arrives (the service
     keeps one such process waiting, so a bake does not pay for them); the context, or
     None when it cannot be made (the bake then says why)."""
-    from .bake import baker, cache_io  # noqa: F401 - imported for their cost
-    from . import blendfile, shader_cache  # noqa: F401
-    from .frontends import blender_nodes  # noqa: F401
-    from .bake.raster import create_context
+    from ..bake import baker, cache_io  # noqa: F401 - imported for their cost
+    from .. import blendfile
+    from . import shader_cache  # noqa: F401
+    from ..frontends import blender_nodes  # noqa: F401
+    from ..bake.raster import create_context
 
     try:
         return create_context()
@@ -90,11 +91,11 @@ def run_job(request: dict[str, Any], out: TextIO, shader_cache_dir: str | None,
     def progress(stage: str, frac: float) -> None:
         emit({"event": "progress", "stage": stage, "progress": round(frac, 4)})
 
-    from .bake.baker import BakeError, bake
-    from .bake.cache import CacheError
-    from .bake.cache_io import write_bake
-    from .blendfile import load_scene
-    from .scene import SnapshotError
+    from ..bake.baker import BakeError, bake
+    from ..bake.cache import CacheError
+    from ..bake.cache_io import write_bake
+    from ..blendfile import load_scene
+    from ..scene import SnapshotError
     from .shader_cache import ShaderCache
 
     expected = (BakeError, SnapshotError, CacheError, OSError, ValueError, MemoryError)
@@ -133,7 +134,7 @@ def run_job(request: dict[str, Any], out: TextIO, shader_cache_dir: str | None,
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point: one job from stdin (see the module docstring)."""
-    ap = argparse.ArgumentParser(prog="lightspeed.compiler.service_job")
+    ap = argparse.ArgumentParser(prog="lightspeed.compiler.service.job")
     ap.add_argument("--shader-cache", default=None, help="shader cache directory")
     args = ap.parse_args(argv)
     faulthandler.enable()  # a segfault leaves a traceback on stderr for the service

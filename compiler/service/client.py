@@ -199,14 +199,14 @@ def _tail(path: str, limit: int) -> str:
 def start_service(python: str | None = None, shader_cache: str | None = None,
                   timeout: float = 30.0, env: dict[str, str] | None = None,
                   max_jobs: int | None = None) -> ServiceProcess:
-    """Start ``python -m lightspeed.compiler.service --port 0`` and wait for its line.
+    """Start ``python -m lightspeed.compiler.service.server --port 0`` and wait for its line.
 
     ``python`` defaults to this interpreter (inside Blender pass the interpreter that has
     the lightspeed package); ``env`` entries are added to this process's environment.
     The service exits by itself when this process dies (it watches its stdin, which
     the returned object holds open).  Its stderr goes to a log file (``log_path``).
     """
-    cmd = [python or sys.executable, "-m", "lightspeed.compiler.service", "--port", "0",
+    cmd = [python or sys.executable, "-m", "lightspeed.compiler.service.server", "--port", "0",
            "--watch-stdin"]
     if shader_cache:
         cmd += ["--shader-cache", os.path.abspath(shader_cache)]

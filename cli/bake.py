@@ -1,0 +1,47 @@
+"""``lightspeed bake``: compile and bake a scene into a cache directory."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
+
+
+def cmd_bake(args: argparse.Namespace) -> int:
+    """Compile and bake SCENE into the cache directory CACHE."""
+    from lightspeed.compiler.bake.baker import BakeError, bake
+    from lightspeed.compiler.bake.cache_io import write_bake
+    from lightspeed.compiler.blendfile import load_scene
+
+    t0 = time.perf_counter()
+    scene = load_scene(args.scene)
+    t1 = time.perf_counter()
+    try:
+        result = bake(scene, bake_options(args), progress=bake_progress(args))
+    except BakeError as exc:
+        raise CommandError(str(exc)) from exc
+    result.timings["load_s"] = t1 - t0
+    t2 = time.perf_counter()
+    write_bake(result, args.output)
+    result.timings["write_s"] = time.perf_counter() - t2
+    st = result.stats()
+    out = {"command": "bake", "scene": args.scene, "cache": args.output, "stats": st,
+           "timings": result.timings, "diagnostics": result.diagnostics}
+    text = (f"baked {args.output}: {st['resolution'][0]}x{st['resolution'][1]}, "
+            f"{st['passes']} passes, {st['shading_samples_kept']} shading samples "
+            f"({st['shading_samples_diced']} diced), {st['ifb_entries']} IFB entries for "
+            f"{st['subpixel_samples']} subpixel samples, {len(st['materials'])} materials "
+            f"in {result.timings['total_s']:.2f} s")
+    text += "".join(f"\nwarning: {d}" for d in result.diagnostics)
+    emit(args, out, text)
+    return EXIT_OK
+
+
+def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    """Register ``lightspeed bake`` (``parents`` carries the sampling flags)."""
+    s = sub.add_parser("bake", parents=parents, help="compile and bake a scene's caches")
+    s.add_argument("scene")
+    s.add_argument("-o", "--output", required=True, help="cache directory")
+    s.add_argument("--half", action="store_true", help="store channels as float16")
+    s.set_defaults(func=cmd_bake)

@@ -1,0 +1,48 @@
+"""``lightspeed info``: statistics of a cache directory."""
+
+from __future__ import annotations
+
+import argparse
+
+from .common import EXIT_OK, CommandError, emit
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    """Statistics of a cache: compression (Figures 5, 10), what the scene needs, timings."""
+    from lightspeed.compiler.bake.cache import CacheError, read_manifest
+
+    try:
+        m = read_manifest(args.cache)
+    except CacheError as exc:
+        raise CommandError(str(exc)) from exc
+    st = m.get("stats", {})
+    lines = [f"cache {args.cache}: {st.get('resolution')}, scene {m['scene_hash'][:12]}, "
+             f"options {m['options_hash'][:12]}",
+             f"  subpixel samples {st.get('subpixel_samples')} -> IFB entries "
+             f"{st.get('ifb_entries')} ({st.get('entries_per_subpixel', 0):.3f} per subpixel; "
+             f"{st.get('ifb_entries_pruned', 0)} pruned, a pixel moved "
+             f"<= {st.get('ifb_pruned_max_fraction', 0.0):.2e} of its weight)",
+             f"  shading samples diced {st.get('shading_samples_diced')} -> kept "
+             f"{st.get('shading_samples_kept')}",
+             "  material                 samples  dynamic  varying  unique  ops(static/dyn)"]
+    for name, ms in st.get("materials", {}).items():
+        lines.append(f"  {name[:24]:24} {ms['samples']:8d} {ms['channels_dynamic']:8d} "
+                     f"{ms['channels_varying']:8d} {ms['channels_unique']:7d}  "
+                     f"{ms['ops_static']}/{ms['ops_dynamic']}")
+    needs = m.get("needs", {})
+    lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in needs.items() if k != "report"))
+    if "report" in needs:  # what the scene needed, pass by pass, and what it cost
+        from lightspeed.compiler.bake.needs import format_report
+
+        lines += format_report(needs["report"])
+    lines.append("  timings: " + ", ".join(f"{k}={v:.3f}" for k, v in m.get("timings", {})
+                                           .items()))
+    emit(args, {"command": "info", "cache": args.cache, **m}, "\n".join(lines))
+    return EXIT_OK
+
+
+def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
+    """Register ``lightspeed info``."""
+    s = sub.add_parser("info", parents=parents, help="cache statistics")
+    s.add_argument("cache")
+    s.set_defaults(func=cmd_info)
