@@ -21,8 +21,8 @@ from lightspeed.compiler.bake.baker import BakeError
 from lightspeed.compiler.scene import Image, SnapshotError
 from lightspeed.runtime.session import Session
 
-import stresslib as sl
-from synthetic import grid
+from tests.support import stresslib as sl
+from tests.support.synthetic import grid
 
 BOUND = sl.REFERENCE_BAR
 worst: dict[str, float] = {}

@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from lightspeed.compiler.scene import Light
 from lightspeed.runtime.session import Session
 
-import stresslib as sl
+from tests.support import stresslib as sl
 
 BOUND = sl.REFERENCE_BAR  # preview vs reference, relative to the image max
 TIE_PIXELS = 4  # GL only: pixels a shadow-ray tie may change (see _gl_error)

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from lightspeed.runtime.session import Session, SessionError
 
-import stresslib as sl
+from tests.support import stresslib as sl
 
 BOUND = sl.REFERENCE_BAR
 EDITABLE = ("Box.Principled BSDF.Roughness", "Box.Principled BSDF.Metallic",

@@ -33,7 +33,7 @@ from hypothesis import strategies as st
 from lightspeed.compiler.bake.compress import FLOAT, HALF, VECTOR_TYPES
 from lightspeed.runtime.session import Session
 
-import stresslib as sl
+from tests.support import stresslib as sl
 
 HALF_BOUND = 2e-3
 

@@ -24,7 +24,7 @@ import pytest
 
 from lightspeed.runtime.session import Session
 
-import stresslib as sl
+from tests.support import stresslib as sl
 
 OFFSETS = {"1e5-xy": (1e5, 1e5, 0.0), "1e5-xyz": (-1e5, 3e4, 1e5)}
 

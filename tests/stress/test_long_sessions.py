@@ -29,7 +29,7 @@ import pytest
 from lightspeed.compiler.scene import Light
 from lightspeed.runtime.session import Session
 
-import stresslib as sl
+from tests.support import stresslib as sl
 
 DRIFT_BAR = 1e-5
 EDITS = {"gl": (100_000, 20_000), "numpy": (3_000, 1_000)}
@@ -65,14 +65,12 @@ def _fresh_image(path: str, backend: str, gl_ctx, session: Session) -> np.ndarra
         fresh.release()
 
 
-@pytest.mark.parametrize("backend", ["gl", "numpy"])
-def test_random_edits_do_not_drift(backend, tiny_cache, gl_ctx) -> None:
+def test_random_edits_do_not_drift(backend, backend_ctx, tiny_cache) -> None:
     path, scene_hash = tiny_cache
     total, every = EDITS[backend]
     seed = int(os.environ.get("LIGHTSPEED_STRESS_SEED", "0"))
     rng = np.random.default_rng(seed)
-    s = Session(path, backend=backend, ctx=gl_ctx if backend == "gl" else None,
-                light_samples=1)
+    s = Session(path, backend=backend, ctx=backend_ctx, light_samples=1)
     worst, drifts = 0.0, []
     try:
         sl.render_checked(s, 0)
@@ -91,7 +89,7 @@ def test_random_edits_do_not_drift(backend, tiny_cache, gl_ctx) -> None:
             if step % every == 0:
                 assert s.stats.get("nonfinite_pixels", 0) == 0
                 assert np.all(np.isfinite(img))
-                ref = _fresh_image(path, backend, gl_ctx, s)
+                ref = _fresh_image(path, backend, backend_ctx, s)
                 drift = sl.rel_error(img, ref)
                 drifts.append(drift)
                 worst = max(worst, drift)

@@ -1,0 +1,79 @@
+"""Preview equals the in-house reference on every test scene (issue #5, DESIGN.md 5).
+
+Each ``blender_scenes`` scene is built, read back through ``load_blend``, baked and
+relit through a GL ``Session``; the full level must equal the reference (the
+unspecialized lowered shaders over the same shading samples, the same light samples
+and the same shadow rays) to ``max_abs <= 1e-4`` of the image maximum, before and after
+an edit that recolours and moves the scene's first light.  This is what proves that
+specialization, caching, compression, the light cache and the GL backend lose nothing.
+On failure the preview, reference and heat map are written to the test's directory.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy  # noqa: F401 - scenes are built in-process
+import numpy as np
+import pytest
+
+import blender_scenes
+from lightspeed.compiler.bake import shade
+from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.bake.cache_io import write_bake
+from lightspeed.compiler.blendfile import load_blend
+from lightspeed.compiler.imageio import write_image
+from lightspeed.compiler.metrics import heatmap, srgb_encode
+from lightspeed.runtime.session import Session
+from tests.fidelity.test_reference_vs_cycles import CASES, gpu_visibility  # TODO(#12): reference module
+
+pytestmark = [pytest.mark.blender]
+
+RES = (48, 27)
+LIGHT_SAMPLES = 4
+WORLD_SAMPLES = 16
+TOLERANCE = 1e-4  # of the image maximum (DESIGN.md section 5)
+
+
+def _reference(result, session: Session, ctx) -> np.ndarray:
+    scene = result.scene
+    edited = [session.light(lt.name) for lt in scene.lights]
+    import copy
+
+    res = copy.copy(result)
+    res.scene = copy.copy(scene)
+    res.scene.lights = edited
+    lights = shade.scene_lights(res.scene, LIGHT_SAMPLES, res.background, WORLD_SAMPLES)
+    vis = gpu_visibility(res, lights, ctx)
+    return shade.gather(res, shade.reference_colors(res, lights, vis))
+
+
+def _check(preview: np.ndarray, ref: np.ndarray, where: Path, what: str) -> None:
+    err = float(np.abs(preview[..., :3] - ref[..., :3]).max())
+    bound = TOLERANCE * float(np.abs(ref[..., :3]).max())
+    if not err <= bound:
+        write_image(str(where / f"{what}_preview.png"), srgb_encode(preview[..., :3]))
+        write_image(str(where / f"{what}_reference.png"), srgb_encode(ref[..., :3]))
+        write_image(str(where / f"{what}_heat.png"), heatmap(preview[..., :3], ref[..., :3], 1.0))
+    assert err <= bound, f"{what}: max_abs {err:.3g} > {bound:.3g} (images in {where})"
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_preview_equals_reference(name: str, tmp_path: Path, gl_ctx) -> None:
+    blend = tmp_path / f"{name}.blend"
+    blender_scenes.save(name, str(blend))
+    result = bake(load_blend(str(blend)), BakeOptions(spp=4, resolution=RES),
+                  ctx=gl_ctx)
+    write_bake(result, str(tmp_path / "cache"))
+    s = Session(str(tmp_path / "cache"), backend="gl", ctx=gl_ctx,
+                light_samples=LIGHT_SAMPLES, world_samples=WORLD_SAMPLES)
+    try:
+        _check(s.render(3).image, _reference(result, s, gl_ctx), tmp_path, "as_baked")
+        first = result.scene.lights[0]
+        loc = np.asarray(first.matrix_world)[:3, 3] + (0.3, -0.2, 0.1)
+        s.set_light(first.name, color=(1.0, 0.6, 0.3), energy=first.energy * 1.7,
+                    location=tuple(loc))
+        s.render(0)  # a coarse level first, as the refinement loop does
+        _check(s.render(3).image, _reference(result, s, gl_ctx), tmp_path, "edited")
+    finally:
+        s.release()
