@@ -58,7 +58,7 @@ def write_scene(snapshot: Any, out: str) -> None:
     """Write a snapshot as USD or ``.lssnap`` by the suffix of ``out``."""
     suffix = Path(out).suffix.lower()
     if suffix in (".usd", ".usda", ".usdc"):
-        from lightspeed.compiler.usd_io import write_usd
+        from lightspeed.compiler.usd import write_usd
 
         write_usd(snapshot, out)
     elif suffix == ".lssnap":

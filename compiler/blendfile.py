@@ -128,6 +128,6 @@ def load_scene(path: str | os.PathLike[str], frame: int | None = None,
         return load_blend(path, frame=frame, timeout=timeout)
     if ext == ".lssnap":
         return SceneSnapshot.load(path)
-    from . import usd_io  # written separately; imported only when a USD file is read
+    from . import usd  # written separately; imported only when a USD file is read
 
-    return usd_io.read_usd(path)
+    return usd.read_usd(path)

@@ -36,6 +36,7 @@ import numpy as np
 
 from . import ir
 from .backends.numpy_backend import LightInstance
+from .blackbody import blackbody_rgb
 from .ir import COLOR, FLOAT, VEC3, Node, Program
 
 PI = math.pi
@@ -228,11 +229,18 @@ def light_program_for(light_type: str) -> Program:
 
 
 def emitted_color(light: Any) -> tuple[float, float, float]:
-    """The light's colour as it emits: ``color``, times Blender's blackbody
-    ``temperature_color`` when ``use_temperature`` is on (Blender 4.x)."""
+    """The light's colour as it emits: ``color``, times ``temperature_color`` when
+    ``use_temperature`` is on (Blender 4.x+).
+
+    ``temperature_color`` is what Blender computed for ``temperature`` (the exporter
+    copies it; the USD importer computes it): :func:`compiler.blackbody.blackbody_rgb`,
+    the fit Cycles uses.  A light without one gets that function of its temperature.
+    """
     c = tuple(float(x) for x in light.color)
     if getattr(light, "use_temperature", False):
-        t = getattr(light, "temperature_color", (1.0, 1.0, 1.0))
+        t = getattr(light, "temperature_color", None)
+        if t is None:
+            t = blackbody_rgb(float(getattr(light, "temperature", 6500.0)))
         c = tuple(a * float(b) for a, b in zip(c, t))
     return c  # type: ignore[return-value]
 

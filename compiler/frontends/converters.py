@@ -818,38 +818,10 @@ def _float_curve(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
 
 @register_node("ShaderNodeBlackbody")
 def _blackbody(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
-    temp = lw.f(scope, node, "Temperature")
-    if not ir.is_const(temp):
-        return lw.unsupported(scope, node, "Blackbody with a non-constant temperature")
-    rgb = blackbody_rgb(float(ir.const_value(temp)))
-    lw.diag(scope, node, "Blackbody: Planck spectrum integrated against CIE 1931 "
-                         "(approximation of Cycles' fitted table)", "info")
-    return {"Color": Val(ir.const(rgb, COLOR), "RGBA")}
-
-
-def blackbody_rgb(kelvin: float) -> tuple[float, float, float]:
-    """Linear Rec. 709 colour of a black body, normalised to luminance 1 (approximate)."""
-    kelvin = max(kelvin, 800.0)
-    lam = np.linspace(380e-9, 780e-9, 81)
-    c1, c2 = 3.741771e-16, 1.4387769e-2
-    spd = c1 / (lam ** 5 * (np.exp(c2 / (lam * kelvin)) - 1.0))
-    nm = lam * 1e9
-    # Wyman, Sloan and Shirley's multi-lobe fit of the CIE 1931 observer.
-    def g(x: np.ndarray, mu: float, s1: float, s2: float) -> np.ndarray:
-        return np.exp(-0.5 * ((x - mu) / np.where(x < mu, s1, s2)) ** 2)
-    xb = 1.056 * g(nm, 599.8, 37.9, 31.0) + 0.362 * g(nm, 442.0, 16.0, 26.7) \
-        - 0.065 * g(nm, 501.1, 20.4, 26.2)
-    yb = 0.821 * g(nm, 568.8, 46.9, 40.5) + 0.286 * g(nm, 530.9, 16.3, 31.1)
-    zb = 1.217 * g(nm, 437.0, 11.8, 36.0) + 0.681 * g(nm, 459.0, 26.0, 13.8)
-    xyz = np.array([np.sum(spd * xb), np.sum(spd * yb), np.sum(spd * zb)])
-    m = np.array([[3.2404542, -1.5371385, -0.4985314], [-0.9692660, 1.8760108, 0.0415560],
-                  [0.0556434, -0.2040259, 1.0572252]])
-    rgb = m @ (xyz / xyz[1])
-    rgb = np.maximum(rgb, 0.0)
-    lum = float(np.dot(rgb, (0.2126729, 0.7151522, 0.0721750)))
-    rgb = rgb / lum if lum > 0 else rgb
-    return tuple(float(v) for v in rgb)  # type: ignore[return-value]
+    # Cycles' fit (compiler/blackbody.py); constant temperatures fold like any library op.
+    res = lw.lib(scope, node, "blackbody", lw.f(scope, node, "Temperature"))
+    return {"Color": Val(res[0], "RGBA")} if res else lw.unsupported(scope, node)
 
 
 __all__ = ["colorband_evaluate", "ramp_table", "table_lookup", "curve_tables",
-           "euler_rows", "rotate", "safe_normalize", "safe_divide_vec", "blackbody_rgb"]
+           "euler_rows", "rotate", "safe_normalize", "safe_divide_vec"]

@@ -9,7 +9,7 @@ import sys
 import bpy
 import pytest
 from lightspeed.compiler.scene import SceneSnapshot
-from lightspeed.compiler.usd_io import read_usd
+from lightspeed.compiler.usd import read_usd
 
 
 def _run(*args: str) -> subprocess.CompletedProcess[str]:

@@ -100,10 +100,10 @@ def test_usd_dispatches_to_usd_io(monkeypatch: pytest.MonkeyPatch, tmp_path: Pat
                                   ext: str) -> None:
     path = tmp_path / f"stage{ext}"
     path.write_text("#usda 1.0\n")
-    fake = types.ModuleType("lightspeed.compiler.usd_io")
+    fake = types.ModuleType("lightspeed.compiler.usd")
     fake.read_usd = lambda p: SceneSnapshot(name=f"usd:{os.path.basename(p)}")
-    monkeypatch.setitem(sys.modules, "lightspeed.compiler.usd_io", fake)
-    monkeypatch.setattr(lightspeed.compiler, "usd_io", fake, raising=False)
+    monkeypatch.setitem(sys.modules, "lightspeed.compiler.usd", fake)
+    monkeypatch.setattr(lightspeed.compiler, "usd", fake, raising=False)
     assert load_scene(path).name == f"usd:stage{ext}"
 
 

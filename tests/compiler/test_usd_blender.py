@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from lightspeed.compiler import scene as sc
-from lightspeed.compiler.usd_io import blackbody_rgb, read_usd, write_usd
+from lightspeed.compiler.blackbody import blackbody_rgb
+from lightspeed.compiler.usd import read_usd, write_usd
 
 BASE_COLOR = (0.8, 0.2, 0.1, 1.0)
 

@@ -15,7 +15,8 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
 from lightspeed.compiler import scene as sc
 from lightspeed.compiler.scene import SnapshotError, differences
-from lightspeed.compiler.usd_io import blackbody_rgb, read_usd, write_usd
+from lightspeed.compiler.blackbody import blackbody_rgb
+from lightspeed.compiler.usd import read_usd, write_usd
 
 # --------------------------------------------------------------------------- fixtures
 
@@ -442,7 +443,7 @@ def test_rewrite_in_place_reads_new_content(rich, tmp_path):
 
 
 def test_fields_added_later_round_trip(tmp_path):
-    """New dataclass fields travel without changes to usd_io (plain-form based)."""
+    """New dataclass fields travel without changes to compiler.usd (plain-form based)."""
 
     @dataclasses.dataclass
     class Extended(sc.SceneSnapshot):
@@ -832,9 +833,9 @@ def test_missing_file():
         read_usd("/nonexistent/scene.usda")
 
 
-def test_usd_io_does_not_import_bpy():
+def test_usd_does_not_import_bpy():
     import subprocess
     import sys
-    code = ("import sys, lightspeed.compiler.usd_io; "
+    code = ("import sys, lightspeed.compiler.usd; "
             "sys.exit(1 if 'bpy' in sys.modules else 0)")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0

@@ -1,0 +1,828 @@
+"""The foreign-stage importer: stages from other tools (Blender's USD export included) read
+from the standard schemas (UsdGeom meshes and cameras, UsdLux lights with ShapingAPI and
+ShadowAPI, UsdShade materials with UsdPreviewSurface and UsdUVTexture, RenderSettings)
+into a :class:`~lightspeed.compiler.scene.SceneSnapshot` in Blender's conventions: Z up,
+metres, Blender light units, Principled BSDF node trees.  A second frontend beside the
+Blender exporter; the conventions are listed in the package docstring."""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+from pxr import Ar, Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
+
+from ..blackbody import blackbody_rgb
+from ..scene import (Attribute, Camera, Image, Instance, Light, Link, LinkSet, Material, Mesh,
+                     Node, NodeTree, SceneSnapshot, SnapshotError, Socket, World)
+from .common import (MM_PER_TENTH_METRE, NS, SUN_ANGLE_SCALE, SUN_INTENSITY_SCALE, as_float,
+                     as_rgb, check_geometry, from_gf)
+
+__all__ = ["read_foreign", "ForeignReader"]
+
+
+def read_foreign(stage: Usd.Stage, path: str, diagnostics: list[str]) -> SceneSnapshot:
+    """Convert ``stage`` (opened from ``path``) from the standard schemas into a snapshot.
+
+    ``diagnostics`` is the list of messages so far; unsupported prims add theirs and it
+    becomes ``snapshot.diagnostics``.  Bad data raises
+    :class:`~lightspeed.compiler.scene.SnapshotError` naming the prim.
+    """
+    return ForeignReader(stage, path, diagnostics).read()
+
+
+def _unique_key(name: str, used: set[str] | dict[str, Any]) -> str:
+    """Blender-style unique name: Name, Name.001, Name.002 ..."""
+    name = name or "Unnamed"
+    n, i = name, 1
+    while n in used:
+        n, i = f"{name}.{i:03d}", i + 1
+    return n
+
+
+def _sock(ident: str, typ: str, default: Any = None, enabled: bool = True) -> Socket:
+    return Socket(identifier=ident, name=ident, type=typ, default=default, enabled=enabled)
+
+
+# Blender 5.0.1's Principled BSDF inputs with their defaults, in Blender's order.
+_PRINCIPLED_INPUTS = (
+    ("Base Color", "RGBA", (0.8, 0.8, 0.8, 1.0), True),
+    ("Metallic", "VALUE", 0.0, True),
+    ("Roughness", "VALUE", 0.5, True),
+    ("IOR", "VALUE", 1.5, True),
+    ("Alpha", "VALUE", 1.0, True),
+    ("Normal", "VECTOR", (0.0, 0.0, 0.0), True),
+    ("Weight", "VALUE", 0.0, False),
+    ("Diffuse Roughness", "VALUE", 0.0, True),
+    ("Subsurface Weight", "VALUE", 0.0, True),
+    ("Subsurface Radius", "VECTOR", (1.0, 0.2, 0.1), True),
+    ("Subsurface Scale", "VALUE", 0.05, True),
+    ("Subsurface IOR", "VALUE", 1.4, False),
+    ("Subsurface Anisotropy", "VALUE", 0.0, True),
+    ("Specular IOR Level", "VALUE", 0.5, True),
+    ("Specular Tint", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
+    ("Anisotropic", "VALUE", 0.0, True),
+    ("Anisotropic Rotation", "VALUE", 0.0, True),
+    ("Tangent", "VECTOR", (0.0, 0.0, 0.0), True),
+    ("Transmission Weight", "VALUE", 0.0, True),
+    ("Coat Weight", "VALUE", 0.0, True),
+    ("Coat Roughness", "VALUE", 0.03, True),
+    ("Coat IOR", "VALUE", 1.5, True),
+    ("Coat Tint", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
+    ("Coat Normal", "VECTOR", (0.0, 0.0, 0.0), True),
+    ("Sheen Weight", "VALUE", 0.0, True),
+    ("Sheen Roughness", "VALUE", 0.5, True),
+    ("Sheen Tint", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
+    ("Emission Color", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
+    ("Emission Strength", "VALUE", 0.0, True),
+    ("Thin Film Thickness", "VALUE", 0.0, True),
+    ("Thin Film IOR", "VALUE", 1.33, True),
+)
+
+
+def _principled(name: str = "Principled BSDF") -> Node:
+    return Node(name=name, type="ShaderNodeBsdfPrincipled",
+                inputs=[_sock(*row) for row in _PRINCIPLED_INPUTS],
+                outputs=[_sock("BSDF", "SHADER")],
+                settings={"distribution": "MULTI_GGX", "subsurface_method": "RANDOM_WALK"})
+
+
+def _material_output(name: str = "Material Output") -> Node:
+    return Node(name=name, type="ShaderNodeOutputMaterial",
+                inputs=[_sock("Surface", "SHADER"), _sock("Volume", "SHADER"),
+                        _sock("Displacement", "VECTOR", (0.0, 0.0, 0.0)),
+                        _sock("Thickness", "VALUE", 0.0)],
+                settings={"is_active_output": True, "target": "ALL"})
+
+
+def _image_node(name: str, image: str, extension: str) -> Node:
+    return Node(name=name, type="ShaderNodeTexImage", image=image,
+                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
+                outputs=[_sock("Color", "RGBA", (0.8, 0.8, 0.8, 1.0)),
+                         _sock("Alpha", "VALUE", 0.0)],
+                settings={"projection": "FLAT", "interpolation": "Linear",
+                          "projection_blend": 0.0, "extension": extension})
+
+
+def _uv_node(name: str, uv_map: str) -> Node:
+    return Node(name=name, type="ShaderNodeUVMap",
+                outputs=[_sock("UV", "VECTOR", (0.0, 0.0, 0.0))],
+                settings={"from_instancer": False, "uv_map": uv_map})
+
+
+def _link(tree: NodeTree, a: str, a_sock: str, b: str, b_sock: str) -> None:
+    tree.links.append(Link(a, a_sock, b, b_sock))
+    tree.node(a).output(a_sock).linked = True
+    tree.node(b).input(b_sock).linked = True
+
+
+def _set_input(node: Node, key: str, value: Any) -> None:
+    node.input(key).default = value
+
+
+_WRAP_TO_EXTENSION = {"repeat": "REPEAT", "clamp": "EXTEND", "black": "CLIP",
+                      "mirror": "MIRROR", "useMetadata": "REPEAT"}
+_LIGHT_TYPES = ("SphereLight", "RectLight", "DiskLight", "DistantLight")
+_CONTAINER_TYPES = ("", "Xform", "Scope", "GeomSubset")
+_PRUNED_TYPES = ("Material", "Shader", "NodeGraph", "RenderSettings", "RenderProduct",
+                 "RenderVar", "RenderPass")
+
+
+class ForeignReader:
+    """Reads any stage from the standard schemas into Blender conventions (one reader per
+    stage: :meth:`read` makes the snapshot)."""
+
+    def __init__(self, stage: Usd.Stage, path: str, diagnostics: list[str]) -> None:
+        self.stage = stage
+        self.path = path
+        self.diag = diagnostics
+        self.mpu = float(UsdGeom.GetStageMetersPerUnit(stage)) or 1.0
+        if not stage.HasAuthoredMetadata("metersPerUnit"):
+            self.diag.append(f"{path}: metersPerUnit not authored; using USD's fallback "
+                             f"{self.mpu:g} m per unit")
+        self.up = UsdGeom.GetStageUpAxis(stage)
+        rot = np.eye(4)
+        if self.up == UsdGeom.Tokens.y:
+            # Y up -> Z up: a +90 degree turn about X, as Blender's importer does.
+            rot[:3, :3] = [[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]
+        self.correction = np.diag([self.mpu, self.mpu, self.mpu, 1.0]) @ rot
+        self.unscale = np.diag([1.0 / self.mpu] * 3 + [1.0])
+        self.frame = float(stage.GetStartTimeCode()) if stage.HasAuthoredTimeCodeRange() \
+            else 1.0
+        self.time = Usd.TimeCode(self.frame)
+        self.shutter = (-0.25, 0.25)  # Blender's default shutter (0.5, centred)
+        self.caches: dict[float, UsdGeom.XformCache] = {}
+        self.snap = SceneSnapshot(name=os.path.splitext(os.path.basename(path))[0],
+                                  source=os.path.abspath(path))
+        self.mesh_keys: dict[Any, tuple[str, bool, int]] = {}
+        self.material_keys: dict[str, str] = {}
+        self.image_keys: dict[str, str] = {}
+        self.instance_paths: list[tuple[str, str]] = []
+
+    # ---- helpers
+
+    def err(self, prim: Usd.Prim, what: str) -> SnapshotError:
+        return SnapshotError(f"USD prim <{prim.GetPath()}>: {what}")
+
+    def world_matrix(self, prim: Usd.Prim, offset: float = 0.0) -> np.ndarray:
+        t = self.frame + offset
+        cache = self.caches.get(t)
+        if cache is None:
+            cache = self.caches[t] = UsdGeom.XformCache(Usd.TimeCode(t))
+        return self.correction @ from_gf(cache.GetLocalToWorldTransform(prim))
+
+    def motion(self, prim: Usd.Prim, unscale: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Motion times (frames from the current one) and world matrices over the shutter."""
+        chain, p = [], prim
+        while p and not p.IsPseudoRoot():
+            if p.IsA(UsdGeom.Xformable):
+                chain.append(UsdGeom.Xformable(p))
+            p = p.GetParent()
+        post = self.unscale if unscale else np.eye(4)
+        if not any(x.TransformMightBeTimeVarying() for x in chain):
+            return np.zeros(1), (self.world_matrix(prim) @ post)[None]
+        lo, hi = self.shutter
+        times = {lo, hi} | ({0.0} if lo <= 0.0 <= hi else set())
+        interval = Gf.Interval(self.frame + lo, self.frame + hi)
+        for x in chain:
+            # frame + offset - frame is not always the offset in floating point: round
+            times |= {round(float(s) - self.frame, 9)
+                      for s in x.GetTimeSamplesInInterval(interval)}
+        t = np.array(sorted(times), dtype=np.float64)
+        return t, np.stack([self.world_matrix(prim, float(x)) @ post for x in t])
+
+    @staticmethod
+    def blender_name(prim: Usd.Prim, key: str) -> str | None:
+        """A Blender name recorded by Blender's exporter (or ours) on the prim or above."""
+        p = prim
+        while p and not p.IsPseudoRoot():
+            a = p.GetAttribute(f"userProperties:blender:{key}")
+            if a and a.HasAuthoredValue():
+                return str(a.Get())
+            if key == "data_name":
+                break
+            p = p.GetParent()
+        return None
+
+    # ---- main
+
+    def read(self) -> SceneSnapshot:
+        meshes, cameras, lights, domes, settings = [], [], [], [], []
+        pred = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
+        it = iter(Usd.PrimRange.Stage(self.stage, pred))
+        for prim in it:
+            t = prim.GetTypeName()
+            if t in _PRUNED_TYPES or prim.IsA(UsdShade.NodeGraph) or prim.IsA(UsdShade.Shader):
+                if prim.IsA(UsdRender.Settings):
+                    settings.append(prim)
+                it.PruneChildren()
+                continue
+            if prim.IsA(UsdGeom.Imageable):
+                img = UsdGeom.Imageable(prim)
+                if img.ComputeVisibility(self.time) == UsdGeom.Tokens.invisible or \
+                        img.ComputePurpose() in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy):
+                    it.PruneChildren()
+                    continue
+            if prim.IsA(UsdGeom.Mesh):
+                meshes.append(prim)
+                if prim.HasAPI(UsdLux.LightAPI):
+                    self.diag.append(f"skipped the light of mesh <{prim.GetPath()}>: mesh "
+                                     f"lights are not supported")
+            elif prim.IsA(UsdGeom.Camera):
+                cameras.append(prim)
+            elif prim.IsA(UsdLux.DomeLight) or t == "DomeLight_1":
+                domes.append(prim)
+            elif t in _LIGHT_TYPES:
+                lights.append(prim)
+            elif t in _CONTAINER_TYPES:
+                continue
+            else:
+                self.diag.append(f"skipped USD prim <{prim.GetPath()}>: type "
+                                 f"'{t}' is not supported")
+                it.PruneChildren()
+        rs = settings[0] if settings else None
+        sp = self.stage.GetMetadata("renderSettingsPrimPath") \
+            if self.stage.HasMetadata("renderSettingsPrimPath") else ""
+        if sp and self.stage.GetPrimAtPath(sp).IsA(UsdRender.Settings):
+            rs = self.stage.GetPrimAtPath(sp)
+        self.read_render(rs, cameras)
+        for prim in meshes:
+            self.read_instance(prim)
+        for prim in lights:
+            lt = self.read_light(prim)
+            if lt is not None:
+                self.snap.lights.append(lt)
+        if domes:
+            self.snap.world = self.read_world(domes[0])
+            for d in domes[1:]:
+                self.diag.append(f"skipped USD prim <{d.GetPath()}>: only one dome light "
+                                 f"becomes the world")
+        self.snap.diagnostics = self.diag
+        self.snap.validate()
+        return self.snap
+
+    # ---- render settings and camera
+
+    def read_render(self, rs: Usd.Prim | None, cameras: list[Usd.Prim]) -> None:
+        r = self.snap.render
+        r.frame = int(round(self.frame))
+        r.fps = float(self.stage.GetTimeCodesPerSecond())
+        cam_prim = None
+        resolution = None
+        if rs is not None:
+            s = UsdRender.Settings(rs)
+            targets = s.GetCameraRel().GetForwardedTargets()
+            if targets and self.stage.GetPrimAtPath(targets[0]).IsA(UsdGeom.Camera):
+                cam_prim = self.stage.GetPrimAtPath(targets[0])
+            res = s.GetResolutionAttr().Get()
+            if s.GetResolutionAttr().HasAuthoredValue() and res is not None:
+                resolution = (int(res[0]), int(res[1]))
+            par = s.GetPixelAspectRatioAttr().Get()
+            if par:
+                r.pixel_aspect_x, r.pixel_aspect_y = float(par), 1.0
+        if cam_prim is None and cameras:
+            cam_prim = cameras[0]
+        for c in cameras:
+            if c != cam_prim:
+                self.diag.append(f"skipped camera <{c.GetPath()}>: the scene camera is "
+                                 f"<{cam_prim.GetPath()}>")
+        if cam_prim is None:
+            self.diag.append(f"{self.path}: no camera; using a default one")
+            if resolution:
+                r.resolution_x, r.resolution_y = resolution
+            return
+        self.snap.camera = self.read_camera(cam_prim, resolution)
+
+    def read_camera(self, prim: Usd.Prim, resolution: tuple[int, int] | None) -> Camera:
+        uc = UsdGeom.Camera(prim)
+        r = self.snap.render
+        mm = MM_PER_TENTH_METRE * self.mpu
+
+        def length(attr: Usd.Attribute) -> float:
+            # Authored values are tenths of a scene unit; the schema fallbacks are in mm.
+            v = float(attr.Get(self.time))
+            return v * mm if attr.HasAuthoredValue() else v
+
+        cam = Camera(name=self.blender_name(prim, "object_name") or prim.GetName())
+        ortho = uc.GetProjectionAttr().Get(self.time) == UsdGeom.Tokens.orthographic
+        lens = length(uc.GetFocalLengthAttr())
+        hap = length(uc.GetHorizontalApertureAttr())
+        vap = length(uc.GetVerticalApertureAttr())
+        if not (lens > 0 and hap > 0 and vap > 0) or not all(map(math.isfinite,
+                                                                  (lens, hap, vap))):
+            raise self.err(prim, f"camera focal length {lens} mm or aperture {hap} x {vap} "
+                                 f"mm is not positive")
+        hoff = float(uc.GetHorizontalApertureOffsetAttr().Get(self.time)) * mm
+        voff = float(uc.GetVerticalApertureOffsetAttr().Get(self.time)) * mm
+        if resolution:
+            r.resolution_x, r.resolution_y = resolution
+        else:
+            r.resolution_x = 1920
+            r.resolution_y = max(1, int(round(1920 * vap / hap)))
+        cam.lens = lens
+        cam.sensor_width, cam.sensor_height = hap, vap
+        cam.sensor_fit = "AUTO" if hap >= vap else "VERTICAL"
+        fit = hap if hap >= vap else vap
+        if ortho:
+            cam.type = "ORTHO"
+            # tenths of a unit -> metres; in mm-equivalent terms fit is already scaled
+            cam.ortho_scale = fit / 1000.0
+        cam.shift_x, cam.shift_y = hoff / fit, voff / fit
+        clip = uc.GetClippingRangeAttr().Get(self.time)
+        cam.clip_start, cam.clip_end = float(clip[0]) * self.mpu, float(clip[1]) * self.mpu
+        fstop = float(uc.GetFStopAttr().Get(self.time))
+        cam.dof.use = fstop > 0.0
+        if fstop > 0.0:
+            cam.dof.fstop = fstop
+        if uc.GetFocusDistanceAttr().HasAuthoredValue():
+            cam.dof.focus_distance = float(uc.GetFocusDistanceAttr().Get(self.time)) * self.mpu
+        so, sc_ = uc.GetShutterOpenAttr(), uc.GetShutterCloseAttr()
+        if so.HasAuthoredValue() or sc_.HasAuthoredValue():
+            lo, hi = float(so.Get(self.time)), float(sc_.Get(self.time))
+            if hi > lo:
+                r.use_motion_blur = True
+                cam.shutter = hi - lo
+                cam.shutter_position = "START" if lo == 0 else ("END" if hi == 0 else "CENTER")
+                if cam.shutter_position == "CENTER" and not math.isclose(lo, -hi):
+                    self.diag.append(f"camera <{prim.GetPath()}>: shutter [{lo}, {hi}] is "
+                                     f"not centred, start or end; read as centred")
+                self.shutter = cam.shutter_interval(True)
+        cam.motion_times, cam.motion_matrices = self.motion(prim, unscale=True)
+        cam.matrix_world = self.world_matrix(prim) @ self.unscale
+        return cam
+
+    # ---- meshes and instances
+
+    def geometry_key(self, prim: Usd.Prim) -> Any:
+        """Equal for prims whose geometry comes from the same specs (references)."""
+        if prim.IsInstanceProxy():
+            return ("prototype", str(prim.GetPrimInPrototype().GetPath()))
+        parts = []
+        for p in [prim] + [c for c in prim.GetChildren() if c.IsA(UsdGeom.Subset)]:
+            for a in p.GetAuthoredAttributes():
+                n = a.GetName()
+                if n.startswith(("xformOp", "userProperties:", f"{NS}:")) or \
+                        n in ("xformOpOrder", "visibility", "purpose"):
+                    continue
+                stack = a.GetPropertyStack(self.time)
+                if stack:
+                    parts.append((str(p.GetPath().MakeRelativePath(prim.GetPath())), n,
+                                  stack[0].layer.identifier, str(stack[0].path)))
+        return ("specs", tuple(sorted(parts)))
+
+    def read_instance(self, prim: Usd.Prim) -> None:
+        key = self.geometry_key(prim)
+        known = self.mesh_keys.get(key)
+        if known is None:
+            mesh, subsets, uncovered = self.read_mesh(prim)
+            name = _unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
+                               self.snap.meshes)
+            self.snap.meshes[name] = mesh
+            known = self.mesh_keys[key] = (name, uncovered, len(subsets))
+        name, uncovered, n_subsets = known
+        binding = UsdShade.MaterialBindingAPI(prim)
+        materials = []
+        if n_subsets:
+            for sub in binding.GetMaterialBindSubsets():
+                materials.append(self.bound_material(sub.GetPrim()))
+            if uncovered:
+                materials.append(self.bound_material(prim))
+        else:
+            materials.append(self.bound_material(prim))
+        if not any(materials):
+            materials = []
+        obj = self.blender_name(prim, "object_name") or prim.GetName()
+        used = {i.name for i in self.snap.instances}
+        inst_name = obj if obj not in used else _unique_key(str(prim.GetPath()), used)
+        times, mats = self.motion(prim)
+        self.snap.instances.append(Instance(
+            name=inst_name, object_name=obj, mesh=name, object_id=len(self.snap.instances) + 1,
+            matrix_world=self.world_matrix(prim), motion_times=times, motion_matrices=mats,
+            materials=materials, is_instance=prim.IsInstanceProxy()))
+        self.instance_paths.append((str(prim.GetPath()), obj))
+
+    def read_mesh(self, prim: Usd.Prim) -> tuple[Mesh, list[np.ndarray], bool]:
+        um = UsdGeom.Mesh(prim)
+        t = self.time
+        pts = um.GetPointsAttr().Get(t)
+        points = np.array(pts if pts is not None else [], dtype=np.float32).reshape(-1, 3)
+        counts = np.array(um.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
+        idx = np.array(um.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
+        where = str(prim.GetPath())
+        if counts.sum() != len(idx):
+            raise self.err(prim, f"faceVertexCounts add up to {int(counts.sum())} but "
+                                 f"faceVertexIndices has {len(idx)} entries")
+        if counts.size and counts.min() < 3:
+            f = int(np.flatnonzero(counts < 3)[0])
+            raise self.err(prim, f"face {f} has {int(counts[f])} vertices (at least 3 needed)")
+        check_geometry(where, points, idx)
+        if um.GetPointsAttr().ValueMightBeTimeVarying():
+            self.diag.append(f"mesh <{where}>: deforming points read at frame {self.frame:g} "
+                             f"(deformation motion blur is not supported)")
+        # Fan triangulation in corner indices: face f, corners start[f] + (0, j+1, j+2).
+        ntri = counts - 2
+        face_of_tri = np.repeat(np.arange(len(counts)), ntri)
+        start = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        first_tri = np.concatenate([[0], np.cumsum(ntri)[:-1]]).astype(np.int64)
+        j = np.arange(int(ntri.sum())) - np.repeat(first_tri, ntri)
+        s = start[face_of_tri]
+        corners = np.stack([s, s + j + 1, s + j + 2], axis=1) if len(j) else \
+            np.zeros((0, 3), np.int64)
+        if um.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
+            corners = corners[:, [0, 2, 1]]  # Blender's front faces wind counter-clockwise
+        tris = idx[corners].astype(np.int32) if len(corners) else np.zeros((0, 3), np.int32)
+        n_tri = len(tris)
+
+        def spread(val: Any, interp: str, k: int, what: str) -> np.ndarray | None:
+            """Values with a USD interpolation, as (T, 3, n) per triangle corner."""
+            if val is None:
+                return None
+            arr = np.array(val, dtype=np.float32)
+            arr = arr.reshape(len(arr), -1) if arr.ndim else arr.reshape(1, 1)
+            if k > 1:
+                arr = arr.reshape(-1, arr.shape[1] * k)
+            need = {UsdGeom.Tokens.constant: 1, UsdGeom.Tokens.uniform: len(counts),
+                    UsdGeom.Tokens.vertex: len(points), UsdGeom.Tokens.varying: len(points),
+                    UsdGeom.Tokens.faceVarying: len(idx)}.get(interp)
+            if need is None or len(arr) < need:
+                raise self.err(prim, f"primvar '{what}' has {len(arr)} {interp} values, "
+                                     f"expected {need}")
+            if interp == UsdGeom.Tokens.constant:
+                out = np.broadcast_to(arr[0], (n_tri, 3, arr.shape[1]))
+            elif interp == UsdGeom.Tokens.uniform:
+                out = np.broadcast_to(arr[face_of_tri][:, None, :], (n_tri, 3, arr.shape[1]))
+            elif interp == UsdGeom.Tokens.faceVarying:
+                out = arr[corners]
+            else:
+                out = arr[tris]
+            return np.ascontiguousarray(out, dtype=np.float32).reshape(n_tri, 3, arr.shape[1])
+
+        def per_corner(pv: UsdGeom.Primvar, what: str) -> np.ndarray | None:
+            # ComputeFlattened applies the primvar's indices, if it has any.
+            return spread(pv.ComputeFlattened(t), pv.GetInterpolation(), pv.GetElementSize(),
+                          what)
+
+        pvs = UsdGeom.PrimvarsAPI(prim)
+        normals = None
+        npv = pvs.GetPrimvar("normals")
+        if npv and npv.HasAuthoredValue():
+            normals = per_corner(npv, "normals")
+        elif um.GetNormalsAttr().HasAuthoredValue():
+            normals = spread(um.GetNormalsAttr().Get(t), um.GetNormalsInterpolation(), 1,
+                             "normals")
+        if normals is None or normals.shape[2] != 3:
+            normals = _flat_normals(points, tris)
+        mesh = Mesh(name=self.blender_name(prim, "data_name") or prim.GetName(),
+                    positions=points, triangles=tris, corner_normals=normals,
+                    material_index=np.zeros(n_tri, np.int32))
+        for pv in pvs.GetPrimvarsWithValues():
+            name = pv.GetPrimvarName()
+            tn = pv.GetTypeName()
+            if name in ("normals",) or str(name).startswith(f"{NS}:"):
+                continue
+            role = tn.role
+            scalar = str(tn.scalarType)
+            data = None
+            if role == Sdf.ValueRoleNames.TextureCoordinate or (
+                    scalar in ("float2", "double2", "half2") and name in ("st", "uv")):
+                data = per_corner(pv, name)
+                if data is not None:
+                    mesh.uv_maps[name] = data[:, :, :2].copy()
+                continue
+            domain = {UsdGeom.Tokens.vertex: "POINT", UsdGeom.Tokens.varying: "POINT",
+                      UsdGeom.Tokens.uniform: "FACE"}.get(pv.GetInterpolation(), "CORNER")
+            if role == Sdf.ValueRoleNames.Color and scalar in ("color3f", "color4f", "color3d",
+                                                               "color4d", "color3h", "color4h"):
+                data = per_corner(pv, name)
+                if data is None:
+                    continue
+                if data.shape[2] == 3:
+                    data = np.concatenate([data, np.ones((n_tri, 3, 1), np.float32)], axis=2)
+                mesh.color_attributes[name] = Attribute(name, "FLOAT_COLOR", domain, data)
+                continue
+            data_type = {"float": "FLOAT", "double": "FLOAT", "half": "FLOAT", "int": "INT",
+                         "bool": "BOOLEAN", "float2": "FLOAT2", "double2": "FLOAT2",
+                         "float3": "FLOAT_VECTOR", "double3": "FLOAT_VECTOR",
+                         "vector3f": "FLOAT_VECTOR", "normal3f": "FLOAT_VECTOR",
+                         "point3f": "FLOAT_VECTOR"}.get(scalar)
+            if data_type is None:
+                continue
+            data = per_corner(pv, name)
+            if data is not None:
+                mesh.attributes[name] = Attribute(name, data_type, domain, data)
+        if mesh.uv_maps:
+            main = "st" if "st" in mesh.uv_maps else next(iter(mesh.uv_maps))
+            mesh.active_uv = mesh.render_uv = main
+        if mesh.color_attributes:
+            mesh.active_color = mesh.render_color = next(iter(mesh.color_attributes))
+        # Material slots: one per materialBind subset, then one for faces in none.
+        subsets = [np.array(s.GetIndicesAttr().Get(t) or [], dtype=np.int64)
+                   for s in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets()]
+        uncovered = False
+        if subsets:
+            slot = np.full(len(counts), -1, np.int64)
+            for i, ind in enumerate(subsets):
+                if ind.size and (ind.min() < 0 or ind.max() >= len(counts)):
+                    raise self.err(prim, f"GeomSubset {i} indexes face {int(ind.max())} "
+                                         f"of {len(counts)}")
+                slot[ind] = i
+            uncovered = bool(np.any(slot < 0))
+            slot[slot < 0] = len(subsets)
+            mesh.material_index = slot[face_of_tri].astype(np.int32)
+        return mesh, subsets, uncovered
+
+    # ---- materials
+
+    def bound_material(self, prim: Usd.Prim) -> str:
+        mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+        if not mat:
+            return ""
+        p = str(mat.GetPath())
+        if p not in self.material_keys:
+            self.material_keys[p] = self.read_material(mat)
+        return self.material_keys[p]
+
+    def read_material(self, mat: UsdShade.Material) -> str:
+        prim = mat.GetPrim()
+        name = _unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
+                           self.snap.materials)
+        tree = NodeTree(name=name, nodes=[_principled(), _material_output()])
+        _link(tree, "Principled BSDF", "BSDF", "Material Output", "Surface")
+        out = Material(name=name, node_tree=tree)
+        shader = mat.ComputeSurfaceSource()[0]
+        if not shader or shader.GetIdAttr().Get() != "UsdPreviewSurface":
+            self.diag.append(f"material <{prim.GetPath()}>: no UsdPreviewSurface surface; "
+                             f"using a default Principled BSDF")
+            self.snap.materials[name] = out
+            return name
+        p = tree.node("Principled BSDF")
+        textures: dict[str, str] = {}
+
+        def source(inp_name: str, fallback: Any) -> tuple[Any, UsdShade.Shader | None, str]:
+            """Value of a preview input, or the UsdUVTexture and output feeding it."""
+            inp = shader.GetInput(inp_name)
+            if not inp:
+                return fallback, None, ""
+            for a in inp.GetValueProducingAttributes():
+                if UsdShade.Utils.GetType(a.GetName()) == UsdShade.AttributeType.Output:
+                    src = UsdShade.Shader(a.GetPrim())
+                    if src and src.GetIdAttr().Get() == "UsdUVTexture":
+                        return fallback, src, UsdShade.Utils.GetBaseNameAndType(a.GetName())[0]
+                    self.diag.append(f"material <{prim.GetPath()}>: input {inp_name} is "
+                                     f"driven by an unsupported shader <{a.GetPrim().GetPath()}>"
+                                     f"; using its value")
+                    return fallback, None, ""
+                v = a.Get(self.time)
+                return (fallback if v is None else v), None, ""
+            v = inp.Get(self.time)
+            return (fallback if v is None else v), None, ""
+
+        def texture(tex: UsdShade.Shader, color: bool) -> str:
+            key = str(tex.GetPath())
+            if key not in textures:
+                textures[key] = self.read_texture(prim, tree, tex, color)
+            return textures[key]
+
+        diffuse, tex, _ = source("diffuseColor", (0.18, 0.18, 0.18))
+        rgb = as_rgb(diffuse, (0.18, 0.18, 0.18))
+        _set_input(p, "Base Color", rgb + (1.0,))
+        if tex is not None:
+            _link(tree, texture(tex, True), "Color", "Principled BSDF", "Base Color")
+        for usd, blender, fb in (("roughness", "Roughness", 0.5), ("metallic", "Metallic", 0.0),
+                                 ("ior", "IOR", 1.5), ("clearcoat", "Coat Weight", 0.0),
+                                 ("clearcoatRoughness", "Coat Roughness", 0.01)):
+            v, tex_, _ = source(usd, fb)
+            _set_input(p, blender, as_float(v, fb))
+            if tex_ is not None:
+                self.diag.append(f"material <{prim.GetPath()}>: texture on {usd} ignored; "
+                                 f"using {fb}")
+        opacity, tex, out_name = source("opacity", 1.0)
+        _set_input(p, "Alpha", as_float(opacity, 1.0))
+        if tex is not None:
+            if out_name == "a":
+                _link(tree, texture(tex, False), "Alpha", "Principled BSDF", "Alpha")
+            else:
+                self.diag.append(f"material <{prim.GetPath()}>: opacity from texture output "
+                                 f"'{out_name}' ignored")
+        emissive, tex, _ = source("emissiveColor", (0.0, 0.0, 0.0))
+        e = as_rgb(emissive, (0.0, 0.0, 0.0))
+        if tex is not None:
+            _link(tree, texture(tex, True), "Color", "Principled BSDF", "Emission Color")
+            _set_input(p, "Emission Strength", 1.0)
+        elif any(c != 0.0 for c in e):
+            _set_input(p, "Emission Color", e + (1.0,))
+            _set_input(p, "Emission Strength", 1.0)
+        _, tex, _ = source("normal", None)
+        if tex is not None:
+            self.diag.append(f"material <{prim.GetPath()}>: normal map ignored")
+        if int(as_float(source("useSpecularWorkflow", 0)[0], 0)):
+            self.diag.append(f"material <{prim.GetPath()}>: specular workflow read as "
+                             f"metallic/roughness")
+        out.diffuse_color = rgb + (1.0,)
+        out.roughness = as_float(p.input("Roughness").default, 0.5)
+        out.metallic = as_float(p.input("Metallic").default, 0.0)
+        self.snap.materials[name] = out
+        return name
+
+    def read_texture(self, mat_prim: Usd.Prim, tree: NodeTree, tex: UsdShade.Shader,
+                     color: bool) -> str:
+        """Add an Image Texture node (and a UV Map node when needed) for a UsdUVTexture."""
+        where = f"material <{mat_prim.GetPath()}>"
+        f = tex.GetInput("file")
+        asset = f.Get(self.time) if f else None
+        raw = asset.path if asset is not None else ""
+        resolved = asset.resolvedPath if asset is not None else ""
+        wrap = str(tex.GetInput("wrapS").Get(self.time) or "useMetadata") \
+            if tex.GetInput("wrapS") else "useMetadata"
+        cs = str(tex.GetInput("sourceColorSpace").Get(self.time) or "auto") \
+            if tex.GetInput("sourceColorSpace") else "auto"
+        for extra in ("scale", "bias"):
+            inp = tex.GetInput(extra)
+            if inp and inp.Get(self.time) is not None and tuple(inp.Get(self.time)) != (
+                    (1.0,) * 4 if extra == "scale" else (0.0,) * 4):
+                self.diag.append(f"{where}: texture <{tex.GetPath()}> {extra} ignored")
+        file_key = resolved or raw
+        img_key = self.image_keys.get(file_key)
+        if img_key is None:
+            name = _unique_key(os.path.basename(raw.rstrip("]").split("[")[-1]) or
+                               tex.GetPrim().GetName(), self.snap.images)
+            img = Image(name=name,
+                        colorspace="sRGB" if cs == "sRGB" or (cs == "auto" and color)
+                        else "Non-Color")
+            if "[" in resolved:  # inside a USDZ package: keep the bytes
+                try:
+                    data = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
+                    img.packed_data = bytes(memoryview(data.GetBuffer())) if data else None
+                except Exception as exc:  # noqa: BLE001 - any resolver failure: report it
+                    self.diag.append(f"{where}: cannot read packaged texture {raw} ({exc})")
+            else:
+                img.filepath = resolved or (os.path.normpath(os.path.join(
+                    os.path.dirname(os.path.abspath(self.path)), raw)) if raw else "")
+                if raw and not resolved:
+                    self.diag.append(f"{where}: texture file {raw} not found")
+            img.file_format = os.path.splitext(raw.rstrip("]"))[1].lstrip(".").upper()
+            self.snap.images[name] = img
+            img_key = self.image_keys[file_key] = name
+        node_name = _unique_key("Image Texture", {n.name for n in tree.nodes})
+        tree.nodes.append(_image_node(node_name, img_key, _WRAP_TO_EXTENSION.get(wrap, "REPEAT")))
+        st = tex.GetInput("st")
+        for a in (st.GetValueProducingAttributes() if st else []):
+            src = UsdShade.Shader(a.GetPrim())
+            if UsdShade.Utils.GetType(a.GetName()) != UsdShade.AttributeType.Output or not src:
+                continue
+            sid = src.GetIdAttr().Get()
+            if sid == "UsdTransform2d":
+                self.diag.append(f"{where}: UV transform <{src.GetPath()}> ignored")
+                inner = src.GetInput("in")
+                prods = inner.GetValueProducingAttributes() if inner else []
+                src = UsdShade.Shader(prods[0].GetPrim()) if prods else None
+                sid = src.GetIdAttr().Get() if src else None
+            if sid and str(sid).startswith("UsdPrimvarReader"):
+                vn = src.GetInput("varname")
+                varname = str(vn.Get(self.time) or "st") if vn else "st"
+                if varname != "st":
+                    uv_name = _unique_key("UV Map", {n.name for n in tree.nodes})
+                    tree.nodes.append(_uv_node(uv_name, varname))
+                    _link(tree, uv_name, "UV", node_name, "Vector")
+        return node_name
+
+    # ---- lights and world
+
+    def read_light(self, prim: Usd.Prim) -> Light | None:
+        t = prim.GetTypeName()
+        api = UsdLux.LightAPI(prim)
+        where = f"light <{prim.GetPath()}>"
+        g = lambda a, fb: fb if a.Get(self.time) is None else a.Get(self.time)  # noqa: E731
+        used = {lt.name for lt in self.snap.lights}
+        name = self.blender_name(prim, "object_name") or prim.GetName()
+        name = name if name not in used else _unique_key(str(prim.GetPath()), used)
+        lt = Light(name=name, data_name=self.blender_name(prim, "data_name") or prim.GetName())
+        intensity = float(g(api.GetIntensityAttr(), 1.0))
+        lt.exposure = float(g(api.GetExposureAttr(), 0.0))
+        lt.color = as_rgb(g(api.GetColorAttr(), (1.0, 1.0, 1.0)), (1.0, 1.0, 1.0))
+        normalize = bool(g(api.GetNormalizeAttr(), False))
+        lt.diffuse_factor = float(g(api.GetDiffuseAttr(), 1.0))
+        lt.specular_factor = float(g(api.GetSpecularAttr(), 1.0))
+        if bool(g(api.GetEnableColorTemperatureAttr(), False)):
+            # 6500 K is USD's white point (and what Blender 5.0.1 writes for every light,
+            # temperature on or not): only other temperatures become Blender's.
+            k = float(g(api.GetColorTemperatureAttr(), 6500.0))
+            if k != 6500.0 and math.isfinite(k):
+                lt.use_temperature, lt.temperature = True, k
+                lt.temperature_color = blackbody_rgb(k)
+        if not all(map(math.isfinite, (intensity, lt.exposure))):
+            raise self.err(prim, f"light intensity {intensity} or exposure {lt.exposure} "
+                                 f"is not finite")
+        m = self.world_matrix(prim) @ self.unscale
+        lt.matrix_world = m
+        if t == "SphereLight":
+            sl = UsdLux.SphereLight(prim)
+            r = 0.0 if g(sl.GetTreatAsPointAttr(), False) else float(g(sl.GetRadiusAttr(), 0.5))
+            lt.radius = r * self.mpu
+            # normalize=1: power = pi * intensity (what Blender writes: W / pi);
+            # otherwise the radiance is the intensity over a sphere of area 4 pi r^2.
+            area = 4.0 * math.pi * lt.radius ** 2
+            lt.energy = math.pi * intensity * (1.0 if normalize or area == 0 else area)
+            lt.type = "POINT"
+            if prim.HasAPI(UsdLux.ShapingAPI):
+                sh = UsdLux.ShapingAPI(prim)
+                lt.type = "SPOT"
+                lt.spot_size = math.radians(2.0 * float(g(sh.GetShapingConeAngleAttr(), 90.0)))
+                lt.spot_size = min(lt.spot_size, math.pi)
+                lt.spot_blend = float(g(sh.GetShapingConeSoftnessAttr(), 0.0))
+                if float(g(sh.GetShapingFocusAttr(), 0.0)) != 0.0:
+                    self.diag.append(f"{where}: shaping focus ignored")
+                if sh.GetShapingIesFileAttr().HasAuthoredValue():
+                    self.diag.append(f"{where}: IES profile ignored")
+        elif t in ("RectLight", "DiskLight"):
+            lt.type = "AREA"
+            lt.normalize = normalize
+            lt.energy = math.pi * intensity
+            if t == "RectLight":
+                rl = UsdLux.RectLight(prim)
+                w, h = float(g(rl.GetWidthAttr(), 1.0)), float(g(rl.GetHeightAttr(), 1.0))
+                lt.shape = "SQUARE" if w == h else "RECTANGLE"
+                lt.size, lt.size_y = w * self.mpu, h * self.mpu
+                if rl.GetTextureFileAttr().HasAuthoredValue():
+                    self.diag.append(f"{where}: light texture ignored")
+            else:
+                lt.shape = "DISK"
+                lt.size = lt.size_y = 2.0 * float(g(UsdLux.DiskLight(prim).GetRadiusAttr(),
+                                                    0.5)) * self.mpu
+            if prim.HasAPI(UsdLux.ShapingAPI):
+                self.diag.append(f"{where}: shaping of an area light ignored")
+        elif t == "DistantLight":
+            lt.type = "SUN"
+            lt.energy = SUN_INTENSITY_SCALE * intensity
+            lt.angle = math.radians(SUN_ANGLE_SCALE * float(g(UsdLux.DistantLight(prim)
+                                                                 .GetAngleAttr(), 0.53)))
+        if prim.HasAPI(UsdLux.ShadowAPI):
+            lt.cast_shadow = bool(g(UsdLux.ShadowAPI(prim).GetShadowEnableAttr(), True))
+        lt.receivers = self.link_set(api.GetLightLinkCollectionAPI(), lt.name, "lightLink")
+        lt.blockers = self.link_set(api.GetShadowLinkCollectionAPI(), lt.name, "shadowLink")
+        return lt
+
+    def link_set(self, col: Usd.CollectionAPI, light: str, which: str) -> LinkSet | None:
+        """A UsdLux link collection as a Blender link set (None: everything)."""
+        authored = (col.GetIncludesRel().HasAuthoredTargets() or
+                    col.GetExcludesRel().HasAuthoredTargets() or
+                    col.GetIncludeRootAttr().HasAuthoredValue() or
+                    col.GetExpansionRuleAttr().HasAuthoredValue() or
+                    col.GetMembershipExpressionAttr().HasAuthoredValue())
+        if not authored:
+            return None
+        query = col.ComputeMembershipQuery()
+        inc, exc = [], []
+        for p, obj in self.instance_paths:
+            (inc if query.IsPathIncluded(Sdf.Path(p)) else exc).append(obj)
+        inc = list(dict.fromkeys(inc))
+        exc = [o for o in dict.fromkeys(exc) if o not in inc]
+        if not exc:
+            return None
+        return LinkSet(collection=f"{light}.{which}", include=inc, exclude=exc)
+
+    def read_world(self, prim: Usd.Prim) -> World:
+        dome = UsdLux.DomeLight(prim)
+        g = lambda a, fb: fb if a.Get(self.time) is None else a.Get(self.time)  # noqa: E731
+        color = as_rgb(g(dome.GetColorAttr(), (1.0, 1.0, 1.0)), (1.0, 1.0, 1.0))
+        strength = float(g(dome.GetIntensityAttr(), 1.0)) * 2.0 ** float(
+            g(dome.GetExposureAttr(), 0.0))
+        name = self.blender_name(prim, "data_name") or prim.GetName()
+        tree = NodeTree(name=name, nodes=[
+            Node(name="Background", type="ShaderNodeBackground",
+                 inputs=[_sock("Color", "RGBA", color + (1.0,)),
+                         _sock("Strength", "VALUE", strength),
+                         _sock("Weight", "VALUE", 0.0, False)],
+                 outputs=[_sock("Background", "SHADER")]),
+            Node(name="World Output", type="ShaderNodeOutputWorld",
+                 inputs=[_sock("Surface", "SHADER"), _sock("Volume", "SHADER")],
+                 settings={"is_active_output": True, "target": "ALL"})])
+        _link(tree, "Background", "Background", "World Output", "Surface")
+        asset = g(dome.GetTextureFileAttr(), None)
+        if asset is not None and asset.path:
+            img_name = _unique_key(os.path.basename(asset.path), self.snap.images)
+            self.snap.images[img_name] = Image(
+                name=img_name, colorspace="Linear Rec.709",
+                filepath=asset.resolvedPath or os.path.normpath(os.path.join(
+                    os.path.dirname(os.path.abspath(self.path)), asset.path)),
+                file_format=os.path.splitext(asset.path)[1].lstrip(".").upper())
+            tree.nodes.append(Node(
+                name="Environment Texture", type="ShaderNodeTexEnvironment", image=img_name,
+                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
+                outputs=[_sock("Color", "RGBA", (0.8, 0.8, 0.8, 1.0))],
+                settings={"projection": "EQUIRECTANGULAR", "interpolation": "Linear"}))
+            _link(tree, "Environment Texture", "Color", "Background", "Color")
+        return World(name=name, color=color, strength=strength, node_tree=tree)
+
+
+def _flat_normals(points: np.ndarray, tris: np.ndarray) -> np.ndarray:
+    """Per-corner face normals (counter-clockwise front faces), (0, 0, 1) if degenerate."""
+    if not len(tris):
+        return np.zeros((0, 3, 3), np.float32)
+    p = points.astype(np.float64)[tris]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    n = np.where(length > 0, n / np.where(length > 0, length, 1.0), [0.0, 0.0, 1.0])
+    return np.repeat(n[:, None, :], 3, axis=1).astype(np.float32)
