@@ -19,9 +19,6 @@ import sys
 import tempfile
 import time
 
-REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, REPO)
-
 
 def main() -> int:
     """Command-line entry."""
@@ -38,9 +35,9 @@ def main() -> int:
     args = p.parse_args()
     from pathlib import Path
 
-    from lightspeed.compiler.bake import shade
-    from lightspeed.compiler.bake.baker import BakeOptions, bake
     from lightspeed.cli.bench import build_bundled_scene, cycles_series
+    from lightspeed.compiler.bake.baker import BakeOptions, bake
+    from lightspeed.compiler.reference import render_reference
     from lightspeed.compiler.blendfile import load_blend
     from lightspeed.compiler.metrics import compare_images
 
@@ -54,9 +51,8 @@ def main() -> int:
         result = bake(snap, BakeOptions(spp=args.spp, shading_rate=args.shading_rate,
                                         resolution=(w, h)))
         bake_s = time.perf_counter() - t0
-        lights = shade.scene_lights(result.scene, args.light_samples, result.background, 64)
-        ref = shade.gather(result, shade.reference_colors(
-            result, lights, shade.sample_visibility(result, lights)))[..., :3]
+        ref = render_reference(result, result.scene.lights, light_samples=args.light_samples,
+                               world_samples=64)[..., :3]
         converged, _, series = cycles_series(blend, args.cycles_spp, (w, h), tmp / name,
                                              args.converged)
         ref_err = compare_images(ref, converged[..., :3])

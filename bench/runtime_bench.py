@@ -44,14 +44,13 @@ from typing import Any
 
 import numpy as np
 
+from lightspeed.cli.bench import dir_bytes, time_levels
+from lightspeed.cli.common import parse_res
+from lightspeed.cli.demo import build_demo_blend
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.bake.raster import create_context
-from lightspeed.cli.bench import dir_bytes as _dir_bytes
-from lightspeed.cli.bench import time_levels as _time_levels
 from lightspeed.compiler.blendfile import load_scene
-from lightspeed.cli.common import parse_res
-from lightspeed.cli.demo import build_demo_blend as _build_demo_blend
 from lightspeed.compiler.lights import light_instance
 from lightspeed.runtime.session import Session
 
@@ -133,7 +132,7 @@ def bench_backend(cache: str, backend: str, ctx: Any, args: argparse.Namespace,
             if n <= 0:
                 continue
             t0 = time.perf_counter()
-            out[name] = _time_levels(s, edit, levels, n, warmup)
+            out[name] = time_levels(s, edit, levels, n, warmup)
             print(f"  {backend}: {name} x{n}: " + ", ".join(
                 f"L{lv} {out[name][f'level{lv}']['median_ms']:.1f} ms" for lv in levels)
                 + f" ({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
@@ -149,7 +148,7 @@ def bench_backend(cache: str, backend: str, ctx: Any, args: argparse.Namespace,
 def run(args: argparse.Namespace) -> dict[str, Any]:
     out_dir = Path(args.output)
     out_dir.mkdir(parents=True, exist_ok=True)
-    scene_path = Path(args.scene) if args.scene else _build_demo_blend(out_dir)
+    scene_path = Path(args.scene) if args.scene else build_demo_blend(out_dir)
     dynamic = args.dynamic if args.dynamic is not None else (
         None if args.scene else DEMO_DYNAMIC)
     dynamic = dynamic or None
@@ -177,7 +176,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             entry: dict[str, Any] = {
                 "resolution": list(res), "bake_s": bake_s, "bake_timings": result.timings,
                 "shading_samples": st["shading_samples_kept"],
-                "ifb_entries": st["ifb_entries"], "cache_bytes": _dir_bytes(cache),
+                "ifb_entries": st["ifb_entries"], "cache_bytes": dir_bytes(cache),
                 "backends": {}}
             print(f"bench: baked in {bake_s:.1f} s: {st['shading_samples_kept']} samples, "
                   f"{st['ifb_entries']} IFB entries, cache {entry['cache_bytes'] / 2**20:.1f}"

@@ -27,22 +27,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
-import sys
-import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from lightspeed.compiler import lights
+from lightspeed.compiler import scene as sc
+from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.bake import bvh as bv
+from lightspeed.runtime.shadow_maps import ShadowMaps
+from lightspeed.runtime.shadow_rays import GpuShadowTracer
 
-from shadow_rays_bench import _median, build_geometry  # noqa: E402
-
-from lightspeed.compiler import lights  # noqa: E402
-from lightspeed.compiler import scene as sc  # noqa: E402
-from lightspeed.compiler.backends import glsl  # noqa: E402
-from lightspeed.compiler.bake import bvh as bv  # noqa: E402
-from lightspeed.runtime.shadow_maps import ShadowMaps  # noqa: E402
-from lightspeed.runtime.shadow_rays import GpuShadowTracer  # noqa: E402
+# A sibling script: ``python bench/shadow_maps_bench.py`` has bench/ first on sys.path.
+from shadow_rays_bench import build_geometry, median_time
 
 
 def make_light(kind: str) -> sc.Light:
@@ -79,10 +75,10 @@ def run_case(ctx, geom, bvh, tracer, pts, kind: str, samples: int, args) -> dict
             return tracer.light_visibility(mod, rec, samples, pbuf, nbuf, out=out).read()
 
         trace()  # warm-up: compiles
-        rays_s = _median(trace, args.repeat)
+        rays_s = median_time(trace, args.repeat)
         ref = trace().T
         got = maps.visibility(lt, li, pts)  # warm-up: compiles, renders the map
-        lookup_s = _median(lambda: maps.visibility(lt, li, pts), args.repeat)
+        lookup_s = median_time(lambda: maps.visibility(lt, li, pts), args.repeat)
         view = maps.view_for(lt, li, pts)
 
         def render() -> None:
@@ -94,8 +90,8 @@ def run_case(ctx, geom, bvh, tracer, pts, kind: str, samples: int, args) -> dict
                 fresh.release()
 
         render()
-        map_s = _median(render, args.repeat)
-        upload_s = _median(lambda: ShadowMaps(ctx, geom, **opts).release(), 1)
+        map_s = median_time(render, args.repeat)
+        upload_s = median_time(lambda: ShadowMaps(ctx, geom, **opts).release(), 1)
     finally:
         maps.release()
         for b in (pbuf, nbuf, out):

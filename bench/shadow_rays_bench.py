@@ -26,6 +26,7 @@ import argparse
 import json
 import math
 import time
+from typing import Callable
 
 import numpy as np
 
@@ -85,7 +86,8 @@ def make_light(kind: str) -> sc.Light:
     return sc.Light("Bench", type=kind, matrix_world=m, **kw)
 
 
-def _median(f, repeat: int) -> float:
+def median_time(f: Callable[[], object], repeat: int) -> float:
+    """The median wall time of ``repeat`` calls of ``f`` (seconds)."""
     times = []
     for _ in range(repeat):
         t0 = time.perf_counter()
@@ -141,8 +143,8 @@ def main() -> None:
         t0 = time.perf_counter()
         gpu_light()  # warm-up: compiles the light program
         first_s = time.perf_counter() - t0
-        light_s = _median(gpu_light, args.repeat)
-        light_read_s = _median(lambda: tracer.light_visibility(
+        light_s = median_time(gpu_light, args.repeat)
+        light_read_s = median_time(lambda: tracer.light_visibility(
             mod, rec, args.samples, pbuf, nbuf, out=out).read(), args.repeat)
         gpu_vis = tracer.light_visibility(mod, rec, args.samples, pbuf, nbuf, out=out).read()
 
@@ -170,7 +172,7 @@ def main() -> None:
         d = np.concatenate(d).astype(np.float32)
         tm = np.concatenate(tm).astype(np.float32)
         tracer.trace_rays(o[:256], d[:256], tm[:256])  # warm-up
-        raw_s = _median(lambda: tracer.trace_rays(o, d, tm), args.repeat)
+        raw_s = median_time(lambda: tracer.trace_rays(o, d, tm), args.repeat)
         gpu_hits = tracer.trace_rays(o, d, tm)
         t0 = time.perf_counter()
         np_hits = bv.occluded(bvh, o, d, tm)

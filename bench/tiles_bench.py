@@ -1,10 +1,11 @@
 """Benchmark: the cost of tile streaming, tiled against resident, per refinement level.
 
-    python bench/tiles_bench.py [--scene synthetic|demo|PATH] [--res 480x270] [--spp 4]
+    python -m bench.tiles_bench [--scene synthetic|demo|PATH] [--res 480x270] [--spp 4]
         [--splits 0,1,2] [--light-samples 4] [--repeats 7] [-o bench_out] [--json]
 
-Bakes the scene once (default: the synthetic floor-and-box scene of ``tests/gl``, no
-Blender needed; ``demo`` builds the bundled demo scene with Blender), then for each
+Bakes the scene once (default: the synthetic floor-and-box scene of
+``tests.support.synthetic``, no Blender needed, so run it from the repository root as
+above; ``demo`` builds the bundled demo scene with Blender), then for each
 ``--splits`` value ``s`` plans the tiles with the budget that gives tiles of the image
 size halved ``s`` times (0: one tile, the cache fits; the budget is the largest such
 tile's bytes as the baker counts them, ``compiler.bake.tiles.tile_bytes``) and times,
@@ -40,17 +41,14 @@ from typing import Any, Callable
 
 import numpy as np
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests" / "gl"))  # the synthetic scene builder
-
-from lightspeed.compiler.bake import shade as bshade  # noqa: E402
-from lightspeed.compiler.bake.baker import BakeOptions, bake  # noqa: E402
-from lightspeed.compiler.bake.ifb import LEVELS  # noqa: E402
-from lightspeed.compiler.bake.raster import create_context  # noqa: E402
-from lightspeed.compiler.bake.tiles import plan_tiles, tile_bytes  # noqa: E402
-from lightspeed.compiler.lights import light_instance  # noqa: E402
-from lightspeed.runtime.gl_backend import GLBackend  # noqa: E402
-from lightspeed.runtime.tiled import TiledGLBackend  # noqa: E402
+from lightspeed.compiler.bake import shade as bshade
+from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.bake.ifb import LEVELS
+from lightspeed.compiler.bake.raster import create_context
+from lightspeed.compiler.bake.tiles import plan_tiles, tile_bytes
+from lightspeed.compiler.lights import light_instance
+from lightspeed.runtime.gl_backend import GLBackend
+from lightspeed.runtime.tiled import TiledGLBackend
 
 
 class PerTileShading(TiledGLBackend):
@@ -134,16 +132,20 @@ def budget_for(result, splits: int) -> int:
 
 def _load(args: argparse.Namespace, out_dir: Path):
     if args.scene == "synthetic":
-        from synthetic import scene
-
+        try:  # the tests' shared helpers: importable from the repository root
+            from tests.support.synthetic import scene
+        except ImportError as exc:
+            raise SystemExit("--scene synthetic is the tests' scene (tests.support."
+                             "synthetic): run from the repository root as python -m "
+                             "bench.tiles_bench, or pass --scene demo or a scene file"
+                             ) from exc
         return scene()
+    from lightspeed.cli.demo import build_demo_blend
     from lightspeed.compiler.blendfile import load_scene
 
     if args.scene == "demo":
-        from lightspeed.cli.demo import build_demo_blend as _build_demo_blend
-
         out_dir.mkdir(parents=True, exist_ok=True)
-        return load_scene(str(_build_demo_blend(out_dir)))
+        return load_scene(str(build_demo_blend(out_dir)))
     return load_scene(args.scene)
 
 

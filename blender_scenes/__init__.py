@@ -1,4 +1,11 @@
-"""Scripts that build the test and demo scenes with bpy; see each module's docstring."""
+"""Scripts that build the test and demo scenes with bpy; see each module's docstring.
+
+Installed as ``lightspeed.scenes`` (package data of ``lightspeed demo`` and ``lightspeed
+bench``: ``python -m lightspeed.scenes.NAME OUT.blend`` builds and saves one); in a
+checkout the same folder also imports as ``blender_scenes`` from the repository root.
+The modules import each other relatively, so either name works.  Importing the package
+does not import bpy.
+"""
 
 from __future__ import annotations
 

@@ -553,12 +553,19 @@ def script_args(argv: Sequence[str] | None = None) -> list[str]:
 
 
 def main(name: str, argv: Sequence[str] | None = None) -> None:
-    """Entry point of ``python blender_scenes/NAME.py OUT.blend``: build and save."""
-    import blender_scenes
+    """Entry point of ``python -m lightspeed.scenes.NAME OUT.blend``: build and save.
 
+    Also ``python -m blender_scenes.NAME`` or ``python blender_scenes/NAME.py`` in a
+    checkout, and ``blender -b --python .../NAME.py -- OUT.blend``.  The scene is built by
+    the package this module belongs to (``lightspeed.scenes`` or ``blender_scenes``).
+    """
+    import importlib
+
+    package = importlib.import_module(__package__)
     args = script_args(argv)
     if len(args) != 1 or not args[0].endswith(".blend"):
-        raise SystemExit(f"usage: python blender_scenes/{name}.py OUT.blend\n"
-                         f"   or: blender -b --python blender_scenes/{name}.py -- OUT.blend")
-    path = blender_scenes.save(name, args[0])
+        raise SystemExit(f"usage: python -m {__package__}.{name} OUT.blend\n"
+                         f"   or: blender -b --python {os.path.dirname(__file__)}/{name}.py"
+                         f" -- OUT.blend")
+    path = package.save(name, args[0])
     print(f"saved {name} to {path}")

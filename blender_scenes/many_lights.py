@@ -25,12 +25,14 @@ import math
 import os
 import sys
 
-if __name__ == "__main__" and not __package__:  # run as a script
+if __name__ == "__main__" and not __package__:  # run as a file, not with -m:
+    # import this folder as the package it is (blender_scenes in a checkout)
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    __package__ = os.path.basename(os.path.dirname(os.path.abspath(__file__)))
 
 import bpy
 
-from blender_scenes import _common as c
+from . import _common as c
 
 NAME = "many_lights"
 ROWS, COLS = 4, 5

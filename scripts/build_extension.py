@@ -4,7 +4,9 @@ Usage (``make extension``)::
 
     .venv/bin/python scripts/build_extension.py [--out out] [--no-verify]
 
-1. ``pip wheel . --no-deps``: the project wheel (lightspeed.compiler, .runtime, .addon);
+1. ``pip wheel --no-deps``: the project wheel (lightspeed.compiler, .runtime, .cli,
+   .scenes, .addon), built from a copy of what pyproject.toml packages (so that a stale
+   ``build/`` folder in the checkout cannot put deleted modules into it);
 2. the dependency wheels the runtime and the baker need inside Blender, at the versions
    installed in this environment (``pip download --no-deps --only-binary=:all:``, from
    the local cache or the package index): moderngl, glcontext, OpenImageIO.  Left out:
@@ -31,6 +33,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import tomllib
 import zipfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -61,13 +64,29 @@ def project_version() -> str:
     return m.group(1)
 
 
+def stage_sources(dest: str) -> None:
+    """Copy what the wheel is built from into ``dest``: pyproject.toml, the readme and
+    each package folder of ``[tool.setuptools.package-dir]`` (no caches, no wheels)."""
+    with open(os.path.join(ROOT, "pyproject.toml"), "rb") as f:
+        project = tomllib.load(f)
+    readme = project["project"].get("readme")
+    for name in ("pyproject.toml", *([readme] if readme else [])):
+        shutil.copy2(os.path.join(ROOT, name), os.path.join(dest, name))
+    ignore = shutil.ignore_patterns(*EXCLUDE_DIRS, "*.pyc", "wheels", "*.zip")
+    for folder in sorted(set(project["tool"]["setuptools"]["package-dir"].values())):
+        shutil.copytree(os.path.join(ROOT, folder), os.path.join(dest, folder),
+                        ignore=ignore)
+
+
 def build_wheels(dest: str) -> list[str]:
     """The project wheel and the dependency wheels, in ``dest``; returns file names."""
     if os.path.isdir(dest):
         shutil.rmtree(dest)
     os.makedirs(dest)
-    _run([sys.executable, "-m", "pip", "wheel", ROOT, "--no-deps",
-          "-w", dest, "-q"], "pip wheel (project)")
+    with tempfile.TemporaryDirectory(prefix="lightspeed-src-") as src:
+        stage_sources(src)
+        _run([sys.executable, "-m", "pip", "wheel", src, "--no-deps",
+              "-w", dest, "-q"], "pip wheel (project)")
     pins = []
     for name in DEPENDENCIES:
         try:
