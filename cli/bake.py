@@ -11,6 +11,7 @@ from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
 def cmd_bake(args: argparse.Namespace) -> int:
     """Compile and bake SCENE into the cache directory CACHE."""
     from lightspeed.compiler.bake.baker import BakeError, bake
+    from lightspeed.compiler.bake.raster import RasterError
     from lightspeed.compiler.bake.cache_io import write_bake
     from lightspeed.compiler.blendfile import load_scene
 
@@ -19,7 +20,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     try:
         result = bake(scene, bake_options(args), progress=bake_progress(args))
-    except BakeError as exc:
+    except (BakeError, RasterError) as exc:  # incl. a resolution the GL device cannot hold
         raise CommandError(str(exc)) from exc
     result.timings["load_s"] = t1 - t0
     t2 = time.perf_counter()
@@ -39,9 +40,8 @@ def cmd_bake(args: argparse.Namespace) -> int:
 
 
 def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
-    """Register ``lightspeed bake`` (``parents`` carries the sampling flags)."""
+    """Register ``lightspeed bake`` (``parents`` carries the bake-options flags)."""
     s = sub.add_parser("bake", parents=parents, help="compile and bake a scene's caches")
     s.add_argument("scene")
     s.add_argument("-o", "--output", required=True, help="cache directory")
-    s.add_argument("--half", action="store_true", help="store channels as float16")
     s.set_defaults(func=cmd_bake)

@@ -7,7 +7,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Iterable, Mapping
 
 
 EXIT_OK = 0
@@ -27,10 +27,14 @@ def emit(args: argparse.Namespace, result: dict[str, Any], text: str) -> None:
         print(text)
 
 
-def parse_res(text: str | None) -> tuple[int, int] | None:
-    """``"WxH"`` -> (width, height); None for an empty value (CommandError otherwise)."""
+def parse_res(text: str | tuple[int, int] | None) -> tuple[int, int] | None:
+    """``"WxH"`` -> (width, height); None for an empty value (CommandError otherwise).
+
+    A resolution the flags already parsed (a pair) is returned as it is."""
     if not text:
         return None
+    if isinstance(text, (tuple, list)):
+        return int(text[0]), int(text[1])
     try:
         w, h = text.lower().split("x")
         return int(w), int(h)
@@ -75,34 +79,98 @@ def bake_progress(args: argparse.Namespace):
     return lambda what, frac: print(f"  [{frac * 100:3.0f}%] {what}", file=sys.stderr)
 
 
-def bake_options(args: argparse.Namespace):
-    """BakeOptions from the sampling flags."""
-    from lightspeed.compiler.bake.baker import BakeOptions
+def _flag_type(spec: Any) -> Callable[[str], Any]:
+    """An argparse ``type=`` for one schema option: parses and range-checks the text, so
+    a bad value exits 2 with the schema's message (``argument --spp: -3 is outside
+    1..4096``)."""
+    from lightspeed.compiler.bake.options import OptionError
 
-    return BakeOptions(spp=args.spp, shading_rate=args.shading_rate, seed=args.seed,
-                       max_layers=args.max_layers,
-                       opacity_threshold=args.opacity_threshold,
-                       dynamic=tuple(args.dynamic or ()), resolution=parse_res(args.res),
-                       half_channels=getattr(args, "half", False),
-                       memory_budget_mb=args.memory_budget,
-                       ifb_min_weight=args.ifb_min_weight)
+    def parse(text: str) -> Any:
+        try:
+            if spec.kind == "int":
+                try:
+                    value: Any = int(text)
+                except ValueError:
+                    raise argparse.ArgumentTypeError(
+                        f"expected an integer, got {text!r}") from None
+            elif spec.kind == "float":
+                try:
+                    value = float(text)
+                except ValueError:
+                    raise argparse.ArgumentTypeError(
+                        f"expected a number, got {text!r}") from None
+            elif spec.kind == "resolution":
+                try:
+                    w, h = text.lower().split("x")
+                    value = (int(w), int(h))
+                except ValueError:
+                    raise argparse.ArgumentTypeError(
+                        f"expected WxH, e.g. 960x540, got {text!r}") from None
+            else:  # one "Material.Node.Input" of a repeatable flag
+                return spec.check((text,))[0]
+            return spec.check(value)
+        except OptionError as exc:
+            raise argparse.ArgumentTypeError(exc.detail) from None
+
+    return parse
+
+
+def add_bake_arguments(parser: argparse.ArgumentParser, only: Iterable[str] | None = None,
+                       defaults: Mapping[str, Any] | None = None,
+                       shown: Mapping[str, str] | None = None) -> None:
+    """Add the bake's flags, generated from the bake-options schema, to ``parser``.
+
+    ``only`` limits them to those option names; ``defaults`` replaces some defaults (a
+    command's preset: demo's 4 spp), ``shown`` the default some help texts state.
+    Names, types, ranges and help come from ``compiler/bake/options.py``.
+    """
+    from lightspeed.compiler.bake.options import SCHEMA
+
+    defaults = dict(defaults or {})
+    shown = dict(shown or {})
+    wanted = set(only) if only is not None else None
+    for spec in SCHEMA:
+        if wanted is not None and spec.name not in wanted:
+            continue
+        default = defaults.get(spec.name, spec.default)
+        # argparse formats help with %
+        text = spec.help_text(default, shown.get(spec.name)).replace("%", "%%")
+        if spec.kind == "bool":
+            parser.add_argument(spec.flag, action=argparse.BooleanOptionalAction,
+                                default=default, help=text)
+        elif spec.kind == "inputs":
+            parser.add_argument(spec.flag, action="append", type=_flag_type(spec),
+                                default=list(default), metavar=spec.metavar, help=text)
+        else:
+            parser.add_argument(spec.flag, type=_flag_type(spec), default=default,
+                                metavar=spec.metavar, help=text)
+
+
+def bake_options(args: argparse.Namespace, **overrides: Any):
+    """BakeOptions from the flags :func:`add_bake_arguments` added (options without a
+    flag on this command keep the schema's defaults); ``overrides`` win."""
+    from lightspeed.compiler.bake.options import SCHEMA, BakeOptions, OptionError
+
+    kw: dict[str, Any] = {}
+    for spec in SCHEMA:
+        if hasattr(args, spec.dest):
+            value = getattr(args, spec.dest)
+            if value is None and spec.kind != "resolution":
+                continue  # a preset's "not given": the schema's default
+            if spec.kind == "inputs":
+                value = tuple(value or ())
+            elif spec.kind == "resolution":
+                value = parse_res(value)
+            kw[spec.name] = value
+    kw.update(overrides)
+    try:
+        return BakeOptions(**kw)
+    except OptionError as exc:  # only values set outside argparse get here
+        raise CommandError(str(exc)) from exc
 
 
 def sampling_parser() -> argparse.ArgumentParser:
-    """The bake's sampling flags, shared by every command that bakes."""
+    """The bake's flags (every schema option), shared by every command that bakes."""
     sampling = argparse.ArgumentParser(add_help=False)
-    sampling.add_argument("--res", help="WxH (default: the scene's)")
-    sampling.add_argument("--spp", type=int, default=16, help="subpixel samples (passes)")
-    sampling.add_argument("--shading-rate", type=float, default=1.0,
-                          help="pixels per micro-polygon edge; 0: one sample per hit")
-    sampling.add_argument("--max-layers", type=int, default=8, help="transparency depth")
-    sampling.add_argument("--opacity-threshold", type=float, default=0.996)
-    sampling.add_argument("--seed", type=int, default=0)
-    sampling.add_argument("--dynamic", action="append", default=[],
-                          help='editable material input "Mat.Node.Input" (repeatable)')
-    sampling.add_argument("--memory-budget", type=float, default=1024.0,
-                          help="MB; larger caches are cut into screen tiles")
-    sampling.add_argument("--ifb-min-weight", type=float, default=1e-4,
-                          help="prune IFB entries lighter than this share of their "
-                               "pixel's weight (0: exact)")
+    add_bake_arguments(sampling)
     return sampling

@@ -12,6 +12,9 @@ Bakes never run in Blender's process (DESIGN.md section 6).  A bake here is:
 3. a job submitted to the compiler service, started on demand (:class:`ServiceManager`)
    and followed by polling (:class:`BakeJob`), never by blocking the UI.
 
+The options come from ``settings.bake_options`` (the one mapping from the add-on's
+properties); :class:`BakeJob` checks them against the bake-options schema first, so a
+value out of range fails the job, by name, before a service is asked.
 A service that dies is reported (``BakeJob.poll`` returns a failed state with a message)
 and started again for the next bake; the service writes caches atomically, so the
 previous cache stays whole.  This module does not import bpy.
@@ -28,49 +31,13 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from lightspeed.compiler.bake.cache import CacheError, options_hash, read_manifest
+from lightspeed.compiler.bake.options import OptionError, check_options
 from lightspeed.compiler.service.client import (TERMINAL_STATES, Client, ServiceError,
                                                 ServiceProcess, start_service)
 
 from .updates import scene_key
 
 DEFAULT_ROOT = "//lightspeed_cache"
-
-
-# --------------------------------------------------------------------------- options
-
-
-@dataclass
-class BakeSettings:
-    """The bake knobs of ``scene.lightspeed`` as plain values."""
-
-    spp: int = 16
-    shading_rate: float = 1.0
-    max_layers: int = 8
-    opacity_threshold: float = 0.996
-    seed: int = 0
-    half_channels: bool = False
-    memory_budget_mb: float = 1024.0
-    resolution_scale: float = 100.0  # percent of the render resolution, viewport only
-
-
-def bake_options(settings: BakeSettings, dynamic: list[str], render_size: tuple[int, int],
-                 preview: bool) -> dict[str, Any]:
-    """The service's options dict (BakeOptions fields) for a viewport or final bake.
-
-    ``render_size`` is the render resolution after its percentage.  The viewport
-    (``preview``) bakes at ``resolution_scale`` percent of it; a final render always
-    at 100 % (``resolution`` None: the scene's own).
-    """
-    res = None
-    if preview and settings.resolution_scale < 100.0:
-        s = settings.resolution_scale / 100.0
-        res = [max(1, int(round(render_size[0] * s))), max(1, int(round(render_size[1] * s)))]
-    return {"spp": int(settings.spp), "shading_rate": float(settings.shading_rate),
-            "max_layers": int(settings.max_layers),
-            "opacity_threshold": float(settings.opacity_threshold),
-            "seed": int(settings.seed), "dynamic": sorted(dynamic), "resolution": res,
-            "half_channels": bool(settings.half_channels),
-            "memory_budget_mb": float(settings.memory_budget_mb)}
 
 
 def cache_root(setting: str, blend_path: str) -> str:
@@ -206,8 +173,15 @@ class BakeJob:
         self._state = JobState("queued", stage="exporting")
         root = os.path.dirname(cache_dir)
         snaps = os.path.join(root, ".snapshots")
-        os.makedirs(snaps, exist_ok=True)
         self.snapshot_path = os.path.join(snaps, os.path.basename(cache_dir) + ".lssnap")
+        try:
+            # The schema's check, before anything is written or started: a bad value
+            # (a script can store one past Blender's clamping) fails this bake by name.
+            check_options(options)
+        except OptionError as exc:
+            self._finish(JobState("failed", message=f"bake not started: {exc}"))
+            return
+        os.makedirs(snaps, exist_ok=True)
         snapshot.save(self.snapshot_path)
         try:
             self._client = manager.client()

@@ -81,7 +81,8 @@ def final_image(depsgraph: Any, *, frame_set: Any = None, progress: Any = None,
     Raises RuntimeError with a readable message when the bake or relight fails.
     """
     from .export import export_scene
-    from .viewport import relight_options, render_size, scene_cache_root, settings_of
+    from .settings import bake_options, settings_of
+    from .viewport import relight_options, render_size, scene_cache_root
 
     import bpy
 
@@ -91,7 +92,7 @@ def final_image(depsgraph: Any, *, frame_set: Any = None, progress: Any = None,
     snap = export_scene(depsgraph, frame_set=frame_set) if frame_set else \
         export_scene(depsgraph)
     editable = editable_paths(bpy.data.materials)
-    options = bj.bake_options(settings_of(scene), editable, render_size(scene), False)
+    options = bake_options(settings_of(scene), editable, render_size(scene), False)
     root = scene_cache_root(scene)
     key = scene_key(snap, editable)
     cache_dir = bj.cache_dir_for(key, options, root)

@@ -35,6 +35,7 @@ import bpy
 
 from . import bake_job as bj
 from .relight import RelightWorker
+from .settings import bake_options, settings_of
 from .updates import (Target, carry_frozen, diff_targets, editable_paths, frozen_lights,
                       material_state, read_lights, read_material, read_updates,
                       read_view_state, scene_key, sort_updates, view_reasons)
@@ -46,16 +47,6 @@ _STRONG: list["ViewportSession"] = []  # sessions without an engine (scripts, te
 
 
 # --------------------------------------------------------------------------- settings
-
-
-def settings_of(scene: Any) -> bj.BakeSettings:
-    """``scene.lightspeed`` as plain :class:`BakeSettings`."""
-    p = scene.lightspeed
-    return bj.BakeSettings(spp=p.samples, shading_rate=p.shading_rate,
-                           max_layers=p.max_layers, opacity_threshold=p.opacity_threshold,
-                           seed=p.seed, half_channels=p.half_channels,
-                           memory_budget_mb=p.memory_budget_mb,
-                           resolution_scale=p.resolution_scale)
 
 
 def render_size(scene: Any) -> tuple[int, int]:
@@ -130,7 +121,7 @@ class ViewportSession:
         if relight_options(scene) != self.worker_options:
             self._ensure_worker(scene)  # shadow mode or quality changed: same cache
         editable = editable_paths(bpy.data.materials)
-        options = bj.bake_options(settings_of(scene), editable, render_size(scene), True)
+        options = bake_options(settings_of(scene), editable, render_size(scene), True)
         view = read_view_state(depsgraph, options)
         plan = sort_updates(read_updates(depsgraph),
                             camera=scene.camera.name if scene.camera else "")
@@ -191,7 +182,7 @@ class ViewportSession:
         scene = dg.scene
         self.stats["rebake_checks"] += 1
         editable = editable_paths(bpy.data.materials)
-        options = bj.bake_options(settings_of(scene), editable, render_size(scene), True)
+        options = bake_options(settings_of(scene), editable, render_size(scene), True)
         # The viewport depsgraph; motion blur steps the frame, which is allowed here.
         snap = export_scene(dg)
         key = scene_key(snap, editable)

@@ -18,6 +18,7 @@ import numpy as np
 from bpy.props import StringProperty
 
 from ..engine import bake_job as bj
+from ..engine import settings
 from ..engine import viewport
 from ..engine.updates import editable_paths
 
@@ -32,8 +33,8 @@ def _export_and_submit(context: Any) -> bj.BakeJob:
     dg = context.evaluated_depsgraph_get()
     snap = export_scene(dg)
     editable = editable_paths(bpy.data.materials)
-    options = bj.bake_options(viewport.settings_of(scene), editable,
-                              viewport.render_size(scene), True)
+    options = settings.bake_options(settings.settings_of(scene), editable,
+                                    viewport.render_size(scene), True)
     return bj.submit(bj.SERVICE, snap, options, viewport.scene_cache_root(scene))
 
 

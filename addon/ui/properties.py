@@ -1,7 +1,8 @@
 """The add-on's settings: one PropertyGroup per ID type, all under ``.lightspeed``.
 
 * ``scene.lightspeed`` (:class:`LightspeedSceneSettings`): bake and relighting knobs
-  and the cache folder.
+  and the cache folder; the bake knobs come from the bake-options schema (every option
+  an artist sets, with its default, range and help: ``engine/settings.py``).
 * ``material.lightspeed`` (:class:`LightspeedMaterialSettings`): the node inputs the
   artist marked editable (relit live instead of baked).
 * ``light.lightspeed`` (:class:`LightspeedLightSettings`): Freeze.
@@ -17,6 +18,8 @@ from typing import Any
 import bpy
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        IntProperty, PointerProperty, StringProperty)
+
+from ..engine.settings import property_specs
 
 
 class LightspeedEditableInput(bpy.types.PropertyGroup):
@@ -64,28 +67,6 @@ class LightspeedSceneSettings(bpy.types.PropertyGroup):
         name="Preview Resolution", subtype="PERCENTAGE", min=1.0, max=100.0, default=100.0,
         precision=0, description="Viewport bake resolution, in percent of the render "
                                  "resolution (final renders always use 100 %)")
-    samples: IntProperty(
-        name="Samples", min=1, max=1024, default=16,
-        description="Visibility samples per pixel of the bake (antialiasing, motion "
-                    "blur, depth of field, transparency)")
-    shading_rate: FloatProperty(
-        name="Shading Rate", min=0.05, max=16.0, default=1.0,
-        description="Shading samples per pixel area (smaller: finer shading, bigger "
-                    "cache)")
-    max_layers: IntProperty(
-        name="Transparency Depth", min=1, max=64, default=8,
-        description="Most transparent surfaces seen through per subpixel sample")
-    opacity_threshold: FloatProperty(
-        name="Opacity Threshold", min=0.5, max=1.0, default=0.996, precision=3,
-        description="Accumulated opacity at which a sample stops looking through")
-    seed: IntProperty(name="Seed", min=0, default=0, description="Sampling pattern seed")
-    half_channels: BoolProperty(
-        name="Half-Float Cache", default=False,
-        description="Store the deep-framebuffer channels as 16-bit floats (half the "
-                    "memory, small error)")
-    memory_budget_mb: FloatProperty(
-        name="Memory Budget", min=16.0, max=65536.0, default=1024.0, precision=0,
-        description="Caches larger than this (MB) are cut into tiles")
     shadow_mode: EnumProperty(
         name="Shadows", default="RAYS",
         items=(("RAYS", "Ray Traced", "Shadow rays through the bake's geometry"),
@@ -99,6 +80,17 @@ class LightspeedSceneSettings(bpy.types.PropertyGroup):
         description="Where bakes are kept ('//' is the .blend's folder; the temporary "
                     "folder for an unsaved file)")
 
+
+def _bake_properties() -> dict[str, Any]:
+    """The bake knobs, derived from the bake-options schema (``engine/settings.py``):
+    defaults, ranges, labels and descriptions are the schema's, not restated here."""
+    makers = {"int": IntProperty, "float": FloatProperty, "bool": BoolProperty}
+    return {p.attr: makers[p.kind](**p.kwargs) for p in property_specs()}
+
+
+# Blender reads the annotations when the class is registered, so these join the
+# hand-written ones above (the add-on's own knobs, which are not bake options).
+LightspeedSceneSettings.__annotations__.update(_bake_properties())
 
 classes = (LightspeedEditableInput, LightspeedMaterialSettings, LightspeedLightSettings,
            LightspeedSceneSettings)

@@ -24,7 +24,7 @@ opacity evaluation, and shadow geometry is built only when some light casts shad
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
@@ -39,6 +39,7 @@ from .compress import ChannelStorage, Compression, apply_storage, choose_storage
 from .geometry import geometry_inputs
 from .hider import HiderOptions, Visibility, run_hider
 from .ifb import IndirectFramebuffer, build_ifb
+from .options import BakeOptions, OptionError  # noqa: F401 - the schema, re-exported here
 
 DEFAULT_MATERIAL = ""  # triangles with no material: Cycles' default grey diffuse
 
@@ -47,33 +48,6 @@ Progress = Callable[[str, float], None]
 
 class BakeError(RuntimeError):
     """The bake cannot go on; the message names the material, node or object."""
-
-
-@dataclass
-class BakeOptions:
-    """The knobs of a bake (their hash is part of the cache's identity)."""
-
-    spp: int = 16
-    shading_rate: float = 1.0
-    max_layers: int = 8
-    opacity_threshold: float = 0.996
-    seed: int = 0
-    dynamic: tuple[str, ...] = ()  # editable material inputs, "Material.Node.Input"
-    resolution: tuple[int, int] | None = None  # overrides the scene's (after percentage)
-    half_channels: bool = False  # float16 channels where float16 holds them (compress.py)
-    compress: bool = True  # cache compression (constants inlined, duplicates merged)
-    memory_budget_mb: float = 1024.0  # caches larger than this are cut into tiles
-    # IFB entries lighter than this share of their pixel's surface weight are pruned
-    # (ifb.prune; the filter's far tails: ~38% of entries on the demo, each pixel
-    # keeping >= 99.9% of its weight); 0 keeps the IFB exact.
-    ifb_min_weight: float = 1e-4
-
-    def to_json(self) -> dict[str, Any]:
-        """JSON-able form (for the manifest and the options hash)."""
-        d = asdict(self)
-        d["dynamic"] = sorted(self.dynamic)
-        d["resolution"] = list(self.resolution) if self.resolution else None
-        return d
 
 
 @dataclass
@@ -360,20 +334,38 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
         shader_cache = from_env()
 
     options = options or BakeOptions()
-    if not 0.0 <= options.ifb_min_weight <= 0.1:  # also refuses NaN
-        raise BakeError(f"ifb_min_weight must be in [0, 0.1] (a share of a pixel's "
-                        f"weight), not {options.ifb_min_weight!r}")
+    options.validate()  # again: a field may have been set after construction
     scene = with_resolution(scene, options.resolution)
     scene.validate()
     own_ctx = ctx is None
     if own_ctx:
         ctx = create_context()
     try:
+        check_resolution(ctx, scene)
         return _bake(scene, options, ctx, progress or (lambda what, frac: None),
                      shader_cache)
     finally:
         if own_ctx:
             ctx.release()
+
+
+def check_resolution(ctx, scene: SceneSnapshot) -> None:
+    """Refuse, before anything is allocated, a resolution the GL device cannot hold.
+
+    The raster targets are the image plus the pixel filter's guard band on every side
+    (as ``hider.run_hider`` makes them); BakeError names the resolution and the limit.
+    """
+    import math
+
+    from .filters import pixel_filter
+    from .raster import RasterError, check_target_size
+
+    margin = int(math.ceil(pixel_filter(scene.render.filter_type,
+                                        scene.render.filter_width).radius))
+    try:
+        check_target_size(ctx, scene.render.width, scene.render.height, margin)
+    except RasterError as exc:
+        raise BakeError(str(exc)) from None
 
 
 def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,

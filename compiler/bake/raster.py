@@ -93,6 +93,43 @@ class RasterError(RuntimeError):
     """The GL context or a GL resource could not be made; the message says which."""
 
 
+#: The GL limits a raster target must fit, per axis: (``ctx.info`` key, index into a
+#: pair or None). Textures, the viewport and the framebuffer all bound it.
+_WIDTH_LIMITS = (("GL_MAX_TEXTURE_SIZE", None), ("GL_MAX_VIEWPORT_DIMS", 0),
+                 ("GL_MAX_FRAMEBUFFER_WIDTH", None))
+_HEIGHT_LIMITS = (("GL_MAX_TEXTURE_SIZE", None), ("GL_MAX_VIEWPORT_DIMS", 1),
+                  ("GL_MAX_FRAMEBUFFER_HEIGHT", None))
+_GL_MIN_TEXTURE_SIZE = 1024  # what every GL 4.3 device guarantees
+
+
+def target_size_limits(ctx) -> tuple[tuple[int, str], tuple[int, str]]:
+    """The largest raster target this GL device holds: ((width, limit name), (height,
+    limit name)), each the tightest of the texture, viewport and framebuffer limits."""
+    info = ctx.info
+
+    def tightest(limits: tuple[tuple[str, int | None], ...]) -> tuple[int, str]:
+        found = [(int(info[name] if k is None else info[name][k]), name)
+                 for name, k in limits if info.get(name) is not None]
+        # The first of equal limits (the texture size, the one most often quoted).
+        return min(found, key=lambda f: f[0]) if found else \
+            (_GL_MIN_TEXTURE_SIZE, "GL_MAX_TEXTURE_SIZE")
+
+    return tightest(_WIDTH_LIMITS), tightest(_HEIGHT_LIMITS)
+
+
+def check_target_size(ctx, width: int, height: int, margin: int = 0) -> None:
+    """RasterError, before anything is allocated, when an image of ``width`` x
+    ``height`` plus a guard band of ``margin`` pixels per side exceeds the device."""
+    (max_w, name_w), (max_h, name_h) = target_size_limits(ctx)
+    tw, th = width + 2 * margin, height + 2 * margin
+    if tw <= max_w and th <= max_h:
+        return
+    limit, name = (max_w, name_w) if tw > max_w else (max_h, name_h)
+    band = f" ({tw}x{th} with the pixel filter's guard band)" if margin else ""
+    raise RasterError(f"resolution {width}x{height}{band} exceeds this GL device's limit "
+                      f"of {limit} pixels per side ({name}); lower the resolution")
+
+
 class Rasterizer:
     """Rasterises a snapshot's camera-visible instances for many passes."""
 
@@ -111,6 +148,7 @@ class Rasterizer:
             meshes=tuple(i.mesh for i in visible),
             triangles=tuple(scene.meshes[i.mesh].triangle_count for i in visible))
         self._resources: list = []
+        check_target_size(ctx, scene.render.width, scene.render.height, self.margin)
         try:
             self._build()
         except Exception:

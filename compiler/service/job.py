@@ -53,15 +53,11 @@ def _watch_parent(fd: int) -> None:
 
 
 def bake_options(options: dict[str, Any]):
-    """BakeOptions from the job's (validated) options."""
-    from ..bake.baker import BakeOptions
+    """BakeOptions from the job's (validated) options: every schema field reaches the
+    bake; one left out keeps the schema's default."""
+    from ..bake.options import BakeOptions
 
-    kw = dict(options)
-    if "dynamic" in kw:
-        kw["dynamic"] = tuple(kw["dynamic"])
-    if kw.get("resolution") is not None:
-        kw["resolution"] = tuple(int(x) for x in kw["resolution"])
-    return BakeOptions(**kw)
+    return BakeOptions.from_json(options)
 
 
 def preload() -> Any:

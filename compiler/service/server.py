@@ -52,6 +52,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
 from .. import __version__
+from ..bake.options import SCHEMA, OptionError, check_options
 from .client import TOKEN_HEADER, TERMINAL_STATES, ServiceError
 
 SCENE_EXTENSIONS = (".blend", ".usd", ".usda", ".usdc", ".lssnap")
@@ -59,9 +60,8 @@ MAX_BODY = 1 << 20
 KEEP_FINISHED = 200  # finished jobs remembered for GET /jobs
 STDERR_TAIL = 8000  # characters of a bake process's stderr kept for the error text
 
-#: BakeOptions fields a job may set, with their JSON types (checked in validate_options).
-OPTION_FIELDS = ("spp", "shading_rate", "max_layers", "opacity_threshold", "seed",
-                 "dynamic", "resolution", "half_channels", "compress", "memory_budget_mb")
+#: BakeOptions fields a job may set: every field of the one schema (bake/options.py).
+OPTION_FIELDS = tuple(spec.name for spec in SCHEMA)
 
 
 class RequestError(Exception):
@@ -75,74 +75,22 @@ class RequestError(Exception):
 # --------------------------------------------------------------------------- validation
 
 
-def _int(name: str, v: Any, lo: int, hi: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise RequestError(400, f"options.{name}: expected an integer, got {v!r}")
-    if not lo <= v <= hi:
-        raise RequestError(400, f"options.{name}: {v} is outside {lo}..{hi}")
-    return v
-
-
-def _num(name: str, v: Any, lo: float, hi: float, lo_open: bool = False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or v != v:
-        raise RequestError(400, f"options.{name}: expected a number, got {v!r}")
-    if v < lo or v > hi or (lo_open and v == lo):
-        raise RequestError(400, f"options.{name}: {v} is outside "
-                                f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
-    return float(v)
-
-
-def _bool(name: str, v: Any) -> bool:
-    if not isinstance(v, bool):
-        raise RequestError(400, f"options.{name}: expected true or false, got {v!r}")
-    return v
-
-
 def validate_options(options: Any) -> dict[str, Any]:
-    """Check a job's ``options`` (BakeOptions fields); RequestError names the field."""
+    """Check a job's ``options`` (BakeOptions fields) against the bake-options schema.
+
+    Returns them JSON-shaped (lists, floats); a bad one is a RequestError (400) with the
+    schema's message, e.g. ``options.spp: -3 is outside 1..4096``.
+    """
     if options is None:
         return {}
     if not isinstance(options, dict):
         raise RequestError(400, f"options: expected an object, got {type(options).__name__}")
-    unknown = sorted(set(options) - set(OPTION_FIELDS))
-    if unknown:
-        raise RequestError(400, f"options.{unknown[0]}: unknown option (known: "
-                                f"{', '.join(OPTION_FIELDS)})")
-    out: dict[str, Any] = {}
-    for k, v in options.items():
-        if k == "spp":
-            out[k] = _int(k, v, 1, 4096)
-        elif k == "max_layers":
-            out[k] = _int(k, v, 1, 64)
-        elif k == "seed":
-            out[k] = _int(k, v, 0, 2 ** 31 - 1)
-        elif k == "shading_rate":
-            out[k] = _num(k, v, 0.0, 64.0)
-        elif k == "opacity_threshold":
-            out[k] = _num(k, v, 0.0, 1.0, lo_open=True)
-        elif k == "memory_budget_mb":
-            out[k] = _num(k, v, 0.0, 1 << 20, lo_open=True)
-        elif k in ("half_channels", "compress"):
-            out[k] = _bool(k, v)
-        elif k == "dynamic":
-            if not isinstance(v, list):
-                raise RequestError(400, f"options.dynamic: expected a list of "
-                                        f"\"Material.Node.Input\" strings, got {v!r}")
-            for i, d in enumerate(v):
-                if not isinstance(d, str) or d.count(".") < 2 or "" in d.split(".", 1):
-                    raise RequestError(400, f"options.dynamic[{i}]: {d!r} is not "
-                                            f"\"Material.Node.Input\"")
-            out[k] = list(v)
-        elif k == "resolution":
-            if v is None:
-                out[k] = None
-                continue
-            if not isinstance(v, list) or len(v) != 2:
-                raise RequestError(400, f"options.resolution: expected [width, height] or "
-                                        f"null, got {v!r}")
-            out[k] = [_int("resolution[0]", v[0], 1, 16384),
-                      _int("resolution[1]", v[1], 1, 16384)]
-    return out
+    try:
+        checked = check_options(options, OPTION_FIELDS)
+    except OptionError as exc:
+        raise RequestError(400, f"options.{exc}") from None
+    # Tuples become lists: the options travel on as JSON (job line, API, cache key).
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in checked.items()}
 
 
 def validate_job(body: Any) -> dict[str, Any]:

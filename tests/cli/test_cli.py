@@ -60,3 +60,61 @@ def test_compare_size_mismatch_is_a_clear_error(tmp_path, capsys) -> None:
     write_image(str(tmp_path / "b.exr"), np.zeros((4, 5, 3), np.float32))
     assert cli.main(["compare", str(tmp_path / "a.exr"), str(tmp_path / "b.exr")]) == 1
     assert "differ in size" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["--spp", "-3"], "argument --spp: -3 is outside 1..4096"),
+    (["--shading-rate", "-1"], "argument --shading-rate: -1 is outside [0, 64]"),
+    (["--res", "100000x100000"], "argument --res: 100000 is outside 1..65536"),
+    (["--res", "64"], "argument --res: expected WxH"),
+    (["--ifb-min-weight", "0.5"], "argument --ifb-min-weight: 0.5 is outside [0, 0.1]"),
+    (["--dynamic", "Roughness"], "argument --dynamic: 'Roughness' is not"),
+])
+def test_bake_flags_out_of_range_exit_2_naming_the_option(tmp_path, capsys, argv,
+                                                          message) -> None:
+    """Refused before anything is loaded or baked: exit 2, the option and its range."""
+    scene = str(tmp_path / "missing.lssnap")  # never read: the flags fail first
+    for command in ("bake", "reference"):
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([command, scene, "-o", str(tmp_path / "out"), *argv])
+        assert exit_.value.code == 2
+        err = capsys.readouterr().err
+        assert f"lightspeed {command}: error: {message}" in err, err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("command", ["demo", "bench"])
+def test_demo_and_bench_take_the_same_bake_flags(tmp_path, capsys, command) -> None:
+    """Their own presets, the schema's flags and ranges: the same message and exit 2."""
+    argv = [command, "-o", str(tmp_path / "out")] + (["demo"] if command == "bench" else [])
+    for flag, value, message in (("--spp", "-3", "-3 is outside 1..4096"),
+                                 ("--shading-rate", "-1", "-1 is outside [0, 64]")):
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([*argv, flag, value])
+        assert exit_.value.code == 2
+        assert f"argument {flag}: {message}" in capsys.readouterr().err
+    demo = cli.build_parser().parse_args(["demo"])
+    assert (demo.spp, demo.res, demo.shading_rate) == (4, (480, 270), 1.0)
+
+
+def test_a_resolution_beyond_the_gl_device_is_exit_1_not_a_traceback(tmp_path, capsys,
+                                                                      gl_ctx) -> None:
+    from lightspeed.compiler.bake.raster import target_size_limits
+
+    from tests.support.synthetic import scene
+
+    (max_w, name), _ = target_size_limits(gl_ctx)
+    snap = tmp_path / "s.lssnap"
+    scene().save(snap)
+    if max_w + 1 <= 65536:
+        argv = ["--res", f"{max_w + 1}x8"]
+        code = cli.main(["bake", str(snap), "-o", str(tmp_path / "c"), *argv])
+        err = capsys.readouterr().err
+        assert code == 1 and "Traceback" not in err, err
+        assert (f"error: resolution {max_w + 1}x8 " in err and
+                f"exceeds this GL device's limit of {max_w} pixels per side ({name})" in err)
+    else:  # the device holds the schema's largest image: the schema's range refuses more
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["bake", str(snap), "-o", str(tmp_path / "c"), "--res", "65537x8"])
+        assert exit_.value.code == 2
+    assert not (tmp_path / "c").exists()

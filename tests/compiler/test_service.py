@@ -372,6 +372,47 @@ def test_submissions_are_validated_and_errors_name_the_field(service, tmp_path) 
     assert ok["options"]["resolution"] == [32, 18] and ok["cache"] == cache
 
 
+def test_out_of_range_options_are_400_with_the_schemas_message(service, tmp_path) -> None:
+    """The service's checks are the bake-options schema's: the CLI's range text, HTTP 400;
+    every field (ifb_min_weight, compress included) is accepted and reaches the job."""
+    from lightspeed.compiler.bake.options import BakeOptions, OptionError
+    from lightspeed.compiler.service.job import bake_options
+
+    snap = tmp_path / "s.lssnap"
+    _scene().save(snap)
+    c = service.client()
+    for options in ({"spp": -3}, {"shading_rate": -1}, {"ifb_min_weight": 0.2},
+                    {"resolution": [100000, 100000]}, {"opacity_threshold": 0}):
+        (name, value), = options.items()
+        value = tuple(value) if isinstance(value, list) else value
+        with pytest.raises(OptionError) as want:  # what BakeOptions (and the CLI) say
+            BakeOptions(**{name: value})
+        with pytest.raises(ServiceError) as err:
+            c.submit_bake(str(snap), str(tmp_path / "c"), options)
+        assert err.value.status == 400 and f"options.{want.value}" in str(err.value), \
+            str(err.value)
+    assert "options.spp: -3 is outside 1..4096" in _submit_error(c, snap, tmp_path,
+                                                                 {"spp": -3})
+    assert "options.shading_rate: -1 is outside [0, 64]" in _submit_error(
+        c, snap, tmp_path, {"shading_rate": -1})
+    every = {"spp": 2, "shading_rate": 0.5, "max_layers": 2, "opacity_threshold": 0.9,
+             "seed": 1, "dynamic": ["Plain.BSDF.Roughness"], "resolution": [16, 8],
+             "half_channels": True, "compress": False, "memory_budget_mb": 8,
+             "ifb_min_weight": 0.0}
+    job = validate_job({"scene": str(snap), "cache": str(tmp_path / "c"), "options": every})
+    assert bake_options(job["options"]) == BakeOptions(
+        spp=2, shading_rate=0.5, max_layers=2, opacity_threshold=0.9, seed=1,
+        dynamic=("Plain.BSDF.Roughness",), resolution=(16, 8), half_channels=True,
+        compress=False, memory_budget_mb=8.0, ifb_min_weight=0.0)
+
+
+def _submit_error(c, snap, tmp_path, options) -> str:
+    with pytest.raises(ServiceError) as err:
+        c.submit_bake(str(snap), str(tmp_path / "c"), options)
+    assert err.value.status == 400
+    return str(err.value)
+
+
 def test_unknown_jobs_and_endpoints_are_404(service) -> None:
     c = service.client()
     for call in (lambda: c.job("nope"), lambda: c.cancel("nope")):
