@@ -109,12 +109,22 @@ class RelightWorker:
     def __init__(self, *, light_samples: int | None = None, world_samples: int = 16,
                  shadow_mode: str | None = None, backend: str = "gl",
                  context_factory: Callable[[], Any] | None = None,
+                 session_factory: Callable[..., Any] | None = None,
                  name: str = "lightspeed-relight") -> None:
+        """Settings for the Session it will load.
+
+        ``context_factory`` makes the GL context on the worker thread (default: the
+        project's EGL context, released by the worker; a context from a factory is the
+        caller's to release).  ``session_factory(cache_dir, backend=, ctx=,
+        light_samples=, world_samples=, [shadow_mode=])`` makes the session (default:
+        :class:`lightspeed.runtime.session.Session`).
+        """
         self.light_samples = light_samples
         self.world_samples = world_samples
         self.shadow_mode = shadow_mode
         self.backend = backend
         self._context_factory = context_factory
+        self._session_factory = session_factory
         self._queue: queue.Queue = queue.Queue()
         self._lock = threading.Lock()
         self._frame: Frame | None = None
@@ -194,7 +204,7 @@ class RelightWorker:
     def _make_context(self) -> Any:
         if self._context_factory is not None:
             return self._context_factory()
-        from lightspeed.compiler.bake.raster import create_context
+        from lightspeed.compiler.gl_context import create_context
 
         return create_context()
 
@@ -286,18 +296,22 @@ class RelightWorker:
                 self._status.message = ""
 
     def _load(self, old: Any, ctx: Any, cache_dir: str, target: Target) -> tuple[Any, str]:
-        from lightspeed.runtime.session import Session
+        factory = self._session_factory
+        if factory is None:
+            from lightspeed.runtime.session import Session
 
+            factory = Session
         self._set("loading", f"loading {cache_dir}", cache_dir=cache_dir)
         if old is not None:
             old.release()
         try:
-            session = Session(cache_dir, backend=self.backend, ctx=ctx,
+            session = factory(cache_dir, backend=self.backend, ctx=ctx,
                               light_samples=self.light_samples,
                               world_samples=self.world_samples,
                               **session_kwargs(self.shadow_mode))
-            if session.backend_note and session.backend_note not in self.notes:
-                self.notes.append(session.backend_note)
+            note = getattr(session, "backend_note", "")
+            if note and note not in self.notes:
+                self.notes.append(note)
         except Exception as exc:
             self._set("error", f"cannot load the cache {cache_dir}: {_one_line(exc)}",
                       cache_dir="")

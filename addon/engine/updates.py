@@ -8,9 +8,12 @@ something a bake cache was made for (camera, geometry, a non-editable material i
 render resolution, world), which needs a re-bake.
 
 Most of this module is pure logic over plain data (:class:`Update`, :class:`Target`,
-:class:`Light`, :class:`Material`), so it is tested without Blender.  The thin bpy part
-(:func:`read_updates`, :func:`read_target`, :func:`read_material`) only reads; it imports
-bpy lazily and is what the viewport calls with the real depsgraph.
+:class:`Light`, :class:`Material`), so it is tested without Blender.  The readers the
+viewport calls with the real depsgraph only read: :func:`read_updates`,
+:func:`read_view_state`, :func:`editable_paths` and :func:`frozen_lights` use nothing but
+the objects they are given (tested with stand-ins); :func:`read_lights` and
+:func:`read_material` go through the exporter, which imports bpy, only when called.
+Importing this module never imports bpy.
 
 Cache identity: :func:`scene_key` hashes the snapshot *without* its lights and without
 the values of the editable material inputs (both are edits the cache serves), plus the
@@ -290,12 +293,6 @@ def carry_frozen(old: Target | None, new: Target) -> Target:
     return Target(lights, dict(new.material_values), new.frozen)
 
 
-def target_of(snapshot: SceneSnapshot, editable: Iterable[str]) -> Target:
-    """The target a snapshot describes (what a cache baked from it shows unedited)."""
-    return Target({lt.name: lt for lt in snapshot.lights},
-                  material_values(snapshot.materials.values(), editable))
-
-
 # --------------------------------------------------------------------------- materials
 
 
@@ -324,16 +321,7 @@ def material_digest(mat: Material, editable: Iterable[str]) -> str:
     Two materials with the same digest bake the same cache; a difference in an
     editable input's value is an edit, any other difference a re-bake.
     """
-    want = set(editable)
-    m = copy.deepcopy(mat)
-    if m.node_tree is not None:
-        prefix = m.name + "."
-        for node in m.node_tree.nodes:
-            for s in node.inputs:
-                if (f"{prefix}{node.name}.{s.name}" in want
-                        or f"{prefix}{node.name}.{s.identifier}" in want):
-                    s.default = None
-    return _digest(m)
+    return _digest(_strip_material(mat, set(editable)))
 
 
 # --------------------------------------------------------------------------- cache key
@@ -361,6 +349,7 @@ def scene_key(snapshot: SceneSnapshot, editable: Iterable[str]) -> str:
 
 
 def _strip_material(mat: Material, want: set[str]) -> Material:
+    """``mat`` with its editable inputs' (``want``) values set to None (a copy if any)."""
     if mat.node_tree is None or not any(p.startswith(mat.name + ".") for p in want):
         return mat
     m = copy.deepcopy(mat)

@@ -5,7 +5,9 @@ baked once through ``bpy.ops.lightspeed.bake()`` (the compiler service, started 
 demand); the tests then drive the real engine paths: ``bpy.ops.render.render`` with
 engine LIGHTSPEED, the viewport's update sorting with the real depsgraph (through a
 ``depsgraph_update_post`` handler, where ``depsgraph.updates`` is filled), the
-relighting worker thread, a killed service, a batch render of a saved .blend.
+relighting worker thread, a killed service, a batch render of a saved .blend.  The bpy-free
+logic (update sorting, edits, the worker's queue) is tested without Blender in
+``test_updates.py`` and ``test_relight.py``.
 """
 
 from __future__ import annotations
@@ -24,104 +26,10 @@ import pytest
 import bpy  # noqa: E402  (the bpy layer: never skipped)
 
 from lightspeed.compiler.imageio import read_image, write_image  # noqa: E402
-from lightspeed.compiler.scene import Light, Material, Node, NodeTree, Socket  # noqa: E402
 
 RES = (48, 27)
 SPP = 4
 TOL_REL = 1e-5  # F12 vs `lightspeed render` of the same cache: same GL program, same data
-
-
-# --------------------------------------------------------------------------- pure logic
-
-
-def test_sort_updates_pure():
-    """Light/material updates are re-reads; camera, geometry, world are re-bake reasons."""
-    from lightspeed.addon.engine.updates import Update, sort_updates
-
-    plan = sort_updates([Update("OBJECT", "Key", "LIGHT", transform=True),
-                         Update("LIGHT", "Key"),
-                         Update("OBJECT", "Ground", "MESH"),  # selection only
-                         Update("MATERIAL", "Gold", shading=True),
-                         Update("MESH", "Ground", shading=True),  # material slot shading
-                         Update("NODETREE", "Shader Nodetree", embedded=True)],
-                        camera="Camera")
-    assert plan.lights_changed and plan.materials == {"Gold"} and not plan.rebake
-    plan = sort_updates([Update("OBJECT", "Camera", "CAMERA", transform=True),
-                         Update("OBJECT", "Ground", "MESH", geometry=True),
-                         Update("WORLD", "World", shading=True),
-                         Update("NODETREE", "Group")], camera="Camera")
-    assert len(plan.rebake) == 3 and plan.all_materials
-    assert sort_updates([Update("OBJECT", "Other", "CAMERA", transform=True)],
-                        camera="Camera").empty
-
-
-def test_diff_lights_and_frozen_pure():
-    """Only changed editable props are sent; a type change is remove + add; frozen waits."""
-    from lightspeed.addon.engine.updates import (AddLight, RemoveLight, SetLight, Target,
-                                                 carry_frozen, diff_lights, diff_targets)
-
-    a = {"K": Light("K", energy=10.0), "S": Light("S", type="SPOT")}
-    b = {"K": Light("K", energy=20.0), "S": Light("S", type="POINT"), "N": Light("N")}
-    edits = diff_lights(a, b)
-    assert SetLight("K", {"energy": 20.0}) in edits
-    assert [type(e) for e in edits if getattr(e, "name", None) == "S"] == [RemoveLight]
-    assert any(isinstance(e, AddLight) and e.light.name == "S" and e.light.type == "POINT"
-               for e in edits)
-    moved = Light("K", energy=10.0)
-    moved.matrix_world = moved.matrix_world.copy()
-    moved.matrix_world[0, 3] = 2.0
-    (e,) = diff_lights({"K": a["K"]}, {"K": moved})
-    assert set(e.props) == {"matrix_world"} and e.props["matrix_world"].shape == (4, 4)
-    old = Target({"K": a["K"]})
-    frozen = carry_frozen(old, Target({"K": b["K"]}, frozen=frozenset({"K"})))
-    assert frozen.lights["K"].energy == 10.0 and diff_targets(old, frozen) == []
-    thawed = Target({"K": b["K"]})
-    assert diff_targets(frozen, thawed) == [SetLight("K", {"energy": 20.0})]
-
-
-def test_scene_key_ignores_lights_and_editable_values_pure():
-    """The cache key survives light edits and editable values, not other changes."""
-    from lightspeed.addon.engine.updates import material_digest, scene_key
-    from lightspeed.compiler.scene import SceneSnapshot
-
-    def snap(rough: float, color: float, energy: float) -> SceneSnapshot:
-        node = Node("BSDF", "ShaderNodeBsdfPrincipled",
-                    inputs=[Socket("Roughness", "Roughness", "VALUE", rough),
-                            Socket("Base Color", "Base Color", "RGBA", (color, 0.0, 0.0, 1.0))])
-        s = SceneSnapshot(materials={"M": Material("M", NodeTree("M", nodes=[node]))},
-                          lights=[Light("K", energy=energy)])
-        return s
-
-    ed = ["M.BSDF.Roughness"]
-    k = scene_key(snap(0.5, 0.8, 10.0), ed)
-    assert scene_key(snap(0.1, 0.8, 99.0), ed) == k
-    assert scene_key(snap(0.5, 0.3, 10.0), ed) != k
-    assert scene_key(snap(0.1, 0.8, 10.0), []) != scene_key(snap(0.5, 0.8, 10.0), [])
-    m1, m2 = snap(0.5, 0.8, 1).materials["M"], snap(0.2, 0.8, 1).materials["M"]
-    assert material_digest(m1, ed) == material_digest(m2, ed)
-    assert material_digest(m1, []) != material_digest(m2, [])
-
-
-def test_worker_reports_a_bad_cache_as_state(tmp_path):
-    """A cache that cannot load is a status message; the thread stays up and stops."""
-    from lightspeed.addon.engine.relight import RelightWorker
-    from lightspeed.addon.engine.updates import Target
-
-    w = RelightWorker().start()
-    try:
-        w.load(str(tmp_path / "nothing"), Target())
-        deadline = time.monotonic() + 20
-        while w.status.state != "error" and time.monotonic() < deadline:
-            time.sleep(0.02)
-        st = w.status
-        assert st.state == "error" and "nothing" in st.message and "manifest" in st.message
-        assert w.alive and w.latest() is None
-        fut = w.call(lambda s: 1)
-        with pytest.raises(RuntimeError):
-            fut.result(10)
-    finally:
-        w.stop()
-    assert not w.alive
 
 
 # --------------------------------------------------------------------------- fixtures
@@ -516,14 +424,15 @@ def test_service_killed_mid_bake_is_reported_and_restarted(scene):
     and the next bake starts a new service."""
     from lightspeed.addon.engine import bake_job
     from lightspeed.addon.engine.export import export_scene
-    from lightspeed.addon.engine.viewport import render_size, settings_of
+    from lightspeed.addon.engine.settings import bake_options, settings_of
+    from lightspeed.addon.engine.viewport import render_size
     from lightspeed.compiler.bake.cache_io import load_bake
 
     old_cache = scene["test_cache"]
     scene.lightspeed.samples = SPP + 4  # another cache: a real bake to interrupt
     try:
         snap = export_scene(bpy.context.evaluated_depsgraph_get())
-        options = bake_job.bake_options(settings_of(scene), [], render_size(scene), True)
+        options = bake_options(settings_of(scene), [], render_size(scene), True)
         job = bake_job.submit(bake_job.SERVICE, snap, options,
                               os.path.dirname(old_cache))
         pid = bake_job.SERVICE.process.pid
