@@ -49,7 +49,7 @@ from lightspeed.cli.common import parse_res
 from lightspeed.cli.demo import build_demo_blend
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
-from lightspeed.compiler.bake.raster import create_context
+from lightspeed.compiler.gl_context import create_context
 from lightspeed.compiler.blendfile import load_scene
 from lightspeed.compiler.lights import light_instance
 from lightspeed.runtime.session import Session

@@ -44,7 +44,7 @@ import numpy as np
 from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.ifb import LEVELS
-from lightspeed.compiler.bake.raster import create_context
+from lightspeed.compiler.gl_context import create_context
 from lightspeed.compiler.bake.tiles import plan_tiles, tile_bytes
 from lightspeed.compiler.lights import light_instance
 from lightspeed.runtime.gl_backend import GLBackend

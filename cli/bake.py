@@ -11,7 +11,7 @@ from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
 def cmd_bake(args: argparse.Namespace) -> int:
     """Compile and bake SCENE into the cache directory CACHE."""
     from lightspeed.compiler.bake.baker import BakeError, bake
-    from lightspeed.compiler.bake.raster import RasterError
+    from lightspeed.compiler.gl_context import GLError
     from lightspeed.compiler.bake.cache_io import write_bake
     from lightspeed.compiler.blendfile import load_scene
 
@@ -20,7 +20,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     try:
         result = bake(scene, bake_options(args), progress=bake_progress(args))
-    except (BakeError, RasterError) as exc:  # incl. a resolution the GL device cannot hold
+    except (BakeError, GLError) as exc:  # incl. a resolution the GL device cannot hold
         raise CommandError(str(exc)) from exc
     result.timings["load_s"] = t1 - t0
     t2 = time.perf_counter()

@@ -1091,13 +1091,6 @@ def lib_call(name: str, *args: Any, origin: Origin | None = None) -> tuple[Node,
     )
 
 
-def transform_direction(v: Node, c0: Node, c1: Node, c2: Node, *,
-                        origin: Origin | None = None) -> Node:
-    """``M @ v`` for a 3x3 matrix given by its columns (matrix-free transform)."""
-    return (c0 * component(v, 0, origin=origin) + c1 * component(v, 1, origin=origin)
-            + c2 * component(v, 2, origin=origin))
-
-
 def _closure_builder(op_name: str) -> Callable[..., Node]:
     def build(*args: Any, origin: Origin | None = None, **kw: Any) -> Node:
         attrs = {k: kw.pop(k) for k in ("fresnel", "aniso") if k in kw}

@@ -4,19 +4,24 @@ For one compiled material and the light types it is combined with: IR op counts 
 whole (optimized) shader, of its static part, of its dynamic surface part and of the
 light programs; the size of the combined GLSL kernel (characters and lines); and the
 cached channels the analysis marks (the scalars per shading sample before compression:
-Figure 5's "dynamic (caching analysis)" column).  The baker fills ``varying`` and
-``unique`` (Figure 5's columns after cache compression) with :meth:`with_compression`.
+Figure 5's "dynamic (caching analysis)" column).  :func:`material_stats` reads a compiled
+material; :func:`baked_material_stats` a baked one, with ``varying`` and ``unique``
+(Figure 5's columns after cache compression) filled from the bake's compression
+(``bench/material_stats.py`` tabulates them for the bundled scenes).
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
 
 from .backends import glsl
 from .ir import Program
 from .program import CompiledMaterial
+
+if TYPE_CHECKING:
+    from .bake.baker import MaterialBake
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,34 @@ def material_stats(compiled: CompiledMaterial, light_programs: Sequence[Program]
         channels=len(compiled.layout.channels),
         channel_scalars=compiled.layout.scalars,
         dynamic_params=len(compiled.dynamic_params),
+    )
+
+
+def baked_material_stats(baked: "MaterialBake", light_programs: Sequence[Program],
+                         kernel: glsl.GlslKernel | None = None) -> MaterialStats:
+    """Statistics of a baked material combined with ``light_programs``: a bake keeps
+    the lowered shader (not the optimized one), so ``ops_total`` counts that; the
+    channel scalars are the analysis's before compression and ``varying`` / ``unique``
+    what compression left.  The kernel (with shadows) is built when not given."""
+    if kernel is None:
+        surface = glsl.generate_glsl(baked.dynamic, baked.layout, baked.name or "m")
+        kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(p)
+                                             for p in light_programs], shadows=True)
+    comp = baked.compression
+    return MaterialStats(
+        material=baked.name or "(default)",
+        lights=tuple(str(p.get_meta("light_type", p.name)) for p in light_programs),
+        ops_total=baked.lowered.op_count(),
+        ops_static=baked.static.op_count(),
+        ops_dynamic=baked.dynamic.op_count(),
+        ops_lights=sum(p.op_count() for p in light_programs),
+        glsl_chars=len(kernel.source),
+        glsl_lines=kernel.lines,
+        channels=len(baked.layout.channels),
+        channel_scalars=comp.scalars_dynamic,
+        dynamic_params=len(baked.dynamic_params),
+        varying_scalars=comp.scalars_varying,
+        unique_scalars=comp.scalars_unique,
     )
 
 

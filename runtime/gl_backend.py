@@ -51,7 +51,7 @@ class GLBackendBase:
         self.bake = bake
         self.own_ctx = ctx is None
         if ctx is None:
-            from lightspeed.compiler.bake.raster import create_context
+            from lightspeed.compiler.gl_context import create_context
 
             ctx = create_context()
         self.ctx = ctx

@@ -11,7 +11,11 @@ The baker writes a graph description for exactly what the scene needs
   downstream of it (an edge into a node that declares ``depends_on`` carries only those
   aspects: a colour edit does not reach a shadow node); :meth:`Graph.run` executes, in
   topological order, only the stale nodes upstream of a target at one level, a batch of
-  same-kind nodes at a time, through executors the session supplies.
+  same-kind nodes at a time, through executors the session supplies;
+* node *versions* (:meth:`Graph.version`): every mark stamps the nodes it reaches with
+  the next tick of one clock per graph, per aspect.  A stamp never repeats, so a value
+  keyed by versions is current exactly while no mark has reached its node since, and a
+  node removed and added again under its name has versions its predecessor never had.
 
 The refinement scheduler is the ``display`` node's validity: after an edit no level is
 current; the next level to render is the one after the highest current one.
@@ -19,9 +23,10 @@ current; the next level to render is the one after the highest current one.
 
 from __future__ import annotations
 
+import itertools
 import os
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any, Callable, Collection, Iterable, Mapping
 
 GRAPH_FORMAT = 2
 PORT_TYPES = frozenset({"bvh", "params", "visibility", "colors", "level", "image"})
@@ -307,6 +312,10 @@ class Graph:
             n.name: {lv: {"(initial)"} for lv in range(levels)} for n in desc.nodes}
         self.trail: list[str] = []  # what the last run executed, in order
         self.runs: dict[str, int] = {n.name: 0 for n in desc.nodes}
+        # node -> aspect -> the clock's tick at the last mark with that aspect reaching it
+        self._clock = itertools.count(1)
+        made = next(self._clock)
+        self._stamps: dict[str, dict[str, int]] = {n.name: {ALL: made} for n in desc.nodes}
 
     def replace(self, desc: GraphDesc, changed: Iterable[str] = ()) -> None:
         """Adopt a changed description (a light added or removed); nodes that survive keep
@@ -319,6 +328,8 @@ class Graph:
                                                           range(self.levels)})
                          for n in desc.nodes}
         self.runs = {n.name: self.runs.get(n.name, 0) for n in desc.nodes}
+        self._stamps = {n.name: self._stamps[n.name] if n.name in old_valid else {}
+                        for n in desc.nodes}
         for n in desc.nodes:
             if n.name not in old_valid:
                 self.mark(n.name, ALL, "(added)")
@@ -342,13 +353,35 @@ class Graph:
                 seen.add(succ)
                 hit.append(succ)
                 stack.append(succ)
+        stamp = next(self._clock)
         for n in hit:
+            self._stamps[n][aspect] = stamp
             self._valid[n].clear()
             for lv in range(self.levels):
                 self._reasons[n].setdefault(lv, set()).add(why)
         if self.debug:
             print(f"[graph] mark {name} ({aspect}): {', '.join(hit)}")
         return hit
+
+    def version(self, name: str, aspects: Collection[str] | None = None,
+                ignore: Collection[str] = ()) -> int:
+        """The tick of the last mark that reached ``name`` with one of ``aspects`` (None:
+        any) not in ``ignore``; marks of every aspect (:data:`ALL`, and the node's
+        creation) always count.
+
+        Values computed from a node are current while its version is unchanged: key them
+        by it.  Ticks come from one clock per graph and never repeat.
+        """
+        try:
+            stamps = self._stamps[name]
+        except KeyError:
+            raise GraphError(f"graph: no node named '{name}'") from None
+        best = 0
+        for a, t in stamps.items():  # a loop: this is asked for on every edit
+            if t > best and (a == ALL or ((aspects is None or a in aspects)
+                                          and a not in ignore)):
+                best = t
+        return best
 
     def valid(self, name: str, level: int) -> bool:
         """Whether ``name``'s output is current at ``level``."""

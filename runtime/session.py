@@ -21,6 +21,12 @@ the stale nodes the level needs:
 * ``gather`` through the indirect framebuffer makes the image of the level; ``display``
   keeps it, so asking again for a current level costs nothing.
 
+What each level holds for the unfrozen light (its colours, unit contributions, gathered
+images) is one :class:`~lightspeed.runtime.contributions.LevelContributions` whose
+entries are keyed by the graph's node versions: an edit only marks the graph, and
+nothing is reset by hand.  Shadows and the light cache's configurations are keyed by the
+light node's versions too, so a light removed and added again is a new light.
+
 The refinement scheduler (:meth:`Session.next_level`, :meth:`Session.refine`) is the
 display's validity: after an edit, level 0 (4x4 blocks) first, then 2x2, one entry per
 pixel and full, until a new edit arrives.  Edits the cache cannot serve (geometry,
@@ -33,7 +39,6 @@ OpenGL 4.3 context can be made.
 from __future__ import annotations
 
 import copy
-import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -49,6 +54,8 @@ from lightspeed.compiler.bake.ifb import LEVELS
 from lightspeed.compiler.lights import emitted_color, light_instance
 from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 
+from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT, Factors,
+                            LevelContributions, Scaled, UnitContribution)
 from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
 from .light_cache import LightCache
 
@@ -90,19 +97,11 @@ class RenderResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-_UIDS = itertools.count()
-
-
 @dataclass
 class _LightState:
+    # Its versions are its graph node's (LevelContributions.shape_key, config_key).
     light: Light
     instance: nb.LightInstance
-    version: int = 0  # bumps on every edit
-    shape_version: int = 0  # bumps when the light moves or changes shape
-    # One per light added (a light removed and added again under its name is another
-    # light: its shadows and cached contribution must not be the old one's).
-    uid: int = field(default_factory=lambda: next(_UIDS))
-    shading_version: int = 0  # bumps on edits other than SCALE_PROPS and FACTOR_PROPS
 
 
 def _euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
@@ -182,9 +181,6 @@ def coarse_shadow_samples(level: int, samples: int) -> int:
     if level >= LEVELS - 1:
         return samples
     return max(1, samples >> (2 * (LEVELS - 1 - level)))
-
-
-Factors = tuple[float, float]  # (diffuse_factor, specular_factor)
 
 
 def factor_terms(f: Factors, bases: list[Factors], tol: float = 1e-9
@@ -319,31 +315,15 @@ class Session:
         self.unfrozen: str | None = None
         self._points = bshade.shading_points(self.bake)
         self._shadow_ctx = None
+        # Shape key (contributions.shape_key) -> that shape's shadow visibility.
         self._vis: dict[tuple[str, int], _Visibility] = {}
-        # (light, key) -> the light instance and visibility that configuration had: the
-        # light cache reshades old configurations to subtract them (paper 5.3).
-        self._configs: dict[tuple[str, Any], tuple[nb.LightInstance, Any]] = {}
+        # (light, config key) -> the light instance and visibility that configuration
+        # had: the light cache reshades old configurations to subtract them (paper 5.3).
+        self._configs: dict[tuple[str, int], tuple[nb.LightInstance, Any]] = {}
         self._prefix_mask = self._level_masks()
-        # The unfrozen light's colours per level, and the display's image per level.
-        self._unfrozen_colors: list[np.ndarray | None] = [None] * LEVELS
-        self._images: list[np.ndarray | None] = [None] * LEVELS
-        # Per level, materials whose cached slice must be re-summed (an input changed).
-        self._stale_slices: list[set[int]] = [set() for _ in range(LEVELS)]
-        # Per level, the unfrozen light's contributions at unit colour and energy:
-        # (key, {factors: (colours, materials shaded)}), one per factor vector shaded.
-        # Colour/energy/factor edits only recombine them.
-        self._unit: list[tuple[Any, dict[Factors, tuple[np.ndarray, set[int]]]] | None] = \
-            [None] * LEVELS
-        self._material_edits = 0
-        # Per level, (unit entry, [(factors, weight)]) when the unfrozen colours are
-        # exactly a weighted sum of the unit contributions; the gather is linear, so the
-        # image is then the cache's image plus each weight x that unit's image, each
-        # gathered once.
-        self._scaled: list[tuple[Any, list[tuple[Factors, np.ndarray]]] | None] = \
-            [None] * LEVELS
-        # ("cache", level) -> (key, image); ("unit", level) -> (unit key, {factors:
-        # (materials shaded, image)}).
-        self._gathered: dict[tuple[str, int], tuple[Any, Any]] = {}
+        # Per level: the unfrozen light's colours and unit contributions, the gathered
+        # images, the display's image; keyed by the graph's versions.
+        self.contributions = LevelContributions(self.graph, LEVELS, self.n)
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
                                       "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0}
         self._gl = None
@@ -405,10 +385,8 @@ class Session:
             return
         for old in (self.unfrozen, name):
             if old is not None and self.graph.desc.get(f"light:{old}") is not None:
-                self.graph.mark(f"light:{old}", "unfreeze", "unfreeze")  # not its shadows
+                self.graph.mark(f"light:{old}", UNFREEZE_ASPECT, "unfreeze")  # not shadows
         self.graph.mark("light_cache", ALL, "unfreeze")
-        self._unfrozen_colors = [None] * LEVELS
-        self._scaled = [None] * LEVELS
         self.unfrozen = name
 
     def set_light(self, name: str, **props: Any) -> None:
@@ -423,14 +401,14 @@ class Session:
             self._replace_light_nodes(name, trial)
         st.light = trial
         st.instance = self._instance_for(st.light, st.instance.samples)
-        st.version += 1
-        if moved:
-            st.shape_version += 1
-        if any(k not in SCALE_PROPS + FACTOR_PROPS for k in props):
-            st.shading_version += 1
         self._unfreeze(name)
-        self.graph.mark(f"light:{name}", graphgen.SHAPE_ASPECT if moved else "color",
-                        f"light:{name}")
+        if moved:
+            aspect = graphgen.SHAPE_ASPECT
+        elif all(k in SCALE_PROPS + FACTOR_PROPS for k in props):
+            aspect = RESCALE_ASPECT  # the unit contributions only recombine
+        else:
+            aspect = SHADING_ASPECT
+        self.graph.mark(f"light:{name}", aspect, f"light:{name}")
 
     def add_light(self, light: Light) -> None:
         """Add a light of any type (its name must be new)."""
@@ -481,9 +459,6 @@ class Session:
                               f"bake again with --dynamic \"{name}\"")
         k = self._param_material[name]
         self.material_params[name] = self._checked_input(k, name, value)
-        self._material_edits += 1
-        for level in range(LEVELS):
-            self._stale_slices[level].add(k)
         mb = self.bake.materials[k]
         self.graph.mark(f"material:{mb.name or '(default)'}", ALL,
                         f"material:{mb.name or '(default)'}")
@@ -537,7 +512,7 @@ class Session:
     def _visibility(self, name: str, level: int = LEVELS - 1) -> np.ndarray | None:
         """Visibility of a light's current shape, traced only as far as ``level`` needs."""
         st = self._lights[name]
-        key = (st.uid, st.shape_version)
+        key = self.contributions.shape_key(name)
         if key not in self._vis:
             recv = bshade.receiver_mask(self.scene, st.light, self.bake.instances,
                                         self.bake.sample_instance)
@@ -598,17 +573,17 @@ class Session:
             self._maps = ShadowMaps(self._gl.ctx, self._shadow_ctx)
         return self._maps
 
-    def _key(self, name: str) -> tuple:
+    def _key(self, name: str) -> int:
         """The current configuration of a light (registered for later subtraction).
 
         Material inputs are not part of it: a material edit re-sums that material's slice
         of the cache, so old configurations reshaded with the new inputs still cancel.
         """
-        st = self._lights[name]
-        key = (st.uid, st.version, st.shape_version)
+        key = self.contributions.config_key(name)
         if (name, key) not in self._configs:
             self._visibility(name, 0)  # make sure the shape's record exists
-            self._configs[(name, key)] = (st.instance, self._vis[(st.uid, st.shape_version)])
+            self._configs[(name, key)] = (self._lights[name].instance,
+                                          self._vis[self.contributions.shape_key(name)])
         return key
 
     def _contribution(self, level: int, name: str, key: Any) -> np.ndarray:
@@ -625,15 +600,15 @@ class Session:
             live.add((self.unfrozen, self._key(self.unfrozen)))
         for ck in [ck for ck in self._configs if ck not in live]:
             del self._configs[ck]
-        current = {(st.uid, st.shape_version) for st in self._lights.values()}
+        current = {self.contributions.shape_key(n) for n in self._lights}
         for vk in [vk for vk in self._vis if vk not in current]:
             del self._vis[vk]
 
     def _shade(self, level: int, names: list[str], emission: bool = False,
                materials: set[int] | None = None) -> np.ndarray:
         vis = [self._visibility(n, level) for n in names]
-        coarse = all(not self._vis[(self._lights[n].uid, self._lights[n].shape_version)]
-                     .done_full for n in names) and level < LEVELS - 1
+        coarse = all(not self._vis[self.contributions.shape_key(n)].done_full
+                     for n in names) and level < LEVELS - 1
         return self._shade_with(level, [self._lights[n].instance for n in names], vis,
                                 emission, materials, coarse)
 
@@ -684,6 +659,9 @@ class Session:
         """The unfrozen light over the stale materials (frozen lights: the cache's job)."""
         t0 = time.perf_counter()
         u = self.unfrozen
+        if u is None:  # every light is in the light cache
+            self._tick("shade_s", t0)
+            return
         own = {f"light:{u}", f"shadow:{u}", "unfreeze", "(initial)", "(added)"}
         mats = set()
         for node in nodes:
@@ -691,16 +669,16 @@ class Session:
             k = int(node.attr("index"))
             if why & own or any(r.startswith("material:") for r in why):
                 mats.add(k)
-        if self._unfrozen_colors[level] is None:
-            self._unfrozen_colors[level] = np.zeros((self.n, 3), np.float32)
+        entry, made = self.contributions.unfrozen(level, u)
+        if made:  # another light, or this one unfrozen again: all of it
             mats = set(range(len(self.bake.materials)))
-        buf = self._unfrozen_colors[level]
-        if u is not None and mats:
+        buf = entry.colors
+        if mats:
             reached = {int(self.graph.desc.node(s).attr("index"))
                        for s in self.graph.desc.successors(f"light:{u}")
                        if self.graph.desc.node(s).kind == "shade"}
             lit = mats & reached
-            self._scaled[level] = None
+            entry.scaled = None
             if lit:
                 c, scaled = self._unfrozen_colors_for(level, u, lit, reached)
                 for k in lit:
@@ -709,16 +687,16 @@ class Session:
                 # The full level's gather is the expensive one (every IFB entry); the
                 # coarse levels' block gathers are cheaper than an image multiply-add.
                 if lit == reached and level == LEVELS - 1:
-                    self._scaled[level] = scaled
+                    entry.scaled = scaled
             for k in mats - reached:
                 mb = self.bake.materials[k]
                 buf[mb.start:mb.start + mb.count] = 0.0
         self._tick("shade_s", t0)
 
     def _unfrozen_colors_for(self, level: int, name: str, mats: set[int], reached: set[int]
-                             ) -> tuple[np.ndarray, tuple[Any, list] | None]:
-        """The unfrozen light's colours over ``mats``, and (unit entry, [(factors,
-        weight)]) when they are a weighted sum of its unit contributions.
+                             ) -> tuple[np.ndarray, Scaled | None]:
+        """The unfrozen light's colours over ``mats``, and (unit contributions,
+        [(factors, weight)]) when they are a weighted sum of them.
 
         The contribution at unit colour and energy is shaded once per shape, shading
         parameters, material inputs and factor vector (:func:`next_basis`: the light's
@@ -739,22 +717,20 @@ class Session:
         read = frozenset().union(*(self._factor_inputs[k] for k in reached))
         f = tuple(float(getattr(st.light, p)) if p in read else 0.0 for p in FACTOR_PROPS)
         vis = self._visibility(name, level)
-        full = self._vis[(st.uid, st.shape_version)].done_full  # coarse shadows differ
-        key = (st.uid, st.shading_version, st.shape_version, self._material_edits, full)
-        entry = self._unit[level]
-        if entry is None or entry[0] != key:
-            entry = (key, {})
-            self._unit[level] = entry
-        bases = entry[1]
+        # Coarse shadows (traced before the full trace) give other contributions.
+        full = self._vis[self.contributions.shape_key(name)].done_full
+        entry = self.contributions.units(level, name, full)
+        bases = entry.bases
         terms = factor_terms(f, list(bases))
         if terms is None:
-            bases[next_basis(f, list(bases))] = (np.zeros((self.n, 3), np.float32), set())
+            bases[next_basis(f, list(bases))] = UnitContribution(
+                np.zeros((self.n, 3), np.float32))
             terms = factor_terms(f, list(bases))
         shaded = False
         coarse = level < LEVELS - 1 and not full
         for basis, _ in terms:
-            colors, done = bases[basis]
-            todo = mats - done
+            unit_c = bases[basis]
+            todo = mats - unit_c.shaded
             if not todo:
                 continue
             unit = nb.LightInstance(plain.program, {
@@ -764,22 +740,22 @@ class Session:
             c = self._shade_with(level, [unit], [vis], False, todo, coarse)
             for k in todo:
                 mb = self.bake.materials[k]
-                colors[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
-            done.update(todo)
+                unit_c.colors[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+            unit_c.shaded.update(todo)
             shaded = True
         self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not shaded)
         weights = [(basis, scale * np.float32(a)) for basis, a in terms]
         if not weights:  # zero factors, or none that a reached material reads
             return np.zeros((self.n, 3), np.float32), (entry, weights)
-        out = bases[weights[0][0]][0] * weights[0][1]
+        out = bases[weights[0][0]].colors * weights[0][1]
         for basis, w in weights[1:]:
-            out += bases[basis][0] * w
+            out += bases[basis].colors * w
         return out, (entry, weights)
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()
         lc = self.light_cache.levels[level]
-        stale = self._stale_slices[level]
+        stale = self.contributions.edited_materials(level)
         if stale and lc.colors is not None:
             # Re-sum the edited materials' slice with the lights the level holds.
             names = list(lc.keys)
@@ -789,7 +765,6 @@ class Session:
             self.light_cache.patch(level, [(self.bake.materials[k].start,
                                             self.bake.materials[k].count) for k in stale], c)
             self.stats["cache_updates"] += 1
-        stale.clear()
         frozen = {n: self._key(n) for n in self._order if n != self.unfrozen}
         work = self.light_cache.sync(level, frozen)
         self.stats["cache_updates"] += work["subtracted"] + work["added"]
@@ -799,49 +774,23 @@ class Session:
     def _run_gather(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()
         colors = self.light_cache.colors(level)
-        scaled = self._scaled[level] if self.unfrozen is not None else None
-        if scaled is not None:
+        contrib = self.contributions
+        entry = contrib.current_unfrozen(level, self.unfrozen)
+        if entry is not None and entry.scaled is not None:
             # image = gather(cache) + sum_b weight_b * gather(unit_b): a colour, energy
             # or factor edit of the unfrozen light costs image-sized multiply-adds.
-            entry, weights = scaled
-            base = self._gathered_once("cache", level, colors, colors,
-                                       self.bake.background)
-            img = base.copy()
+            units, weights = entry.scaled
+            img = contrib.cache_image(level, colors, lambda c: self._gather(
+                c, level, self.bake.background)).copy()
             for basis, w in weights:
-                img[..., :3] += self._unit_gathered(level, entry, basis)[..., :3] * w
-            self._images[level] = self._finite(img)
+                img[..., :3] += contrib.unit_image(units.bases[basis], lambda c: self._gather(
+                    c, level, (0.0, 0.0, 0.0)))[..., :3] * w
+            contrib.images[level] = self._finite(img)
         else:
-            if self.unfrozen is not None and self._unfrozen_colors[level] is not None:
-                colors = colors + self._unfrozen_colors[level]
-            self._images[level] = self._gather(colors, level, self.bake.background)
+            if entry is not None:
+                colors = colors + entry.colors
+            contrib.images[level] = self._gather(colors, level, self.bake.background)
         self._tick("gather_s", t0)
-
-    def _unit_gathered(self, level: int, entry: tuple[Any, dict], basis: Factors
-                       ) -> np.ndarray:
-        """The gather of one unit contribution, redone only when it changes (the
-        entry's key or the materials shaded); images of replaced entries are dropped."""
-        colors, done = entry[1][basis]
-        old = self._gathered.get(("unit", level))
-        if old is None or old[0] != entry[0]:
-            old = (entry[0], {})
-            self._gathered[("unit", level)] = old
-        got = old[1].get(basis)
-        if got is None or got[0] != done:
-            got = (frozenset(done), self._gather(colors, level, (0.0, 0.0, 0.0)))
-            old[1][basis] = got
-        return got[1]
-
-    def _gathered_once(self, what: str, level: int, key: Any, colors: np.ndarray,
-                       background: Any) -> np.ndarray:
-        """The gather of ``colors``, redone only when ``key`` changes (an array key is
-        compared by identity: the light cache makes a new array on every change)."""
-        old = self._gathered.get((what, level))
-        if old is not None and (old[0] is key if isinstance(key, np.ndarray)
-                                else old[0] == key):
-            return old[1]
-        img = self._gather(colors, level, background)
-        self._gathered[(what, level)] = (key, img)
-        return img
 
     def _gather(self, colors: np.ndarray, level: int, background: Any) -> np.ndarray:
         if self._gl is not None:
@@ -872,7 +821,7 @@ class Session:
         timings = dict(self._timings)
         timings["total_s"] = time.perf_counter() - t0
         timings["nodes_run"] = float(len(ran))
-        return RenderResult(self._images[level], level, timings)
+        return RenderResult(self.contributions.images[level], level, timings)
 
     def next_level(self) -> int | None:
         """The refinement scheduler: the level to show next (None: the final one is)."""

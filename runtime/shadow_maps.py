@@ -101,11 +101,11 @@ from typing import Any
 
 import numpy as np
 
-from lightspeed.compiler import ir
-from lightspeed.compiler.backends.glsl import (GLSL_TYPES, HELPERS, GlslLightModule,
-                                               float_literal, generate_light_glsl)
+from lightspeed.compiler.backends.glsl import (GlslLightModule, float_literal,
+                                               generate_light_glsl)
 from lightspeed.compiler.backends.numpy_backend import R2_STEP
-from lightspeed.compiler.nodelib import glsl_source
+
+from . import shader_files
 
 LOCAL_SIZE = 256
 MAX_GROUPS = 65535  # the GL minimum for GL_MAX_COMPUTE_WORK_GROUP_COUNT[0]
@@ -114,7 +114,6 @@ MAP_TYPES = ("POINT", "SPOT", "AREA", "SUN")
 MAX_SPOT_HALF_FOV = math.radians(70.0)
 SPOT_MARGIN = math.radians(8.0)  # beyond the half cone: soft taps leave the axis
 KIND_CUBE, KIND_PERSPECTIVE, KIND_ORTHO = 0, 1, 2
-KIND_NAMES = {KIND_CUBE: "cube", KIND_PERSPECTIVE: "perspective", KIND_ORTHO: "ortho"}
 FAR_VALUE = 3.0e38  # stored where no caster was drawn
 BISECT_STEPS = 5  # halvings of a march step bracketing a shadow boundary
 WALL_TEXELS = 3.0  # texels of depth gap below which a boundary counts as a surface
@@ -316,320 +315,25 @@ def _sun_view(params: dict, light_name: str, resolution: int, lo: np.ndarray,
 
 
 # --------------------------------------------------------------------------- GLSL
-
-_RENDER_VS = """
-#version 430
-in vec3 in_pos;
-in float in_obj;
-uniform mat3 u_rot;
-uniform vec3 u_origin;
-uniform int u_ortho;
-uniform float u_tan_half;
-uniform vec2 u_half;
-uniform float u_near;
-uniform float u_far;
-out vec3 v_eye;
-flat out int v_obj;
-void main() {
-    vec3 e = u_rot * (in_pos - u_origin);
-    v_eye = e;
-    v_obj = int(in_obj + 0.5);
-    float fwd = -e.z;
-    if (u_ortho != 0) {
-        gl_Position = vec4(e.xy / u_half, 2.0 * fwd / u_far - 1.0, 1.0);
-    } else {
-        float a = (u_far + u_near) / (u_far - u_near);
-        float b = 2.0 * u_far * u_near / (u_far - u_near);
-        gl_Position = vec4(e.xy / u_tan_half, a * fwd - b, fwd);
-    }
-}
-"""
-
-_RENDER_FS = """
-#version 430
-in vec3 v_eye;
-flat in int v_obj;
-layout(std430, binding = 0) readonly buffer Blockers { uint blockers[]; };
-uniform int u_use_blockers;
-uniform int u_ortho;
-uniform float u_far;
-layout(location = 0) out vec2 out_map;
-void main() {
-    if (u_use_blockers != 0 && blockers[v_obj] == 0u) discard;  // shadow linking
-    float d = u_ortho != 0 ? -v_eye.z : length(v_eye);
-    out_map = vec2(d, float(v_obj));
-    gl_FragDepth = clamp(d / u_far, 0.0, 1.0);  // linear: even precision with distance
-}
-"""
-
-_LOOKUP = """
-layout(std430, binding = 0) readonly buffer Light { float light_data[]; };
-layout(std430, binding = 1) readonly buffer Points { float p_data[]; };
-layout(std430, binding = 2) readonly buffer Normals { float ng_data[]; };
-layout(std430, binding = 3) readonly buffer Index { uint idx_data[]; };
-layout(std430, binding = 4) readonly buffer Receivers { uint receivers[]; };
-layout(std430, binding = 5) writeonly buffer Visibility { float vis[]; };
-uniform sampler2D u_map;
-uniform uint u_total;
-uniform uint u_first;
-uniform int u_samples;
-uniform int u_use_index;
-uniform int u_use_receivers;
-uniform vec3 u_origin;
-uniform mat3 u_basis;
-uniform mat3 u_rot[6];
-uniform int u_slot[6];
-uniform int u_res;
-uniform float u_near;
-uniform float u_tan_half;
-uniform vec2 u_half;
-uniform vec3 u_axis;  // sun: toward the sun
-uniform int u_taps;
-uniform float u_stratum;
-uniform int u_max_steps;
-uniform float u_march_gap;
-uniform float u_normal_offset;
-uniform float u_depth_bias;
-uniform float u_slope_bias;
-uniform float u_max_slope;
-float ls_light(int k) { return light_data[k]; }
-%(struct)s%(helpers)s%(libs)s
-%(light)s
-
-// Project X into the map: atlas texel, X's distance as the map measures it, and the
-// world size of a texel there.  False outside the map (nothing there casts).
-bool project(vec3 X, out ivec2 texel, out float dist, out float tw) {
-    vec3 v = X - u_origin;
-    int f = 5;
-    if (KIND == %(cube)d) {
-        vec3 l = u_basis * v;
-        vec3 a = abs(l);
-        int ax = (a.x >= a.y && a.x >= a.z) ? 0 : (a.y >= a.z ? 1 : 2);
-        f = 2 * ax + (l[ax] < 0.0 ? 1 : 0);
-    }
-    int slot = u_slot[f];
-    if (slot < 0) return false;
-    vec3 e = u_rot[f] * v;
-    float fwd = -e.z;
-    vec2 ndc;
-    if (KIND == %(ortho)d) {
-        if (fwd < 0.0) return false;  // above every caster
-        ndc = e.xy / u_half;
-        dist = fwd;
-        tw = 2.0 * max(u_half.x, u_half.y) / float(u_res);
-    } else {
-        if (fwd <= u_near) return false;
-        ndc = e.xy / (fwd * u_tan_half);
-        dist = length(e);
-        tw = 2.0 * u_tan_half * dist / float(u_res);
-    }
-    if (abs(ndc.x) > 1.0 || abs(ndc.y) > 1.0) return false;
-    ivec2 t = clamp(ivec2(floor((ndc * 0.5 + 0.5) * float(u_res))), ivec2(0),
-                    ivec2(u_res - 1));
-    texel = t + ivec2(slot %% 3, slot / 3) * u_res;
-    return true;
-}
-
-float bias(float tw, float slope) { return tw * (u_depth_bias + u_slope_bias * slope); }
-
-// What the map says about one point of a ray: its distance, the stored distance at its
-// texel and the texel's world size (outside the map: nothing there, never behind).
-struct Probe { float d; float stored; float tw; };
-
-Probe probe(vec3 X) {
-    ivec2 t;
-    Probe p;
-    if (!project(X, t, p.d, p.tw)) {
-        p.d = 0.0;
-        p.stored = %(far)s;
-        p.tw = 0.0;
-    } else {
-        p.stored = texelFetch(u_map, t, 0).r;
-    }
-    return p;
-}
-
-// The biased test: farther from the light than the stored surface (constant +
-// slope-scaled bias, the receiver's slope).
-bool is_behind(Probe p, float slope) { return p.d - p.stored > bias(p.tw, slope); }
-
-// The ray Po + (Q - Po) f is behind the map at fb and in front at ff.  Between them it
-// leaves the shadow the map's surfaces cast from the centre either through a surface
-// (it is blocked) or through a silhouette wall (it passes beside the caster).  Bisect
-// to the transition and tell them apart by continuity: at a surface the point just
-// behind is within the bracket's depth change (plus bias) of the stored distance; at
-// a wall it lies far behind the caster whose silhouette it passes.
-bool surface_between(vec3 Po, vec3 B, float fb, float ff, float slope) {
-    Probe pb = probe(Po + B * fb);
-    Probe pf = probe(Po + B * ff);
-    for (int k = 0; k < %(bisect)d; ++k) {
-        float fm = 0.5 * (fb + ff);
-        Probe pm = probe(Po + B * fm);
-        if (is_behind(pm, slope)) { fb = fm; pb = pm; } else { ff = fm; pf = pm; }
-    }
-    float tol = abs(pb.d - pf.d) + bias(pb.tw, slope) + %(wall)s * pb.tw;
-    return pb.d - pb.stored <= tol;
-}
-
-// Where the segment Po + B f, f in [0, 1], first reaches distance r from the light's
-// centre (the smaller root of |A + B f|^2 = r^2); -1 when it does not.
-float crossing_local(vec3 Po, vec3 B, float r) {
-    vec3 A = Po - u_origin;
-    float a = dot(B, B);
-    float b = dot(A, B);
-    float c = dot(A, A) - r * r;
-    float disc = b * b - a * c;
-    if (a <= 0.0 || disc < 0.0) return -1.0;
-    float f = (-b - sqrt(disc)) / a;
-    return (f >= 0.0 && f <= 1.0) ? f : -1.0;
-}
-
-float crossing(vec3 Po, vec3 B, float r, float d0, bool ortho) {
-    if (ortho) return (r >= 0.0 && r <= d0) ? (d0 - r) / d0 : -1.0;
-    return crossing_local(Po, B, r);
-}
-
-// One ray from the (offset) shading point Po toward a light point: 1 lit, 0 blocked.
-// Hard lights: the classical test at Po.  Soft lights: the ray is marched (points
-// about one texel apart as the map sees them, at most u_max_steps) and blocked where
-// it passes out of the map's shadow through a surface (surface_between).  A march
-// point whose texel shows a surface between Po and the light names a depth the ray
-// crosses: the ray is also probed just behind and just in front of that depth, which
-// finds thin casters (a plane has no inside) that the march points step over.
-float ray(vec3 Po, vec3 L, float dist, float slope) {
-    Probe p0 = probe(Po);
-    bool b0 = is_behind(p0, slope);
-    if (u_max_steps <= 0) return b0 ? 0.0 : 1.0;
-    if (p0.tw <= 0.0) return 1.0;  // outside the map: nothing casts there
-    bool ortho = KIND == %(ortho)d;
-    float d0 = p0.d;
-    vec3 B;
-    float t_end = 0.0;
-    int steps;
-    if (ortho) {
-        float up = dot(L, u_axis);
-        if (up <= 0.0) return b0 ? 0.0 : 1.0;
-        float s_end = d0 / up;  // to the top plane, above every caster
-        B = L * s_end;
-        float side = s_end * sqrt(max(1.0 - up * up, 0.0));
-        steps = min(int(ceil(side / p0.tw)), u_max_steps);
-    } else {
-        // Stop march_gap short of the light point; steps uniform in t = f / (1 - f)
-        // (f: fraction of the way), about uniform in angle from the centre.
-        float len = (isinf(dist) || dist > 1e29) ? 0.0 : dist;
-        if (len <= u_march_gap) return b0 ? 0.0 : 1.0;
-        B = L * len;
-        float f_end = 1.0 - u_march_gap / len;
-        vec3 e = Po + B * f_end - u_origin;
-        float el = length(e);
-        float ang = el > 0.0 ? acos(clamp(dot(normalize(Po - u_origin), e / el), -1.0, 1.0))
-                             : 3.0;
-        t_end = f_end / (1.0 - f_end);
-        steps = min(int(ceil(ang / (2.0 * u_tan_half / float(u_res)))), u_max_steps);
-    }
-    steps = max(steps, 1);
-    // Local lights: two merged sequences, uniform in t (map coverage, dense near the
-    // light) and uniform in f (depth coverage, dense near the receiver), half each.
-    int na = ortho ? steps : max(steps / 2, 1);
-    int nb = ortho ? 0 : max(steps - na, 1);
-    float f_end_b = ortho ? 1.0 : t_end / (1.0 + t_end);
-    int ia = 1;
-    int ib = 1;
-    float f_prev = 0.0;
-    bool b_prev = b0;
-    float d_prev = d0;
-    for (int m = 1; m <= na + nb; ++m) {
-        float fa = 2.0;
-        if (ia <= na) {
-            if (ortho) {
-                fa = float(ia) / float(na);
-            } else {
-                float tm = t_end * float(ia) / float(na);
-                fa = tm / (1.0 + tm);
-            }
-        }
-        float fb = ib <= nb ? f_end_b * float(ib) / float(nb + 1) : 2.0;
-        float f;
-        if (fa <= fb) { f = fa; ++ia; } else { f = fb; ++ib; }
-        Probe p = probe(Po + B * f);
-        bool b = is_behind(p, slope);
-        if (b_prev && !b && surface_between(Po, B, f_prev, f, slope)) return 0.0;
-        // The ray stepped over the depth of the surface this texel shows: probe it.
-        if (!b && p.stored > p.d && p.stored < d_prev - bias(p0.tw, slope)) {
-            float eps = 2.0 * bias(p.tw, slope) + p.tw;
-            float fb = crossing(Po, B, p.stored + eps, d0, ortho);
-            float ff = crossing(Po, B, max(p.stored - eps, 0.0), d0, ortho);
-            if (fb >= 0.0 && ff > fb && is_behind(probe(Po + B * fb), slope)
-                    && !is_behind(probe(Po + B * ff), slope)
-                    && surface_between(Po, B, fb, ff, slope)) return 0.0;
-        }
-        f_prev = f;
-        b_prev = b;
-        d_prev = p.tw > 0.0 ? p.d : d_prev;
-    }
-    // Still behind at the march's end (near the light): blocked.
-    return b_prev ? 0.0 : 1.0;
-}
-
-void main() {
-    uint g = u_first + gl_GlobalInvocationID.x;
-    if (g >= u_total) return;
-    uint i = g / uint(u_samples);  // point-major: (n, samples) as the session stores it
-    int j = int(g - i * uint(u_samples));
-    uint p = u_use_index != 0 ? idx_data[i] : i;
-    float v = 0.0;
-    if (u_use_receivers == 0 || receivers[p] != 0u) {
-        vec3 P = vec3(p_data[3u * p], p_data[3u * p + 1u], p_data[3u * p + 2u]);
-        vec3 Ng = vec3(ng_data[3u * p], ng_data[3u * p + 1u], ng_data[3u * p + 2u]);
-        vec3 toward = KIND == %(ortho)d ? u_axis : normalize(u_origin - P);
-        float c = dot(Ng, toward);
-        float side = c < 0.0 ? -1.0 : 1.0;
-        float cosine = clamp(abs(c), 1e-4, 1.0);
-        float sine = sqrt(max(1.0 - cosine * cosine, 0.0));
-        float slope = min(sine / cosine, u_max_slope);
-        ivec2 t;
-        float d0, tw;
-        vec3 Po = P;
-        if (project(P, t, d0, tw)) Po = P + Ng * (side * u_normal_offset * tw * sine);
-        // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
-        vec2 uj = ls_sample_u(j, p);
-        float acc = 0.0;
-        for (int k = 0; k < u_taps; ++k) {
-            vec2 u = uj;
-            if (k > 0) {
-                vec2 o = vec2(0.5) + float(k) * %(r2)s;
-                o = o - floor(o) - vec2(0.5);
-                u = uj + o * u_stratum;
-                u = u - floor(u);
-            }
-            LightSample ls = %(function)s(P, u, 0);
-            acc += ray(Po, ls.L, ls.distance, slope);
-        }
-        v = acc / float(u_taps);
-    }
-    vis[g] = v;
-}
-"""
+# The sources are package files (shaders/shadow_map_render_vs.glsl, _fs.glsl and
+# shadow_map_lookup.glsl; shader_files.render fills their placeholders).
 
 
-def _light_struct() -> str:
-    # The LightSample struct of the shading kernel (glsl.build_kernel).
-    fields = {**ir.LIGHT_OUTPUTS, "visibility": ir.FLOAT}
-    body = "\n".join(f"    {GLSL_TYPES[t]} {k};" for k, t in fields.items())
-    return f"struct LightSample {{\n{body}\n}};\n"
+def render_sources() -> tuple[str, str]:
+    """The vertex and fragment shaders that render a light's map."""
+    return (shader_files.render("shadow_map_render_vs.glsl"),
+            shader_files.render("shadow_map_render_fs.glsl"))
 
 
 def lookup_source(module: GlslLightModule, kind: int, local_size: int = LOCAL_SIZE) -> str:
     """The lookup compute shader for one light type (its light function inlined) and
     map kind (a constant, so that the compiler drops the other projections)."""
-    libs = glsl_source(module.lib_funcs) if module.lib_funcs else ""
     r2 = f"vec2({float_literal(R2_STEP[0])}, {float_literal(R2_STEP[1])})"
-    body = _LOOKUP % {"struct": _light_struct(), "helpers": HELPERS, "libs": libs,
-                      "light": module.source, "function": module.function, "r2": r2,
-                      "cube": KIND_CUBE, "ortho": KIND_ORTHO, "far": float_literal(FAR_VALUE),
-                      "bisect": BISECT_STEPS, "wall": float_literal(WALL_TEXELS)}
-    return (f"#version 430\nlayout(local_size_x = {local_size}) in;\n"
-            f"#define KIND {int(kind)}\n" + body)
+    return shader_files.render(
+        "shadow_map_lookup.glsl", local_size=int(local_size), kind=int(kind),
+        light_function=shader_files.light_function(module), function=module.function,
+        r2=r2, cube=KIND_CUBE, ortho=KIND_ORTHO, far=float_literal(FAR_VALUE),
+        bisect=BISECT_STEPS, wall=float_literal(WALL_TEXELS))
 
 
 # --------------------------------------------------------------------------- maps
@@ -746,8 +450,8 @@ class ShadowMaps:
                 verts[:, :3] = np.stack([v0, v1, v2], axis=1).reshape(-1, 3)
                 verts[:, 3] = np.repeat(ids.astype(np.float32), 3)
             self._vbo = self._keep(ctx.buffer(verts.tobytes() or b"\0" * 16))
-            self._render_prog = self._keep(ctx.program(vertex_shader=_RENDER_VS,
-                                                       fragment_shader=_RENDER_FS))
+            vs, fs = render_sources()
+            self._render_prog = self._keep(ctx.program(vertex_shader=vs, fragment_shader=fs))
             self._vao = self._keep(ctx.vertex_array(
                 self._render_prog, [(self._vbo, "3f 1f", "in_pos", "in_obj")]))
             self._no_mask = self._keep(ctx.buffer(np.zeros(1, np.uint32).tobytes()))

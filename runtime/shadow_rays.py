@@ -39,10 +39,9 @@ from typing import Any, Callable
 
 import numpy as np
 
-from lightspeed.compiler import ir
-from lightspeed.compiler.backends.glsl import (GLSL_TYPES, HELPERS, GlslLightModule,
-                                               float_literal)
-from lightspeed.compiler.nodelib import glsl_source
+from lightspeed.compiler.backends.glsl import GlslLightModule, float_literal
+
+from . import shader_files
 
 LOCAL_SIZE = 256
 STACK_DEPTH = 64  # as the numpy tracer's (bvh.STACK_DEPTH)
@@ -63,195 +62,27 @@ class ShadowRayError(ValueError):
 
 
 # --------------------------------------------------------------------------- GLSL
-
-_TRAVERSAL = """
-#define INF uintBitsToFloat(0x7f800000u)
-struct BvhNode { vec3 bmin; int miss; vec3 bmax; int leaf; };
-struct Tri { vec3 v0; int object_id; vec3 e1; float pad1; vec3 e2; float pad2; };
-layout(std430, binding = 0) readonly buffer Nodes { BvhNode nodes[]; };
-layout(std430, binding = 1) readonly buffer Tris { Tri tris[]; };
-layout(std430, binding = 2) readonly buffer Blockers { uint blockers[]; };
-uniform int u_nodes;
-uniform int u_use_blockers;
-uniform float u_tmin;
-
-// Moller-Trumbore, double-sided: numpy's _intersect term by term (cross products as
-// np.cross, 3-term sums as ((a + b) + c), u and v and t scaled by 1 / det).
-bool hit_triangle(vec3 o, vec3 d, Tri tr, float tmax) {
-    vec3 e1 = tr.e1;
-    vec3 e2 = tr.e2;
-    precise vec3 p = vec3(d.y * e2.z - d.z * e2.y, d.z * e2.x - d.x * e2.z,
-                          d.x * e2.y - d.y * e2.x);
-    precise vec3 m = e1 * p;
-    precise float det = (m.x + m.y) + m.z;
-    if (!(abs(det) > %(eps)s)) return false;
-    precise float inv = 1.0 / det;
-    precise vec3 s = o - tr.v0;
-    precise vec3 sp = s * p;
-    precise float u = ((sp.x + sp.y) + sp.z) * inv;
-    precise vec3 q = vec3(s.y * e1.z - s.z * e1.y, s.z * e1.x - s.x * e1.z,
-                          s.x * e1.y - s.y * e1.x);
-    precise vec3 dq = d * q;
-    precise float v = ((dq.x + dq.y) + dq.z) * inv;
-    precise vec3 eq = e2 * q;
-    precise float t = ((eq.x + eq.y) + eq.z) * inv;
-    precise float uv = u + v;
-    return u >= 0.0 && v >= 0.0 && uv <= 1.0 && t > u_tmin && t < tmax;
-}
-
-// numpy's slab test of node nd (its ok for one ray).
-bool hit_node(BvhNode nd, vec3 o, vec3 inv, bvec3 dz, float tmax) {
-    precise vec3 dlo = nd.bmin - o;
-    precise vec3 dhi = nd.bmax - o;
-    precise vec3 lo = dlo * inv;
-    precise vec3 hi = dhi * inv;
-    // numpy's 0 * inf is NaN, then replaced: -inf in lo, +inf in hi.  Chosen explicitly
-    // rather than relying on NaN arithmetic in the shader compiler.
-    bvec3 nlo = bvec3(dz.x && dlo.x == 0.0, dz.y && dlo.y == 0.0, dz.z && dlo.z == 0.0);
-    bvec3 nhi = bvec3(dz.x && dhi.x == 0.0, dz.y && dhi.y == 0.0, dz.z && dhi.z == 0.0);
-    lo = vec3(nlo.x ? -INF : lo.x, nlo.y ? -INF : lo.y, nlo.z ? -INF : lo.z);
-    hi = vec3(nhi.x ? INF : hi.x, nhi.y ? INF : hi.y, nhi.z ? INF : hi.z);
-    vec3 a = min(lo, hi);
-    vec3 b = max(lo, hi);
-    float tn = max(max(a.x, a.y), a.z);
-    float tf = min(min(b.x, b.y), b.z);
-    return tf >= max(tn, u_tmin) && tn <= tmax;
-}
-
-// Any hit with u_tmin < t < tmax (numpy's occluded for one ray).  Nodes are stored in
-// depth-first order with a miss link (the node after their subtree), so the walk needs
-// no stack: a node that passes its slab test continues with its first child (the next
-// node) or, for a leaf, its triangles then its miss link; one that fails jumps to its
-// miss link.  A node is tested iff its parent passed, as in numpy, and an any-hit
-// answer does not depend on the order.  (Measured 4 %% faster on llvmpipe than a
-// per-invocation stack: the demo's rays visit ~37 nodes and ~7 triangles each.)
-bool occluded_ray(vec3 o, vec3 d, float tmax) {
-    if (u_nodes == 0) return false;
-    bvec3 dz = equal(d, vec3(0.0));
-    // numpy: 1 / d where d != 0, else +inf.
-    precise vec3 inv = vec3(dz.x ? INF : 1.0 / d.x, dz.y ? INF : 1.0 / d.y,
-                            dz.z ? INF : 1.0 / d.z);
-    int ni = 0;
-    while (ni >= 0) {
-        BvhNode nd = nodes[ni];
-        if (!hit_node(nd, o, inv, dz, tmax)) {
-            ni = nd.miss;
-            continue;
-        }
-        if (nd.leaf < 0) {
-            ++ni;  // the first child
-            continue;
-        }
-        int first = nd.leaf >> %(leaf_bits)d;
-        int count = nd.leaf & %(leaf_mask)d;
-        for (int k = 0; k < count; ++k) {
-            Tri tr = tris[first + k];
-            if (u_use_blockers != 0 && blockers[tr.object_id] == 0u) continue;
-            if (hit_triangle(o, d, tr, tmax)) return true;  // any hit: done
-        }
-        ni = nd.miss;
-    }
-    return false;
-}
-"""
-
-_RAYS_MAIN = """
-layout(std430, binding = 3) readonly buffer Origins { float origins[]; };
-layout(std430, binding = 4) readonly buffer Directions { float directions[]; };
-layout(std430, binding = 5) readonly buffer Tmax { float tmaxs[]; };
-layout(std430, binding = 6) writeonly buffer Hits { uint hits[]; };
-uniform uint u_rays;
-uniform uint u_first;
-
-void main() {
-    uint r = u_first + gl_GlobalInvocationID.x;
-    if (r >= u_rays) return;
-    vec3 o = vec3(origins[3u * r], origins[3u * r + 1u], origins[3u * r + 2u]);
-    vec3 d = vec3(directions[3u * r], directions[3u * r + 1u], directions[3u * r + 2u]);
-    hits[r] = occluded_ray(o, d, tmaxs[r]) ? 1u : 0u;
-}
-"""
-
-_LIGHT_MAIN = """
-layout(std430, binding = 3) readonly buffer Light { float light_data[]; };
-layout(std430, binding = 4) readonly buffer Points { float p_data[]; };
-layout(std430, binding = 5) readonly buffer Normals { float ng_data[]; };
-layout(std430, binding = 6) readonly buffer Receivers { uint receivers[]; };
-layout(std430, binding = 7) writeonly buffer Visibility { float vis[]; };
-layout(std430, binding = 8) readonly buffer Index { uint index_data[]; };
-uniform uint u_n;
-uniform uint u_rays;
-uniform uint u_first;
-uniform uint u_out_offset;
-uniform int u_use_receivers;
-uniform uint u_first_index;  // the bake index of point 0 (its light-sample rotation)
-uniform int u_use_index;     // 1: the bake index of point i is index_data[i]
-float ls_light(int k) { return light_data[k]; }
-%(struct)s%(helpers)s%(libs)s
-%(light)s
-void main() {
-    uint g = u_first + gl_GlobalInvocationID.x;
-    if (g >= u_rays) return;
-    uint j = g / u_n;  // sample-major: neighbouring invocations share a light sample
-    uint i = g - j * u_n;
-    float v = 1.0;
-    if (u_use_receivers != 0 && receivers[i] == 0u) {
-        v = 0.0;  // light linking: the light does not reach this point
-    } else {
-        vec3 P = vec3(p_data[3u * i], p_data[3u * i + 1u], p_data[3u * i + 2u]);
-        vec3 Ng = vec3(ng_data[3u * i], ng_data[3u * i + 1u], ng_data[3u * i + 2u]);
-        // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
-        uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
-        vec2 u = ls_sample_u(int(j), gi);
-        LightSample ls = %(function)s(P, u, 0);
-        // shade.ray_offset and the tmax shortening in double, as numpy computes them,
-        // so that the float32 ray equals numpy's bit for bit given the same L.
-        dvec3 Pd = dvec3(P);
-        dvec3 Nd = dvec3(Ng);
-        precise dvec3 nl = Nd * dvec3(ls.L);
-        precise double side_dot = (nl.x + nl.y) + nl.z;
-        double side = side_dot < 0.0LF ? -1.0LF : 1.0LF;
-        dvec3 ap = abs(Pd);
-        precise double scale = max(1.0e-5LF, 1.0e-6LF * max(max(ap.x, ap.y), ap.z));
-        precise dvec3 od = Pd + (Nd * side) * scale;
-        float dist = ls.distance;
-        bool finite = (floatBitsToUint(dist) & 0x7f800000u) != 0x7f800000u;
-        precise double dd = (finite ? double(dist) : 1.0e30LF) * %(shorten)s;
-        if (occluded_ray(vec3(od), ls.L, float(dd))) v = 0.0;
-    }
-    vis[u_out_offset + g] = v;
-}
-"""
-
-
-def _header(local_size: int) -> str:
-    return f"#version 430\nlayout(local_size_x = {local_size}) in;\n"
+# The sources are package files (shaders/shadow_traversal.glsl, shadow_rays.glsl,
+# shadow_light.glsl; shader_files.render fills their placeholders).
 
 
 def _traversal_source() -> str:
-    return _TRAVERSAL % {"eps": float_literal(1e-12), "leaf_bits": LEAF_BITS,
-                         "leaf_mask": (1 << LEAF_BITS) - 1}
-
-
-def _light_struct() -> str:
-    # The LightSample struct of the shading kernel (glsl.build_kernel).
-    fields = {**ir.LIGHT_OUTPUTS, "visibility": ir.FLOAT}
-    body = "\n".join(f"    {GLSL_TYPES[t]} {k};" for k, t in fields.items())
-    return f"struct LightSample {{\n{body}\n}};\n"
+    return shader_files.render("shadow_traversal.glsl", eps=float_literal(1e-12),
+                               leaf_bits=LEAF_BITS, leaf_mask=(1 << LEAF_BITS) - 1)
 
 
 def rays_source(local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.trace_rays`."""
-    return _header(local_size) + _traversal_source() + _RAYS_MAIN
+    return shader_files.render("shadow_rays.glsl", local_size=int(local_size),
+                               traversal=_traversal_source())
 
 
 def light_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.light_visibility` for one light type."""
-    libs = glsl_source(module.lib_funcs) if module.lib_funcs else ""
-    main = _LIGHT_MAIN % {"struct": _light_struct(), "helpers": HELPERS, "libs": libs,
-                          "light": module.source, "function": module.function,
-                          "shorten": f"{1.0 - 1e-4!r}LF"}
-    return _header(local_size) + _traversal_source() + main
+    return shader_files.render("shadow_light.glsl", local_size=int(local_size),
+                               traversal=_traversal_source(),
+                               light_function=shader_files.light_function(module),
+                               function=module.function, shorten=f"{1.0 - 1e-4!r}LF")
 
 
 # --------------------------------------------------------------------------- packing

@@ -27,7 +27,7 @@ BACKENDS = ("numpy", "gl")
 @pytest.fixture(scope="session")
 def gl_ctx():
     """The one standalone OpenGL 4.3 context (EGL; llvmpipe in CI), released at the end."""
-    from lightspeed.compiler.bake.raster import create_context
+    from lightspeed.compiler.gl_context import create_context
 
     try:
         ctx = create_context()

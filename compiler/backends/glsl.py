@@ -530,7 +530,9 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
 # --------------------------------------------------------------------------- kernel
 
 
-def _light_struct() -> str:
+def light_struct() -> str:
+    """The ``LightSample`` struct: what a light function returns (the kernel's and the
+    runtime's shadow shaders share this one definition)."""
     fields = dict(ir.LIGHT_OUTPUTS)
     fields["visibility"] = FLOAT
     body = "\n".join(f"    {GLSL_TYPES[t]} {k};" for k, t in fields.items())
@@ -622,7 +624,7 @@ uniform int u_use_base;     // out = base + u_scale * shading (light cache updat
 uniform float u_scale;
 float ls_ch(uint i, int k) {{ return ch_data[{ch_index}]; }}
 float ls_light(int k) {{ return light_data[k]; }}
-{_light_struct()}{HELPERS}{glsl_source(libs) if libs else ''}
+{light_struct()}{HELPERS}{glsl_source(libs) if libs else ''}
 {''.join(m.source for m in lights)}
 {s.source}
 void main() {{

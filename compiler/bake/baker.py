@@ -328,7 +328,7 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
     ``shader_cache.ShaderCache`` (default: the one ``$LIGHTSPEED_SHADER_CACHE`` names,
     else none)."""
     from ..service.shader_cache import from_env
-    from .raster import create_context
+    from ..gl_context import create_context
 
     if shader_cache is None:
         shader_cache = from_env()

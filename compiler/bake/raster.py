@@ -7,7 +7,8 @@ Transparency is handled by depth peeling: layer ``k`` keeps the nearest fragment
 layer ``k - 1``, so the caller can composite layers front to back until the opacity
 threshold is reached.  Scenes without transparent materials render one layer only.
 
-GL objects are owned by :class:`Rasterizer` and released by :meth:`Rasterizer.release`,
+The context comes from :func:`lightspeed.compiler.gl_context.create_context`.  GL
+objects are owned by :class:`Rasterizer` and released by :meth:`Rasterizer.release`,
 never by a finaliser.  The description of what is uploaded (:class:`GeometryLayout`) is
 plain data, kept apart from the GL objects.
 """
@@ -19,6 +20,7 @@ from typing import Iterator
 
 import numpy as np
 
+from ..gl_context import GLError
 from ..scene import SceneSnapshot
 from .camera import projection_matrix
 from .motion import interpolate
@@ -89,8 +91,8 @@ class Layer:
     window_depth: np.ndarray  # (H, W) float32
 
 
-class RasterError(RuntimeError):
-    """The GL context or a GL resource could not be made; the message says which."""
+class RasterError(GLError):
+    """A raster target the GL device cannot hold; the message says which limit."""
 
 
 #: The GL limits a raster target must fit, per axis: (``ctx.info`` key, index into a
@@ -238,13 +240,3 @@ class Rasterizer:
                 wd = np.where(lay.instance > 0, lay.window_depth, 2.0).astype("f4")
                 self.prev_depth.write(np.ascontiguousarray(wd[::-1]).tobytes())
 
-
-def create_context(require: int = 430):
-    """A standalone EGL context (llvmpipe on machines without a GPU)."""
-    import moderngl
-
-    try:
-        return moderngl.create_context(standalone=True, backend="egl", require=require)
-    except Exception as exc:  # moderngl raises plain Exception subclasses
-        raise RasterError(f"cannot create an OpenGL {require // 100}.{require % 100 // 10} "
-                          f"context through EGL: {exc}") from exc

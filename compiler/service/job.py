@@ -68,7 +68,7 @@ def preload() -> Any:
     from .. import blendfile
     from . import shader_cache  # noqa: F401
     from ..frontends import blender_nodes  # noqa: F401
-    from ..bake.raster import create_context
+    from ..gl_context import create_context
 
     try:
         return create_context()

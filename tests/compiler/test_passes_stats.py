@@ -41,3 +41,27 @@ def test_stats_count_ops_channels_and_glsl() -> None:
     assert "Plastic" in table and "POINT" in table and "SPOT+AREA" in table
     d = json.loads(json.dumps(rows[0].with_compression(7, 5).to_dict()))
     assert d["varying_scalars"] == 7 and d["lights"] == ["POINT"]
+
+
+def test_baked_material_stats_report_what_the_bake_cached_and_compressed(gl_ctx) -> None:
+    from lightspeed.compiler.bake.baker import BakeOptions, bake
+    from lightspeed.compiler.stats import baked_material_stats
+
+    from tests.support.synthetic import scene
+
+    sc = scene()
+    result = bake(sc, BakeOptions(spp=1, dynamic=("Box.Principled BSDF.Roughness",)),
+                  ctx=gl_ctx)
+    progs = [lights.light_program_for(t) for t in sorted({lt.type for lt in sc.lights})]
+    rows = [baked_material_stats(m, progs) for m in result.materials]
+    for s, m in zip(rows, result.materials):
+        assert s.material == m.name and s.lights == tuple(sorted({lt.type for lt in sc.lights}))
+        assert s.ops_total == m.lowered.op_count() and s.ops_static == m.static.op_count()
+        assert s.ops_dynamic == m.dynamic.op_count() > 0 and s.glsl_lines > 20
+        assert s.channel_scalars == m.compression.scalars_dynamic
+        assert (s.varying_scalars, s.unique_scalars) == (m.compression.scalars_varying,
+                                                         m.compression.scalars_unique)
+        assert s.unique_scalars <= s.varying_scalars <= s.channel_scalars
+    box = next(s for s in rows if s.material == "Box")
+    assert box.dynamic_params == 1
+    assert "Box" in format_table(rows)

@@ -84,3 +84,27 @@ def test_motion_moves_the_object_with_the_shutter_time(gl_ctx) -> None:
     # (The left edge: the right one leaves the frame.)
     shift = cols_b.min() - cols_a.min()
     assert abs(shift - 64 / (5 * 0.72)) < 1.0
+
+
+def test_the_context_factory_says_why_no_context_was_made(monkeypatch) -> None:
+    import moderngl
+    import pytest
+
+    from lightspeed.compiler import gl_context
+    from lightspeed.compiler.bake import raster
+
+    def refuse(**kwargs):
+        assert kwargs == {"standalone": True, "backend": "egl", "require": 460}
+        raise Exception("no EGL device")
+
+    monkeypatch.setattr(moderngl, "create_context", refuse)
+    with pytest.raises(gl_context.GLError, match="cannot create an OpenGL 4.6 context "
+                                                 "through EGL: no EGL device"):
+        gl_context.create_context(require=460)
+    # One place makes contexts; the rasteriser's own errors are GL errors too.
+    assert not hasattr(raster, "create_context")
+    assert issubclass(raster.RasterError, gl_context.GLError)
+
+
+def test_the_shared_context_is_at_least_gl_4_3(gl_ctx) -> None:
+    assert gl_ctx.version_code >= 430

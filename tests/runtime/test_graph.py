@@ -141,3 +141,31 @@ def test_adding_and_removing_a_light_changes_only_its_nodes() -> None:
     g.replace(g.desc.without(["light:Rim", "shadow:Rim"]), changed=["shade:Box"])
     assert "Rim/params" not in dict(g.desc.node("shade:Box").inputs)
     assert set(_run_all(g, 3)) == {"shade:Box", "light_cache", "gather", "display"}
+
+
+def test_versions_change_with_the_marks_of_their_aspects_and_never_repeat() -> None:
+    g = Graph(_desc(), 4)
+    key = g.version("light:Key")
+    shape = g.version("light:Key", aspects=(graphgen.SHAPE_ASPECT,))
+    g.mark("light:Key", "rescale")
+    assert g.version("light:Key") > key
+    assert g.version("light:Key", ignore=("rescale",)) == key
+    assert g.version("light:Key", aspects=(graphgen.SHAPE_ASPECT,)) == shape
+    assert g.version("shadow:Key") == g.version("shadow:Key", ignore=("rescale",))  # not reached
+    g.mark("light:Key", graphgen.SHAPE_ASPECT)
+    moved = g.version("light:Key", aspects=(graphgen.SHAPE_ASPECT,))
+    assert moved > shape and g.version("shadow:Key") == moved
+    seen = {g.version("light:Key", ignore=("rescale",)), key}
+    # Removed and added again under its name: versions its predecessor never had.
+    d = g.desc
+    g.replace(d.without(["light:Key", "shadow:Key"]))
+    with pytest.raises(GraphError, match="no node named 'light:Key'"):
+        g.version("light:Key")
+    ln, le = graphgen.light_nodes("Key", True, [graphgen.material_node("Floor")])
+    g.replace(g.desc.with_added(ln, le))
+    again = g.version("light:Key", aspects=(graphgen.SHAPE_ASPECT,))
+    assert again > moved and again not in seen
+    assert g.version("light:Key", ignore=("rescale",)) == again  # made by one ALL mark
+    # A mark of every aspect counts for every question.
+    g.mark("light:Key", ALL)
+    assert g.version("light:Key", aspects=("nothing",)) > again

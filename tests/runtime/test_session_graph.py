@@ -263,6 +263,51 @@ def test_a_colour_temperature_light_is_tinted_and_rescales(cache, gl_ctx) -> Non
         plain.release()
 
 
+
+def test_a_light_removed_and_added_again_is_a_new_light(cache, backend, backend_ctx) -> None:
+    """A light removed and added again under its name (moved, same settings) is shaded
+    and shadowed anew: every level after edits equals a fresh session's, whether the
+    light is unfrozen or in the light cache (the old one's entries are never reused)."""
+    import dataclasses
+
+    where = (1.0, 1.5, 2.0)
+
+    def fresh_levels(key_props: dict, sun_energy: float) -> list[np.ndarray]:
+        fresh = Session(cache, backend=backend, ctx=backend_ctx)
+        try:
+            fresh.set_light("Key", location=where, **key_props)
+            fresh.set_light("Sun", energy=sun_energy)
+            return _levels(fresh)
+        finally:
+            fresh.release()
+
+    s = Session(cache, backend=backend, ctx=backend_ctx)
+    try:
+        old = s.light("Key")
+        s.set_light("Key", energy=200.0)  # unit contributions and shadows of the old Key
+        _levels(s)
+        s.set_light("Sun", energy=2.0)  # the old Key into the light cache
+        _levels(s)
+        old_shape = s.contributions.shape_key("Key")
+        s.remove_light("Key")
+        _levels(s)
+        m = np.array(old.matrix_world, dtype=np.float64)
+        m[:3, 3] = where
+        s.add_light(dataclasses.replace(old, energy=200.0, matrix_world=m))
+        assert s.contributions.shape_key("Key") != old_shape
+        s.set_light("Key", energy=300.0)  # unfrozen: a rescale of the new light's units
+        for lv, (img, ref) in enumerate(zip(_levels(s), fresh_levels({"energy": 300.0}, 2.0))):
+            _close(img, ref)
+        s.set_light("Sun", energy=2.5)  # the new Key into the light cache
+        s.set_light("Key", color=(1.0, 0.5, 0.25))  # and out again
+        s.set_light("Sun", energy=2.5)
+        refs = fresh_levels({"energy": 300.0, "color": (1.0, 0.5, 0.25)}, 2.5)
+        for lv, (img, ref) in enumerate(zip(_levels(s), refs)):
+            _close(img, ref)
+    finally:
+        s.release()
+
+
 # --------------------------------------------------------------------------- light factors
 
 
@@ -327,7 +372,8 @@ def test_diffuse_and_specular_factor_edits_recombine_without_shading(cache, gl_c
                 assert not any(t.startswith("shadow") for t in s.graph.trail)
                 for lv, ref in enumerate(_fresh_levels(cache, backend, ctx, state)):
                     _close(imgs[lv], ref, rtol=1e-5)
-            assert len(s._unit[3][1]) == 2  # the light's own factors and the specular unit
+            # The light's own factors and the specular unit.
+            assert len(s.contributions.unit_bases(3)) == 2
             s.set_material_input(ROUGH, 0.8)  # new contributions, shaded for the box only
             _levels(s)
             s.set_light("Key", specular_factor=0.5)  # the floor's too, and the unit
@@ -378,8 +424,9 @@ def test_a_factor_no_material_reads_is_neither_shaded_nor_gathered(tmp_path, gl_
             s.set_light("Key", diffuse_factor=0.3)  # a rescale of the one component
             imgs = _levels(s)
             assert s.stats["shading_passes"] == shading
-            assert list(s._unit[3][1]) == [(1.0, 0.0)]  # one contribution shaded...
-            assert list(s._gathered[("unit", 3)][1]) == [(1.0, 0.0)]  # ...and gathered
+            units = s.contributions.unit_bases(3)
+            assert list(units) == [(1.0, 0.0)]  # one contribution shaded...
+            assert units[(1.0, 0.0)].image is not None  # ...and gathered
             ref = _fresh_levels(path, backend, ctx, {"energy": 160.0, "specular_factor": 0.2,
                                                      "diffuse_factor": 0.3})
             for lv in range(4):

@@ -1,0 +1,51 @@
+#version 430
+layout(local_size_x = ${local_size}) in;
+// GpuShadowTracer.light_visibility: shadow rays of one light type's samples at the
+// shading points, offset and shortened as the numpy tracer does (shadow_rays.py).
+${traversal}
+layout(std430, binding = 3) readonly buffer Light { float light_data[]; };
+layout(std430, binding = 4) readonly buffer Points { float p_data[]; };
+layout(std430, binding = 5) readonly buffer Normals { float ng_data[]; };
+layout(std430, binding = 6) readonly buffer Receivers { uint receivers[]; };
+layout(std430, binding = 7) writeonly buffer Visibility { float vis[]; };
+layout(std430, binding = 8) readonly buffer Index { uint index_data[]; };
+uniform uint u_n;
+uniform uint u_rays;
+uniform uint u_first;
+uniform uint u_out_offset;
+uniform int u_use_receivers;
+uniform uint u_first_index;  // the bake index of point 0 (its light-sample rotation)
+uniform int u_use_index;     // 1: the bake index of point i is index_data[i]
+${light_function}
+void main() {
+    uint g = u_first + gl_GlobalInvocationID.x;
+    if (g >= u_rays) return;
+    uint j = g / u_n;  // sample-major: neighbouring invocations share a light sample
+    uint i = g - j * u_n;
+    float v = 1.0;
+    if (u_use_receivers != 0 && receivers[i] == 0u) {
+        v = 0.0;  // light linking: the light does not reach this point
+    } else {
+        vec3 P = vec3(p_data[3u * i], p_data[3u * i + 1u], p_data[3u * i + 2u]);
+        vec3 Ng = vec3(ng_data[3u * i], ng_data[3u * i + 1u], ng_data[3u * i + 2u]);
+        // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
+        uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
+        vec2 u = ls_sample_u(int(j), gi);
+        LightSample ls = ${function}(P, u, 0);
+        // shade.ray_offset and the tmax shortening in double, as numpy computes them,
+        // so that the float32 ray equals numpy's bit for bit given the same L.
+        dvec3 Pd = dvec3(P);
+        dvec3 Nd = dvec3(Ng);
+        precise dvec3 nl = Nd * dvec3(ls.L);
+        precise double side_dot = (nl.x + nl.y) + nl.z;
+        double side = side_dot < 0.0LF ? -1.0LF : 1.0LF;
+        dvec3 ap = abs(Pd);
+        precise double scale = max(1.0e-5LF, 1.0e-6LF * max(max(ap.x, ap.y), ap.z));
+        precise dvec3 od = Pd + (Nd * side) * scale;
+        float dist = ls.distance;
+        bool finite = (floatBitsToUint(dist) & 0x7f800000u) != 0x7f800000u;
+        precise double dd = (finite ? double(dist) : 1.0e30LF) * ${shorten};
+        if (occluded_ray(vec3(od), ls.L, float(dd))) v = 0.0;
+    }
+    vis[u_out_offset + g] = v;
+}
