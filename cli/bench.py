@@ -46,15 +46,14 @@ import os
 import platform
 import shutil
 import statistics
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
-from .common import CommandError, emit, parse_res
-from .demo import REPO_ROOT
+from .common import CommandError, add_bake_arguments, emit, parse_res
+from .demo import build_bundled_scene, bundled_scenes
 
 SCENE_SUFFIXES = (".blend", ".usd", ".usda", ".usdc", ".lssnap")
 CYCLES_SUFFIXES = (".blend", ".usd", ".usda", ".usdc")
@@ -124,28 +123,6 @@ class Progress:
 
 
 # --------------------------------------------------------------------------- scenes
-
-
-def bundled_scenes() -> list[str]:
-    """Names of the scenes ``blender_scenes/`` can build (``demo``, ``basic``, ...)."""
-    d = REPO_ROOT / "blender_scenes"
-    return sorted(p.stem for p in d.glob("*.py") if not p.stem.startswith("_"))
-
-
-def build_bundled_scene(name: str, out_dir: Path, timeout: float = 600.0) -> Path:
-    """Build bundled scene ``name`` into ``OUT/<name>.blend`` with Blender in a subprocess."""
-    script = REPO_ROOT / "blender_scenes" / f"{name}.py"
-    if name not in bundled_scenes():
-        raise CommandError(f"no bundled scene '{name}' (bundled: "
-                           f"{', '.join(bundled_scenes())})")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    blend = out_dir / f"{name}.blend"
-    proc = subprocess.run([sys.executable, str(script), str(blend)], capture_output=True,
-                          text=True, timeout=timeout)
-    if proc.returncode != 0 or not blend.exists():
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-        raise CommandError(f"building the bundled scene '{name}' failed: " + " | ".join(tail))
-    return blend
 
 
 def resolve_scene(spec: str, out_dir: Path, cycles_scene: str | None = None
@@ -453,12 +430,15 @@ def shadow_modes_supported() -> bool:
 
 def _bake(snap: Any, run: BakeRun, res: tuple[int, int] | None, ctx: Any, cache: Path,
           progress: Progress) -> tuple[Any, dict[str, Any]]:
-    from lightspeed.compiler.bake.baker import BakeError, BakeOptions, bake
+    from lightspeed.compiler.bake.baker import BakeError, BakeOptions, OptionError, bake
     from lightspeed.compiler.bake.cache_io import write_bake
     from lightspeed.compiler.bake.needs import scene_report
 
-    opts = BakeOptions(spp=run.spp, shading_rate=run.shading_rate, resolution=res,
-                       half_channels=run.half)
+    try:
+        opts = BakeOptions(spp=run.spp, shading_rate=run.shading_rate, resolution=res,
+                           half_channels=run.half)
+    except OptionError as exc:  # a --sweep value outside the schema's range
+        raise CommandError(f"bake {run.label}: {exc}") from exc
     t0 = time.perf_counter()
     try:
         result = bake(snap, opts, ctx=ctx, progress=progress.bake_callback(
@@ -627,6 +607,8 @@ def edit_kind_summary(report: dict[str, Any]) -> list[str]:
 
 
 def _reference_fn(result: Any, session: Any, ctx: Any) -> Callable[[], np.ndarray]:
+    """The in-house reference of the session's current state (``demo_reference``: one
+    ``compiler.reference.render_reference`` call), GPU-traced when there is a context."""
     from .demo import demo_reference
 
     return lambda: demo_reference(result, session, ctx, "gl" if ctx is not None else "numpy")
@@ -1053,7 +1035,7 @@ def _settings(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     """The whole benchmark (see the module docstring); returns the report."""
-    from lightspeed.compiler.bake.raster import RasterError, create_context
+    from lightspeed.compiler.gl_context import GLError, create_context
     from lightspeed.compiler.blendfile import load_scene
     from lightspeed.compiler.imageio import write_image
     from lightspeed.compiler.metrics import heatmap
@@ -1074,7 +1056,7 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     res = (converged.shape[1], converged.shape[0])
     try:
         ctx = create_context()
-    except RasterError as exc:
+    except GLError as exc:
         raise CommandError(f"{exc}: the bake needs OpenGL 4.3 (Mesa llvmpipe through EGL "
                            f"works)") from exc
     gl_renderer = ctx.info.get("GL_RENDERER")
@@ -1204,7 +1186,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"--cycles-spp {quick['cycles_spp']}, --converged-spp "
                         f"{quick['converged_spp']}, --spp {quick['spp']}, --edits "
                         f"{quick['edits']}, a small sweep (explicit flags win)")
-    p.add_argument("--res", default=None, help="WxH (default: the scene's)")
+    # The bake's flags from the schema (the preset fills in what is left None).
+    add_bake_arguments(p, only=("resolution", "spp", "shading_rate", "half_channels"),
+                       defaults={"spp": None},
+                       shown={"spp": f"{full['spp']}, --quick {quick['spp']}",
+                              "resolution": f"the scene's, --quick {quick['res']}"})
     p.add_argument("--cycles-spp", default=None,
                    help=f"Cycles sample counts (default {full['cycles_spp']})")
     p.add_argument("--converged-spp", type=int, default=None,
@@ -1213,11 +1199,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--converged-time-limit", type=float, default=None,
                    help=f"seconds: stop the converged render early (default "
                         f"{full['converged_time_limit']:g}; 0: none)")
-    p.add_argument("--spp", type=int, default=None,
-                   help=f"subpixel samples of the bake (default {full['spp']})")
-    p.add_argument("--shading-rate", type=float, default=1.0,
-                   help="pixels per micro-polygon edge of the bake (0: one sample per hit)")
-    p.add_argument("--half", action="store_true", help="bake float16 cache channels")
     p.add_argument("--light-samples", type=int, default=None,
                    help="samples over each light's shape (default: 1, area lights 16)")
     p.add_argument("--edits", type=int, default=None,

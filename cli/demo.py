@@ -11,25 +11,45 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from .common import EXIT_OK, CommandError, emit, parse_res, write_scene
+from .common import (EXIT_OK, CommandError, add_bake_arguments, bake_options, emit,
+                     write_scene)
 
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
 DEMO_ACCENT = "DemoAccent"  # the light the demo adds and removes again
+#: The package holding the bundled scene scripts (package data: ``blender_scenes/``).
+SCENES_PACKAGE = "lightspeed.scenes"
+
+
+def bundled_scenes() -> list[str]:
+    """Names of the bundled scenes ``lightspeed.scenes`` builds (``basic``, ``demo``, ...)."""
+    from lightspeed import scenes  # no bpy: the package only lists its scene modules
+
+    return sorted(scenes.SCENES)
+
+
+def build_bundled_scene(name: str, out_dir: Path, timeout: float = 600.0) -> Path:
+    """Build bundled scene ``name`` into ``OUT/<name>.blend`` with Blender in a subprocess.
+
+    Runs ``python -m lightspeed.scenes.<name> OUT/<name>.blend`` with this interpreter (which
+    has the bpy module), so it works from an installed wheel as from a checkout.
+    """
+    if name not in bundled_scenes():
+        raise CommandError(f"no bundled scene '{name}' (bundled: "
+                           f"{', '.join(bundled_scenes())})")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    blend = out_dir / f"{name}.blend"
+    proc = subprocess.run([sys.executable, "-m", f"{SCENES_PACKAGE}.{name}",
+                           str(blend.resolve())], capture_output=True, text=True,
+                          timeout=timeout, cwd=out_dir)
+    if proc.returncode != 0 or not blend.exists():
+        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
+        raise CommandError(f"building the bundled scene '{name}' failed: " + " | ".join(tail))
+    return blend
 
 
 def build_demo_blend(out_dir: Path) -> Path:
     """Build the bundled demo scene into OUT/demo.blend with Blender in a subprocess."""
-    script = REPO_ROOT / "blender_scenes" / "demo.py"
-    if not script.exists():
-        raise CommandError(f"the demo scene script {script} is missing; pass --scene FILE")
-    blend = out_dir / "demo.blend"
-    proc = subprocess.run([sys.executable, str(script), str(blend)], capture_output=True,
-                          text=True, timeout=600)
-    if proc.returncode != 0 or not blend.exists():
-        tail = (proc.stderr or proc.stdout).strip().splitlines()[-5:]
-        raise CommandError("building the demo scene failed: " + " | ".join(tail))
-    return blend
+    return build_bundled_scene("demo", out_dir)
 
 
 def demo_edits(session: Any, frames: int) -> list[tuple[str, Callable[[], None]]]:
@@ -102,63 +122,29 @@ def demo_edits(session: Any, frames: int) -> list[tuple[str, Callable[[], None]]
 
 
 def demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str) -> Any:
-    """``lightspeed reference`` of the bake with the session's current lights.
+    """``compiler.reference.render_reference`` of the bake with the session's current
+    lights (``Session.light``), sample counts and material inputs.
 
-    The lights are rebuilt from the session's public light states (``Session.light``),
-    the light instances from them by ``shade.scene_lights`` with the session's sample
-    counts; the colours are the full, unspecialized programs (``shade.reference_colors``).
-    Shadows: traced again from scratch, by the GPU tracer (``shadows="gl"``, equal to the
-    numpy tracer, tests/gl/test_shadow_rays.py) or the numpy tracer (``"numpy"``: slow).
+    Shadows: traced again from scratch by the GPU tracer (``shadows="gl"`` with a
+    context: ``runtime.tracers.GpuTracer``, equal to the numpy tracer) or the numpy
+    tracer (``"numpy"``: slow); transparent shadows always by numpy.
     """
-    import copy
-    import dataclasses
+    from lightspeed.compiler.bake.shade import WORLD_LIGHT
+    from lightspeed.compiler.reference import NumpyTracer, render_reference
 
-    import numpy as np
+    if shadows == "gl" and ctx is not None:
+        from lightspeed.runtime.tracers import GpuTracer
 
-    from lightspeed.compiler.bake import shade
-    from lightspeed.compiler.scene import Light
-
-    scene = dataclasses.replace(bake_result.scene, lights=[
-        session.light(n) for n in session.lights if n != shade.WORLD_LIGHT])
-    res = copy.copy(bake_result)
-    res.scene = scene
-    lights = shade.scene_lights(scene, session.light_samples, bake_result.background,
-                                session.world_samples)
-    sctx = shade.shadow_context(scene, res, world=True)
-    pts = shade.shading_points(res)
-    if shadows != "gl" or ctx is None or sctx is None or sctx.transparent is not None:
-        vis = shade.sample_visibility(res, lights, sctx, pts)
+        tracer = GpuTracer.for_bake(ctx, bake_result)
     else:
-        from lightspeed.runtime.shadow_rays import GpuShadowTracer
-
-        from lightspeed.compiler.backends import glsl
-
-        by_name = {lt.name: lt for lt in scene.lights}
-        by_name.setdefault(shade.WORLD_LIGHT, Light(shade.WORLD_LIGHT, type="SUN"))
-        P32 = np.ascontiguousarray(pts["P"], np.float32)
-        N32 = np.ascontiguousarray(pts["Ng"], np.float32)
-        tracer = GpuShadowTracer(ctx, sctx.bvh)
-        vis = []
-        try:
-            for li in lights:
-                lt = by_name[li.name]
-                recv = shade.receiver_mask(scene, lt, res.instances, res.sample_instance)
-                if not lt.cast_shadow:
-                    vis.append(shade.light_visibility(sctx, scene, lt, li,
-                                                      pts["P"].astype(np.float64),
-                                                      pts["Ng"].astype(np.float64), recv))
-                    continue
-                module = glsl.generate_light_glsl(li.program)
-                r = tracer.light_visibility(module, module.pack(li.params), li.samples,
-                                            P32, N32, blocker_mask=shade.blocker_mask(
-                                                sctx, scene, lt), receiver_mask=recv)
-                try:
-                    vis.append(np.ascontiguousarray(r.read().T))
-                finally:
-                    r.release()
-        finally:
-            tracer.release()
-    return shade.gather(res, shade.reference_colors(res, lights, vis))
+        tracer = NumpyTracer.for_bake(bake_result)
+    try:
+        return render_reference(
+            bake_result, [session.light(n) for n in session.lights if n != WORLD_LIGHT],
+            tracer, light_samples=session.light_samples,
+            world_samples=session.world_samples, params=session.material_params)
+    finally:
+        tracer.release()
 
 
 def _latency(values_s: list[float]) -> dict[str, Any]:
@@ -183,7 +169,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     """
     import numpy as np
 
-    from lightspeed.compiler.bake.baker import BakeError, BakeOptions, bake
+    from lightspeed.compiler.bake.baker import BakeError, bake
     from lightspeed.compiler.bake.cache_io import write_bake
     from lightspeed.compiler.blendfile import load_scene
     from lightspeed.compiler.imageio import write_image
@@ -211,11 +197,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
     ctx = None
     backend = args.backend
     if backend == "gl":
-        from lightspeed.compiler.bake.raster import RasterError, create_context
+        from lightspeed.compiler.gl_context import GLError, create_context
 
         try:
             ctx = create_context()
-        except RasterError as exc:
+        except GLError as exc:
             backend = "numpy"
             notes.append(f"no OpenGL 4.3 context ({exc}): relighting with the numpy "
                          f"backend (much slower)")
@@ -227,9 +213,9 @@ def cmd_demo(args: argparse.Namespace) -> int:
         old.unlink()
     session = None
     try:
-        say(f"demo: baking {args.res or 'scene resolution'}, {args.spp} spp ...")
-        options = BakeOptions(spp=args.spp, shading_rate=args.shading_rate,
-                              resolution=parse_res(args.res))
+        res_text = "x".join(map(str, args.res)) if args.res else "scene resolution"
+        say(f"demo: baking {res_text}, {args.spp} spp ...")
+        options = bake_options(args)
         try:
             result = bake(snap, options, ctx=ctx)
         except BakeError as exc:
@@ -355,11 +341,9 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
     s = sub.add_parser("demo", parents=parents, help="run the demo scene end to end")
     s.add_argument("-o", "--output", default="out/demo", help="output directory")
     s.add_argument("--scene", help="use this scene instead of the bundled demo scene")
-    s.add_argument("--res", default="480x270",
-                   help="bake resolution WxH (default 480x270: about a minute on 2 cores)")
-    s.add_argument("--spp", type=int, default=4, help="subpixel samples of the bake")
-    s.add_argument("--shading-rate", type=float, default=1.0,
-                   help="pixels per micro-polygon edge; 0: one sample per hit")
+    # The bake's flags from the schema; the demo's preset: 4 spp at 480x270.
+    add_bake_arguments(s, defaults={"spp": 4, "resolution": "480x270"},
+                       shown={"resolution": "480x270, about a minute on 2 cores"})
     s.add_argument("--frames", type=int, default=8, help="frames of the edit sequence")
     s.add_argument("--light-samples", type=int, default=None,
                    help="samples over each light's shape (default: 1, area lights 16)")

@@ -271,7 +271,7 @@ class Session:
     """Relights a bake cache; see the module docstring."""
 
     def __init__(self, cache_dir: str, backend: str = "auto", ctx: Any = None,
-                 light_samples: int | None = None, world_samples: int = 16,
+                 light_samples: int | None = None, world_samples: int = bshade.WORLD_SAMPLES,
                  shadow_mode: str = "rays") -> None:
         if backend not in BACKENDS:
             raise SessionError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")

@@ -1,20 +1,22 @@
-"""Shading a bake: ray-traced shadows, the in-house reference and the numpy preview.
+"""Shading a bake: ray-traced shadows, light instances, the numpy preview, the gather.
 
-The *reference* shades every shading sample with the full, unspecialized lowered
-program of its material (geometry inputs recomputed, textures sampled), against every
-light sampled over its shape, with shadows ray-traced through the BVH for each light
-sample.  The *preview* (numpy twin of the runtime) evaluates the dynamic programs from
-the cached channels only.  Both gather through the same indirect framebuffer, so their
-difference measures exactly what specialization, caching and compression lose.
+What the baker, the runtime and the in-house reference share: the shadow geometry
+(:func:`shadow_context`, transparent shadows included), the shadow rays of one light
+(:func:`light_visibility`, :func:`trace_light`), the scene's light instances with their
+sample counts (:func:`scene_lights`), the shading points and the gather through the
+indirect framebuffer.  The *preview* (:func:`preview_colors`, the numpy twin of the
+runtime) evaluates the dynamic programs from the cached channels only; the reference
+itself (full, unspecialized shading) is :mod:`lightspeed.compiler.reference`.  Both
+gather through the same indirect framebuffer, so their difference measures exactly what
+specialization, caching and compression lose.
 
 Light linking: a light reaches only the objects its receiver set contains; shadow
 linking: only objects in its blocker set cast its shadows (``scene.LinkSet``).
 """
-
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -25,6 +27,7 @@ from .baker import BakeResult, _geom_names, _images, load_images
 from .bvh import BVH, build_bvh, shadow_geometry, transmittance
 from .geometry import geometry_inputs
 from .ifb import LEVELS, resolve
+from .needs import SESSION_WORLD_SAMPLES
 
 
 @dataclass
@@ -136,41 +139,64 @@ def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
     return P + Ng * side * scale
 
 
+def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
+                blockers: np.ndarray | None, index: np.ndarray | None = None) -> np.ndarray:
+    """Shadow-ray visibility ``(n, samples)`` of one light through the numpy BVH.
+
+    Sample ``j`` of point ``i`` goes toward the light's ``L`` from :func:`ray_offset`
+    with ``tmax = distance (1 - 1e-4)``; transparent triangles attenuate by the
+    material's transparency (``ctx.transparency``).  ``blockers``: which object ids may
+    block (:func:`blocker_mask`; None: every caster).  ``index``: the points'
+    shading-sample indices (their light-sample rotation; None: ``0 .. n - 1``).
+    """
+    n = len(P)
+    index = np.arange(n) if index is None else np.asarray(index)
+    vis = np.ones((n, li.samples), dtype=np.float32)
+    if not n:
+        return vis
+    for j in range(li.samples):
+        lo = nb.evaluate_light(li, P.astype(np.float32), j, index)
+        L = nb.full(np.asarray(lo["L"], np.float64), n)
+        dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
+        dist = np.where(np.isfinite(dist), dist, 1e30)
+        o = ray_offset(P, Ng, L)
+        vis[:, j] *= transmittance(ctx.bvh, o.astype(np.float32), L.astype(np.float32),
+                                   (dist * (1.0 - 1e-4)).astype(np.float32),
+                                   blocker_mask=blockers, transparent=ctx.transparent,
+                                   transparency=ctx.transparency).astype(np.float32)
+    return vis
+
+
 def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Light,
                      li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
                      receive: np.ndarray | None, index: np.ndarray | None = None
                      ) -> np.ndarray | None:
     """Visibility ``(n, samples)`` of one light at points P (None when fully visible).
 
+    Shadows by :func:`trace_light` when ``ctx`` is given and the light casts them;
+    ``receive`` (light linking) zeroes the points the light does not reach.
     ``index``: the points' shading-sample indices, whose rotated light samples the
     shading uses (:func:`numpy_backend.sample_rotation`; None: ``0 .. n - 1``).
     """
-    n = len(P)
-    index = np.arange(n) if index is None else np.asarray(index)
     if ctx is None or not light.cast_shadow:
         ctx = None
     if ctx is None and receive is None:
         return None
-    vis = np.ones((n, li.samples), dtype=np.float32)
-    if ctx is not None and light.cast_shadow and n:
-        mask = blocker_mask(ctx, scene, light)
-        for j in range(li.samples):
-            lo = nb.evaluate_light(li, P.astype(np.float32), j, index)
-            L = nb.full(np.asarray(lo["L"], np.float64), n)
-            dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
-            dist = np.where(np.isfinite(dist), dist, 1e30)
-            o = ray_offset(P, Ng, L)
-            vis[:, j] *= transmittance(ctx.bvh, o.astype(np.float32), L.astype(np.float32),
-                                       (dist * (1.0 - 1e-4)).astype(np.float32),
-                                       blocker_mask=mask, transparent=ctx.transparent,
-                                       transparency=ctx.transparency).astype(np.float32)
+    if ctx is not None:
+        vis = trace_light(ctx, li, P, Ng, blocker_mask(ctx, scene, light), index)
+    else:
+        vis = np.ones((len(P), li.samples), dtype=np.float32)
     if receive is not None:
         vis[~receive] = 0.0
     return vis
 
 
 WORLD_LIGHT = "World"  # the name the world light goes by among a bake's lights
-WORLD_SAMPLES = 64
+#: World-light samples unless told otherwise, for the session and the reference alike
+#: (their one home is ``needs.SESSION_WORLD_SAMPLES``, which the bake's report also
+#: reads).  Light samples have theirs in ``lights.light_instance``: None = 16 for area
+#: lights, 1 for the others.
+WORLD_SAMPLES = SESSION_WORLD_SAMPLES
 
 
 def world_light(background: tuple[float, float, float], samples: int = WORLD_SAMPLES
@@ -204,7 +230,10 @@ def scene_lights(scene: SceneSnapshot, samples: int | None = None,
     return out
 
 
-def _colors(result: BakeResult, shade_one) -> np.ndarray:
+def per_material_colors(result: BakeResult,
+                        shade_one: Callable[[Any, int, int], np.ndarray]) -> np.ndarray:
+    """RGB ``(n, 3)`` of every shading sample, ``shade_one(material_bake, a, b)`` giving
+    the colours of each material's range ``a:b`` (materials with no samples skipped)."""
     n = len(result.sample_triangle)
     cols = np.zeros((n, 3), dtype=np.float64)
     for mb in result.materials:
@@ -289,44 +318,6 @@ def shading_points(result: BakeResult) -> dict[str, np.ndarray]:
     return {"P": lifted.astype(np.float32), "Ng": g["Ng"]}
 
 
-def sample_visibility(result: BakeResult, lights: list[nb.LightInstance],
-                      ctx: ShadowContext | None = None,
-                      points: dict[str, np.ndarray] | None = None) -> list[np.ndarray | None]:
-    """Per light, ray-traced visibility of every shading sample and light sample."""
-    scene = result.scene
-    if ctx is None:
-        ctx = shadow_context(scene, result, world=any(li.name == WORLD_LIGHT for li in lights))
-    pts = points or shading_points(result)
-    by_name = {lt.name: lt for lt in scene.lights}
-    by_name.setdefault(WORLD_LIGHT, Light(WORLD_LIGHT, type="SUN"))
-    out = []
-    for li in lights:
-        lt = by_name[li.name]
-        recv = receiver_mask(scene, lt, result.instances, result.sample_instance)
-        out.append(light_visibility(ctx, scene, lt, li, pts["P"].astype(np.float64),
-                                    pts["Ng"].astype(np.float64), recv))
-    return out
-
-
-def reference_colors(result: BakeResult, lights: list[nb.LightInstance],
-                     visibility: list[np.ndarray | None]) -> np.ndarray:
-    """Full, unspecialized shading of every shading sample (the in-house reference)."""
-    scene = result.scene
-    images: dict[str, np.ndarray] = {}
-
-    def one(mb, a, b):
-        prog = mb.lowered
-        geom = geometry_inputs(scene, result.instances, result.sample_instance[a:b],
-                               result.sample_triangle[a:b], result.sample_bary[a:b],
-                               _geom_names(prog))
-        env = nb.Env(n=b - a, geom=geom, images=load_images(scene, _images(prog), images),
-                     sample_index=np.arange(a, b))
-        vis = [None if v is None else v[a:b] for v in visibility]
-        return nb.shade(prog, env, lights, vis)
-
-    return _colors(result, one)
-
-
 def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
                    visibility: list[np.ndarray | None],
                    params: dict | None = None, level: int = LEVELS - 1) -> np.ndarray:
@@ -345,7 +336,7 @@ def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
         out[:m] = nb.shade(mb.dynamic, env, lights, vis)
         return out
 
-    return _colors(result, one)
+    return per_material_colors(result, one)
 
 
 def gather(result: BakeResult, colors: np.ndarray, level: int = LEVELS - 1,
@@ -372,10 +363,3 @@ def gather(result: BakeResult, colors: np.ndarray, level: int = LEVELS - 1,
     if not result.scene.render.film_transparent:
         alpha = np.ones_like(alpha)
     return np.concatenate([rgb, alpha[..., None]], axis=2).astype(np.float32)
-
-
-def render_reference(result: BakeResult, light_samples: int | None = None) -> np.ndarray:
-    """The in-house reference image of a bake (RGBA, float32)."""
-    lights = scene_lights(result.scene, light_samples, result.background)
-    vis = sample_visibility(result, lights)
-    return gather(result, reference_colors(result, lights, vis))

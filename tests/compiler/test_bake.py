@@ -13,13 +13,14 @@ from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeError, BakeOptions, bake
 from lightspeed.compiler.bake.cache import CacheError
 from lightspeed.compiler.bake.cache_io import load_bake, write_bake
+from lightspeed.compiler.reference import reference_visibility
 from lightspeed.compiler.scene import Image
 from tests.support.synthetic import scene as _scene
 
 
 def _preview(result) -> np.ndarray:
     lights = shade.scene_lights(result.scene, 2, result.background, 4)
-    vis = shade.sample_visibility(result, lights)
+    vis = reference_visibility(result, lights)
     return shade.gather(result, shade.preview_colors(result, lights, vis))
 
 

@@ -14,11 +14,11 @@ import numpy as np
 import pytest
 
 import bpy
-from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.blendfile import load_blend
 from lightspeed.compiler.cycles import render_cycles
 from lightspeed.compiler.imageio import read_image
+from lightspeed.compiler.reference import render_reference
 
 RTOL = 0.01  # relative, on pixels brighter than 2% of the maximum
 
@@ -76,9 +76,8 @@ def test_light_matches_cycles_on_a_diffuse_plane(kind, soft, tmp_path, gl_ctx) -
     _scene(kind, blend, soft)
     result = bake(load_blend(str(blend)), BakeOptions(spp=16, shading_rate=0.0),
                   ctx=gl_ctx)
-    lights = shade.scene_lights(result.scene, 256, result.background, 256)
-    vis = shade.sample_visibility(result, lights)
-    ref = shade.gather(result, shade.reference_colors(result, lights, vis))[..., :3]
+    ref = render_reference(result, result.scene.lights, light_samples=256,
+                           world_samples=256)[..., :3]
     render_cycles(str(blend), str(tmp_path / "c.exr"), spp=1024)
     cyc = read_image(str(tmp_path / "c.exr"))[..., :3]
     lit = cyc > 0.02 * cyc.max()

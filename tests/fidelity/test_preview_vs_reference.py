@@ -18,14 +18,13 @@ import numpy as np
 import pytest
 
 import blender_scenes
-from lightspeed.compiler.bake import shade
+from lightspeed.cli.demo import demo_reference
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.blendfile import load_blend
 from lightspeed.compiler.imageio import write_image
 from lightspeed.compiler.metrics import heatmap, srgb_encode
 from lightspeed.runtime.session import Session
-from tests.fidelity.test_reference_vs_cycles import CASES, gpu_visibility  # TODO(#12): reference module
 
 pytestmark = [pytest.mark.blender]
 
@@ -36,16 +35,8 @@ TOLERANCE = 1e-4  # of the image maximum (DESIGN.md section 5)
 
 
 def _reference(result, session: Session, ctx) -> np.ndarray:
-    scene = result.scene
-    edited = [session.light(lt.name) for lt in scene.lights]
-    import copy
-
-    res = copy.copy(result)
-    res.scene = copy.copy(scene)
-    res.scene.lights = edited
-    lights = shade.scene_lights(res.scene, LIGHT_SAMPLES, res.background, WORLD_SAMPLES)
-    vis = gpu_visibility(res, lights, ctx)
-    return shade.gather(res, shade.reference_colors(res, lights, vis))
+    """The reference of the session's current lights, GPU-traced (``demo_reference``)."""
+    return demo_reference(result, session, ctx, "gl")
 
 
 def _check(preview: np.ndarray, ref: np.ndarray, where: Path, what: str) -> None:
@@ -58,7 +49,7 @@ def _check(preview: np.ndarray, ref: np.ndarray, where: Path, what: str) -> None
     assert err <= bound, f"{what}: max_abs {err:.3g} > {bound:.3g} (images in {where})"
 
 
-@pytest.mark.parametrize("name", sorted(CASES))
+@pytest.mark.parametrize("name", sorted(blender_scenes.SCENES))
 def test_preview_equals_reference(name: str, tmp_path: Path, gl_ctx) -> None:
     blend = tmp_path / f"{name}.blend"
     blender_scenes.save(name, str(blend))

@@ -3,17 +3,18 @@
 For each scene of ``blender_scenes``: build and save it, render it with Cycles (direct
 lighting, matched settings: ``compiler.cycles.render_cycles``) in a child process while
 the scene is exported, baked and shaded here with the full reference
-(``shade.scene_lights`` / visibility / ``reference_colors`` / ``gather``), then compare
+(``compiler.reference.render_reference``), then compare
 the two images with the DESIGN.md metrics.  Bounds are per scene, about 1.3x what was
 measured when they were set (the measured values are in the comments of ``CASES``); on
 failure the reference, the Cycles image and the heat map (10 % = white) are written
 into the test's tmp directory.
 
-Shadow rays are traced by the GPU twin of the numpy tracer
-(``runtime.shadow_rays.GpuShadowTracer``: the same rays, the same float32 arithmetic,
-bit-equal results, ``tests/gl/test_shadow_rays.py``), about ten times faster on
-llvmpipe, except for scenes with transparent shadows, which only the numpy tracer
-evaluates -- the runtime makes the same choice (``runtime/gl_backend.py``).
+Shadow rays are traced by the GPU twin of the numpy tracer (``runtime.tracers.GpuTracer``:
+the same rays, the same float32 arithmetic, bit-equal results,
+``tests/runtime/test_shadow_rays.py``), about ten times faster on llvmpipe, except for
+scenes with transparent shadows, which only the numpy tracer evaluates:
+``render_reference`` falls back to it there, as the runtime does
+(``runtime/gl_backend.py``).
 
 What the figures still contain (why some bounds are above the 0.5 % / 3 % bar):
 
@@ -46,18 +47,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import bpy  # noqa: F401 - this layer needs bpy (scenes are built in-process)
-import numpy as np
 import pytest
 
 import blender_scenes
-from lightspeed.compiler.backends import glsl
-from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake, mesh_light_diagnostics
 from lightspeed.compiler.blendfile import load_blend
 from lightspeed.compiler.cycles import render_cycles
 from lightspeed.compiler.imageio import read_image, write_image
 from lightspeed.compiler.metrics import compare_images, heatmap, srgb_encode
-from lightspeed.compiler.scene import Light
+from lightspeed.compiler.reference import render_reference
+from lightspeed.runtime.tracers import GpuTracer
 
 pytestmark = [pytest.mark.blender, pytest.mark.cycles]
 
@@ -91,44 +90,6 @@ CASES: dict[str, Case] = {
 }
 
 
-def gpu_visibility(result, lights, ctx) -> list[np.ndarray | None]:
-    """``shade.sample_visibility`` with the GPU tracer for lights that cast shadows (the
-    numpy tracer when some material casts transparent shadows)."""
-    scene = result.scene
-    sctx = shade.shadow_context(scene, result,
-                                world=any(li.name == shade.WORLD_LIGHT for li in lights))
-    pts = shade.shading_points(result)
-    if sctx is None or sctx.transparent is not None:
-        return shade.sample_visibility(result, lights, sctx, pts)
-    from lightspeed.runtime.shadow_rays import GpuShadowTracer
-
-    P = np.ascontiguousarray(pts["P"], np.float32)
-    Ng = np.ascontiguousarray(pts["Ng"], np.float32)
-    by_name = {lt.name: lt for lt in scene.lights}
-    by_name.setdefault(shade.WORLD_LIGHT, Light(shade.WORLD_LIGHT, type="SUN"))
-    tracer = GpuShadowTracer(ctx, sctx.bvh)
-    out: list[np.ndarray | None] = []
-    try:
-        for li in lights:
-            lt = by_name[li.name]
-            recv = shade.receiver_mask(scene, lt, result.instances, result.sample_instance)
-            if not lt.cast_shadow:
-                out.append(shade.light_visibility(sctx, scene, lt, li, P.astype(np.float64),
-                                                  Ng.astype(np.float64), recv))
-                continue
-            module = glsl.generate_light_glsl(li.program)
-            res = tracer.light_visibility(module, module.pack(li.params), li.samples, P, Ng,
-                                          blocker_mask=shade.blocker_mask(sctx, scene, lt),
-                                          receiver_mask=recv)
-            try:
-                out.append(np.ascontiguousarray(res.read().T))
-            finally:
-                res.release()
-    finally:
-        tracer.release()
-    return out
-
-
 def measure(name: str, case: Case, workdir: Path, ctx) -> dict:
     """Reference and Cycles images of scene ``name``, their metrics and timings."""
     blend = workdir / f"{name}.blend"
@@ -143,12 +104,13 @@ def measure(name: str, case: Case, workdir: Path, ctx) -> dict:
         result = bake(snap, BakeOptions(spp=case.spp, shading_rate=case.shading_rate,
                                         resolution=case.res), ctx=ctx)
         t2 = time.perf_counter()
-        lights = shade.scene_lights(result.scene, case.light_samples, result.background,
-                                    case.world_samples)
-        vis = gpu_visibility(result, lights, ctx)
-        t3 = time.perf_counter()
-        ref = shade.gather(result, shade.reference_colors(result, lights, vis))[..., :3]
+        stats: dict = {}
+        with GpuTracer.for_bake(ctx, result) as tracer:
+            ref = render_reference(result, result.scene.lights, tracer,
+                                   light_samples=case.light_samples,
+                                   world_samples=case.world_samples, stats=stats)[..., :3]
         t4 = time.perf_counter()
+        t3 = t4 - stats["shading_s"]
         report = job.result()
     t5 = time.perf_counter()
     cycles = read_image(str(cycles_exr))[..., :3]

@@ -5,7 +5,7 @@ from its caster) and a cube standing on it (a contact shadow), black world.  Two
 one Cycles render each: "sharp" (a spot with zero radius and a sun with zero angle)
 and "soft" (a point light with a radius, a sun with an angle and an area light).  Each
 case is baked at 64x36 (one shading sample per hit) and shaded with the full reference
-shader (``shade.reference_colors``) twice, with ray-traced visibility (the GPU twin of
+shader (``reference.reference_colors``) twice, with ray-traced visibility (the GPU twin of
 the numpy tracer) and with visibility from ``runtime.shadow_maps.ShadowMaps`` (1024
 texels, per-sample columns), both with ``LIGHT_SAMPLES`` light samples; Cycles renders
 the same file at 1024 spp meanwhile in a child process.
@@ -29,15 +29,15 @@ import numpy as np
 import pytest
 
 from blender_scenes import _common as c
-from lightspeed.compiler.backends import glsl
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.blendfile import load_blend
 from lightspeed.compiler.cycles import render_cycles
 from lightspeed.compiler.imageio import read_image, write_image
 from lightspeed.compiler.metrics import compare_images, heatmap, srgb_encode
+from lightspeed.compiler.reference import reference_colors, reference_visibility
 from lightspeed.runtime.shadow_maps import ShadowMaps
-from lightspeed.runtime.shadow_rays import GpuShadowTracer
+from lightspeed.runtime.tracers import GpuTracer
 
 pytestmark = [pytest.mark.blender, pytest.mark.cycles]
 
@@ -92,31 +92,22 @@ def build(case: str, path: Path) -> None:
 
 
 def visibilities(result, lights, ctx) -> tuple[list, list, dict]:
-    """Per light: ray-traced and shadow-map visibility, and the maps' statistics."""
+    """Per light: ray-traced (GPU tracer) and shadow-map visibility, and the maps'
+    statistics."""
     scene = result.scene
     sctx = shade.shadow_context(scene, result)
     pts = shade.shading_points(result)
     by_name = {lt.name: lt for lt in scene.lights}
-    tracer = GpuShadowTracer(ctx, sctx.bvh)
+    with GpuTracer(ctx, sctx) as tracer:
+        rays = reference_visibility(result, lights, tracer, pts)
     maps = ShadowMaps(ctx, sctx, resolution=1024)
-    rays, mapped = [], []
     try:
-        for li in lights:
-            lt = by_name[li.name]
-            recv = shade.receiver_mask(scene, lt, result.instances, result.sample_instance)
-            module = glsl.generate_light_glsl(li.program)
-            res = tracer.light_visibility(module, module.pack(li.params), li.samples,
-                                          pts["P"], pts["Ng"], receiver_mask=recv,
-                                          blocker_mask=shade.blocker_mask(sctx, scene, lt))
-            try:
-                rays.append(np.ascontiguousarray(res.read().T))
-            finally:
-                res.release()
-            mapped.append(maps.visibility(lt, li, pts, recv))
+        mapped = [maps.visibility(by_name[li.name], li, pts, shade.receiver_mask(
+            scene, by_name[li.name], result.instances, result.sample_instance))
+            for li in lights]
         stats = dict(maps.stats)
     finally:
         maps.release()
-        tracer.release()
     return rays, mapped, stats
 
 
@@ -141,7 +132,7 @@ def test_shadows_match_cycles(case: str, tmp_path: Path, gl_ctx) -> None:
         names = [lt[0] for lt in CASES[case]]
         assert sorted(li.name for li in lights) == sorted(names)  # black world: no world
         rays, mapped, stats = visibilities(result, lights, gl_ctx)
-        images = {mode: shade.gather(result, shade.reference_colors(result, lights, vis)
+        images = {mode: shade.gather(result, reference_colors(result, lights, vis)
                                      )[..., :3]
                   for mode, vis in (("rays", rays), ("maps", mapped))}
         job.result()

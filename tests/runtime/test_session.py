@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
+from lightspeed.compiler.bake.shade import WORLD_LIGHT
+from lightspeed.compiler.reference import NumpyTracer, render_reference
 from lightspeed.compiler.scene import Light
 from lightspeed.runtime.session import NeedsRebake, Session, SessionError
 
@@ -26,37 +27,12 @@ def cache(tmp_path_factory, gl_ctx):
 
 
 def _reference(result, session: Session) -> np.ndarray:
-    lights = [session._lights[n].instance for n in session.lights]
-    scene_lights = {n: session.light(n) for n in session.lights}
-    vis = []
-    ctx = shade.shadow_context(result.scene, result, world=True)
-    pts = shade.shading_points(result)
-    for li in lights:
-        lt = scene_lights[li.name]
-        recv = shade.receiver_mask(result.scene, lt, result.instances, result.sample_instance)
-        vis.append(shade.light_visibility(ctx, result.scene, lt, li, pts["P"].astype(float),
-                                          pts["Ng"].astype(float), recv))
-    import copy
-
-    res = copy.copy(result)
-    params = session.material_params
-
-    def colors():
-        out = np.zeros((len(result.sample_triangle), 3))
-        from lightspeed.compiler.backends import numpy_backend as nb
-        from lightspeed.compiler.bake.geometry import geometry_inputs
-
-        for mb in result.materials:
-            a, b = mb.start, mb.start + mb.count
-            g = geometry_inputs(result.scene, result.instances, result.sample_instance[a:b],
-                                result.sample_triangle[a:b], result.sample_bary[a:b],
-                                {n.attr("name") for n in mb.lowered.nodes if n.op == "geom"})
-            env = nb.Env(n=b - a, geom=g, params=params, sample_index=np.arange(a, b))
-            out[a:b] = nb.shade(mb.lowered, env, lights, [None if v is None else v[a:b]
-                                                          for v in vis])
-        return out
-
-    return shade.gather(res, colors())
+    """The numpy-traced reference of the session's current lights and material inputs."""
+    return render_reference(result, [session.light(n) for n in session.lights
+                                     if n != WORLD_LIGHT], NumpyTracer.for_bake(result),
+                            light_samples=session.light_samples,
+                            world_samples=session.world_samples,
+                            params=session.material_params)
 
 
 def test_preview_equals_reference_after_edits(cache, backend, backend_ctx) -> None:

@@ -19,6 +19,7 @@ import numpy as np
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, BakeResult, bake
 from lightspeed.compiler.bake.cache_io import load_bake, write_bake
+from lightspeed.compiler.reference import NumpyTracer, reference_visibility
 from lightspeed.compiler.scene import (Camera, Instance, Light, Material, Mesh, Node,
                                        NodeTree, RenderSettings, SceneSnapshot, Socket, World,
                                        Link)
@@ -168,7 +169,7 @@ class Reference:
         from lightspeed.compiler.bake.geometry import geometry_inputs
 
         self.result = result
-        self.ctx = shade.shadow_context(result.scene, result, world=True)
+        self.tracer = NumpyTracer.for_bake(result)
         self.points = shade.shading_points(result)
         self.geom = {}
         for mb in result.materials:
@@ -213,7 +214,7 @@ class Reference:
                    None if lt is None else (lt.cast_shadow, repr(lt.receivers),
                                             repr(lt.blockers)))
             if key not in self._memo:
-                vis = shade.sample_visibility(res, [li], self.ctx, self.points)
+                vis = reference_visibility(res, [li], self.tracer, self.points)
                 self._memo[key] = self._colors([li], vis, params, False)
             total += self._memo[key]
         return shade.gather(res, total)

@@ -1,0 +1,139 @@
+"""The in-house reference image of a bake: full, unspecialized shading.
+
+Every shading sample of the bake is shaded with the full lowered program of its
+material (geometry inputs recomputed, textures sampled), against every light sampled
+over its shape, with shadows ray-traced for each light sample by the tracer the caller
+passes, and gathered through the bake's indirect framebuffer.  The preview must equal
+it (DESIGN.md section 5: ``max_abs <= 1e-4`` of the image max), which is what proves
+that specialization, caching and compression lose nothing.
+
+Sample counts: by default those of a relighting session
+(:class:`lightspeed.runtime.session.Session`): light samples from
+``lights.light_instance`` (16 for area lights, 1 for the others) and
+``shade.WORLD_SAMPLES`` for the world, so a preview and a reference made with the same
+settings see the same light samples.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import time
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from ..backends import numpy_backend as nb
+from ..bake import shade
+from ..bake.baker import BakeResult, _geom_names, _images, load_images
+from ..bake.geometry import geometry_inputs
+from ..scene import Light
+from .tracers import NumpyTracer, ShadowTracer, shadow_geometry
+
+#: Samples over each light's shape unless told otherwise: None is the session's own
+#: default (``lights.light_instance``: 16 for area lights, 1 for the others).
+LIGHT_SAMPLES: int | None = None
+#: World-light samples unless told otherwise: the session's (``shade.WORLD_SAMPLES``).
+WORLD_SAMPLES: int = shade.WORLD_SAMPLES
+
+
+def render_reference(result: BakeResult, lights: Sequence[Light],
+                     tracer: ShadowTracer | None = None, *,
+                     light_samples: int | None = LIGHT_SAMPLES,
+                     world_samples: int = WORLD_SAMPLES,
+                     params: Mapping[str, Any] | None = None,
+                     stats: dict[str, Any] | None = None) -> np.ndarray:
+    """The reference image (RGBA float32) of ``result`` lit by ``lights``.
+
+    ``lights``: snapshot :class:`Light` objects (``result.scene.lights``, or a session's
+    current ones, ``Session.light(name)``; the world light is not among them: it comes
+    from the bake's background, sampled ``world_samples`` times).  Their light instances
+    are made by ``shade.scene_lights`` (light node trees applied) with ``light_samples``
+    per light (None: 16 for area lights, 1 for the others, as the session).
+    ``tracer``: the shadow-ray tracer, made for ``result`` (None: the numpy tracer);
+    lights it does not support are traced by the numpy tracer over the same geometry.
+    ``params``: editable material input values (``Session.material_params``).
+    ``stats``, when given, receives ``shadows_s``, ``shading_s`` and ``tracers`` (per
+    light, the name of the tracer that traced its shadows; absent: none needed).
+    """
+    res = copy.copy(result)
+    res.scene = dataclasses.replace(result.scene, lights=list(lights))
+    instances = shade.scene_lights(res.scene, light_samples, result.background,
+                                   world_samples)
+    t0 = time.perf_counter()
+    tracers: dict[str, str] = {}
+    vis = reference_visibility(res, instances, tracer, tracers=tracers)
+    t1 = time.perf_counter()
+    img = shade.gather(res, reference_colors(res, instances, vis, params))
+    if stats is not None:
+        stats.update(shadows_s=t1 - t0, shading_s=time.perf_counter() - t1,
+                     tracers=tracers)
+    return img
+
+
+def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstance],
+                         tracer: ShadowTracer | None = None,
+                         points: Mapping[str, np.ndarray] | None = None,
+                         tracers: dict[str, str] | None = None
+                         ) -> list[np.ndarray | None]:
+    """Per light instance, the visibility ``(n, samples)`` of every shading sample (None
+    when the light reaches every sample unshadowed).
+
+    The instances' lights are ``result.scene.lights`` by name (the world: a shadowing
+    sun-like light).  ``tracer``: see :func:`render_reference`; ``points``: the shading
+    points (``shade.shading_points(result)``, computed when None).  ``tracers``, when
+    given, receives per light the name of the tracer that traced it.
+    """
+    scene = result.scene
+    by_name = {lt.name: lt for lt in scene.lights}
+    by_name.setdefault(shade.WORLD_LIGHT, Light(shade.WORLD_LIGHT, type="SUN"))
+    pts = points if points is not None else shade.shading_points(result)
+    P = np.ascontiguousarray(pts["P"], np.float32)
+    Ng = np.ascontiguousarray(pts["Ng"], np.float32)
+    fallback: NumpyTracer | None = tracer if isinstance(tracer, NumpyTracer) else None
+    out: list[np.ndarray | None] = []
+    for li in instances:
+        lt = by_name[li.name]
+        recv = shade.receiver_mask(scene, lt, result.instances, result.sample_instance)
+        if not lt.cast_shadow:  # no rays: only light linking can darken it
+            out.append(shade.light_visibility(None, scene, lt, li, P, Ng, recv))
+            continue
+        use = tracer
+        if use is None or not use.supports(lt):
+            if fallback is None:  # made once, over the tracer's geometry when there is one
+                fallback = NumpyTracer(tracer.shadows if tracer is not None
+                                       else shadow_geometry(result))
+            use = fallback
+        blockers = shade.blocker_mask(use.shadows, scene, lt)
+        vis = np.asarray(use.visibility(P, Ng, li, lt, blockers, recv), np.float32)
+        if vis.shape != (len(P), li.samples):
+            raise ValueError(f"tracer {use.name!r} returned visibility {vis.shape} for "
+                             f"light {li.name!r}, expected {(len(P), li.samples)}")
+        out.append(vis)
+        if tracers is not None:
+            tracers[li.name] = use.name
+    return out
+
+
+def reference_colors(result: BakeResult, instances: Sequence[nb.LightInstance],
+                     visibility: Sequence[np.ndarray | None],
+                     params: Mapping[str, Any] | None = None) -> np.ndarray:
+    """Full, unspecialized shading ``(n, 3)`` of every shading sample: each material's
+    lowered program, geometry inputs recomputed and textures sampled, against
+    ``instances`` with their ``visibility`` (per instance, as
+    :func:`reference_visibility` returns); ``params``: material input values."""
+    scene = result.scene
+    images: dict[str, np.ndarray] = {}
+
+    def one(mb: Any, a: int, b: int) -> np.ndarray:
+        prog = mb.lowered
+        geom = geometry_inputs(scene, result.instances, result.sample_instance[a:b],
+                               result.sample_triangle[a:b], result.sample_bary[a:b],
+                               _geom_names(prog))
+        env = nb.Env(n=b - a, geom=geom, params=dict(params or {}),
+                     images=load_images(scene, _images(prog), images),
+                     sample_index=np.arange(a, b))
+        vis = [None if v is None else v[a:b] for v in visibility]
+        return nb.shade(prog, env, instances, vis)
+
+    return shade.per_material_colors(result, one)

@@ -1,0 +1,92 @@
+"""Shadow-ray tracers of the runtime behind the reference's tracer protocol.
+
+:class:`GpuTracer` is :class:`lightspeed.compiler.reference.ShadowTracer` over
+:class:`~lightspeed.runtime.shadow_rays.GpuShadowTracer`: the same rays as the numpy
+tracer, the same float32 arithmetic, bit-equal results (``tests/runtime/
+test_shadow_rays.py``), about ten times faster on llvmpipe.  It does not evaluate
+transparent shadows: for a bake with transparent materials it supports no light, and
+the reference traces them with the numpy tracer instead, as the runtime does
+(``runtime/gl_backend.py``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends.numpy_backend import LightInstance
+from lightspeed.compiler.bake.baker import BakeResult
+from lightspeed.compiler.bake.shade import ShadowContext
+from lightspeed.compiler.reference import shadow_geometry
+from lightspeed.compiler.scene import Light
+
+from .shadow_rays import GpuShadowTracer
+
+
+class GpuTracer:
+    """The GLSL BVH tracer on a moderngl context (OpenGL 4.3).
+
+    Made for one bake's shadow geometry; the shading points are uploaded once and kept
+    while the same arrays are passed.  Call :meth:`release` (or use ``with``) when done.
+    """
+
+    name = "gpu"
+
+    def __init__(self, ctx: Any, shadows: ShadowContext) -> None:
+        self.ctx = ctx
+        self.shadows = shadows
+        self._tracer = GpuShadowTracer(ctx, shadows.bvh)
+        self._points: tuple[np.ndarray, np.ndarray, Any, Any] | None = None
+
+    @classmethod
+    def for_bake(cls, ctx: Any, result: BakeResult) -> "GpuTracer":
+        """A tracer over ``result``'s shadow geometry (``reference.shadow_geometry``)."""
+        return cls(ctx, shadow_geometry(result))
+
+    def supports(self, light: Light) -> bool:
+        """Every light of an opaque bake; none when some material casts transparent
+        shadows (only the numpy tracer evaluates them)."""
+        return self.shadows.transparent is None
+
+    def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
+                   light: Light, blockers: np.ndarray | None,
+                   receivers: np.ndarray | None) -> np.ndarray:
+        """See :meth:`lightspeed.compiler.reference.ShadowTracer.visibility`."""
+        module = glsl.generate_light_glsl(instance.program)  # cheap; programs cached by source
+        pbuf, nbuf = self._resident(P, Ng)
+        res = self._tracer.light_visibility(module, module.pack(instance.params),
+                                            instance.samples, pbuf, nbuf, n=len(P),
+                                            blocker_mask=blockers, receiver_mask=receivers)
+        try:
+            return np.ascontiguousarray(res.read().T)  # the tracer's is sample-major
+        finally:
+            res.release()
+
+    def _resident(self, P: np.ndarray, Ng: np.ndarray) -> tuple[Any, Any]:
+        # Every light of one reference traces from the same points: upload them once.
+        if self._points is not None and self._points[0] is P and self._points[1] is Ng:
+            return self._points[2], self._points[3]
+        self._free_points()
+        bufs = [self.ctx.buffer(np.ascontiguousarray(a, np.float32).tobytes() or b"\0" * 4)
+                for a in (P, Ng)]
+        self._points = (P, Ng, bufs[0], bufs[1])
+        return bufs[0], bufs[1]
+
+    def _free_points(self) -> None:
+        if self._points is not None:
+            self._points[2].release()
+            self._points[3].release()
+            self._points = None
+
+    def release(self) -> None:
+        """Free the GL objects."""
+        self._free_points()
+        self._tracer.release()
+
+    def __enter__(self) -> "GpuTracer":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
