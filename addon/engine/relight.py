@@ -27,6 +27,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from lightspeed.compiler.bake.shade import WORLD_SAMPLES
+
 from .updates import (AddLight, Edit, RemoveLight, SetLight, SetMaterialInput, Target,
                       diff_targets, material_values)
 
@@ -106,7 +108,8 @@ def render_lights(session: Any, names: list[str], level: int = LEVELS - 1) -> np
 class RelightWorker:
     """A thread that owns an EGL context and a Session; see the module docstring."""
 
-    def __init__(self, *, light_samples: int | None = None, world_samples: int = 16,
+    def __init__(self, *, light_samples: int | None = None,
+                 world_samples: int = WORLD_SAMPLES,
                  shadow_mode: str | None = None, backend: str = "gl",
                  context_factory: Callable[[], Any] | None = None,
                  session_factory: Callable[..., Any] | None = None,
