@@ -30,31 +30,114 @@ from .ifb import LEVELS, resolve
 from .needs import SESSION_WORLD_SAMPLES
 
 
+#: The CPU ray tracers :func:`trace_light` can use: Embree when ``embreex`` imports,
+#: else the numpy BVH (the definition the GLSL tracer is bit-equal to).
+CPU_TRACERS = ("auto", "embree", "numpy")
+#: Environment variable that forces the CPU tracer (``embree`` or ``numpy``).
+CPU_TRACER_ENV = "LIGHTSPEED_CPU_TRACER"
+
+
+class _NumpyRays:
+    """The numpy BVH behind the interface of :class:`embree_rays.EmbreeRays`."""
+
+    name = "numpy BVH"
+
+    def __init__(self, bvh: BVH) -> None:
+        self.bvh = bvh
+
+    def transmittance(self, origin, direction, tmax, blocker_mask=None, transparent=None,
+                      transparency=None) -> np.ndarray:
+        """:func:`bvh.transmittance` over this BVH."""
+        return transmittance(self.bvh, origin, direction, tmax, blocker_mask=blocker_mask,
+                             transparent=transparent, transparency=transparency)
+
+    def release(self) -> None:
+        """Nothing to release."""
+
+
+def resolve_cpu_tracer(choice: str | None = None) -> str:
+    """``embree`` or ``numpy`` for a choice of :data:`CPU_TRACERS` (None: the
+    environment's :data:`CPU_TRACER_ENV`, else ``auto``); ValueError for another name."""
+    import os
+
+    from .embree_rays import embree_available
+
+    choice = (choice or os.environ.get(CPU_TRACER_ENV, "") or "auto").strip().lower()
+    if choice not in CPU_TRACERS:
+        raise ValueError(f"CPU tracer {choice!r}: expected one of {', '.join(CPU_TRACERS)}")
+    if choice == "auto":
+        return "embree" if embree_available() else "numpy"
+    if choice == "embree" and not embree_available():
+        from .embree_rays import EMBREE_MISSING_NOTE
+
+        raise ValueError(f"CPU tracer 'embree' was asked for, but {EMBREE_MISSING_NOTE}")
+    return choice
+
+
+def cpu_tracer_name(choice: str | None = None) -> str:
+    """What traces shadow rays on the CPU, for notes and reports (e.g. ``Embree 4
+    (2 threads)`` or ``numpy BVH``)."""
+    if resolve_cpu_tracer(choice) == "embree":
+        from .embree_rays import default_threads
+
+        n = default_threads()
+        return f"Embree 4 ({n} thread{'s' if n != 1 else ''})"
+    return _NumpyRays.name
+
+
 @dataclass
 class ShadowContext:
-    """Shadow geometry, its BVH, per-object lookups for linking, and transparency."""
+    """Shadow geometry, its BVH, per-object lookups for linking, and transparency.
+
+    ``cpu_tracer`` names the CPU ray tracer (:func:`resolve_cpu_tracer`); its scenes are
+    built on the first ray and kept (:meth:`rays`) until :meth:`release`.
+    """
 
     bvh: BVH
     object_ids: dict[str, int]  # object name -> object id (largest id wins for instances)
     max_id: int
     transparent: np.ndarray | None = None  # per BVH triangle: lets light through
     transparency: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
+    cpu_tracer: str = "numpy"
+    _rays: Any = None
+
+    def rays(self) -> Any:
+        """The CPU tracer over this geometry (Embree scenes or the numpy BVH)."""
+        if self._rays is None:
+            if self.cpu_tracer == "embree":
+                from .embree_rays import EmbreeRays
+
+                self._rays = EmbreeRays(self.bvh.geometry)
+                self._rays.name = cpu_tracer_name("embree")
+            else:
+                self._rays = _NumpyRays(self.bvh)
+        return self._rays
+
+    def release(self) -> None:
+        """Drop the CPU tracer's scenes and threads (rebuilt on the next ray)."""
+        if self._rays is not None:
+            self._rays.release()
+            self._rays = None
 
 
 def shadow_context(scene: SceneSnapshot, result: BakeResult | None = None,
-                   world: bool = False) -> ShadowContext | None:
+                   world: bool = False, cpu_tracer: str | None = None
+                   ) -> ShadowContext | None:
     """The shadow BVH, or None when no light casts shadows (nothing to build).
 
     With a bake ``result``, triangles of its transparent materials let light through,
     attenuated by the material's transparency at the hit (Cycles' transparent shadows;
     the mean over RGB, since visibility is one number per light sample).
+    ``cpu_tracer``: which CPU tracer :func:`trace_light` uses (:data:`CPU_TRACERS`;
+    None: :data:`CPU_TRACER_ENV`, else Embree when available).
     """
+    tracer = resolve_cpu_tracer(cpu_tracer)
     if not world and not any(lt.cast_shadow for lt in scene.lights):
         return None
     geom = shadow_geometry(scene)
     ids = {i.object_name: i.object_id for i in scene.instances}
     ctx = ShadowContext(build_bvh(geom), ids, max((i.object_id for i in scene.instances),
-                                                  default=0))
+                                                  default=0), cpu_tracer=tracer)
     if result is not None:
         _add_transparency(ctx, scene, result)
     return ctx
@@ -141,7 +224,8 @@ def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
 
 def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
                 blockers: np.ndarray | None, index: np.ndarray | None = None) -> np.ndarray:
-    """Shadow-ray visibility ``(n, samples)`` of one light through the numpy BVH.
+    """Shadow-ray visibility ``(n, samples)`` of one light through the CPU tracer
+    (``ctx.rays()``: Embree, or the numpy BVH).
 
     Sample ``j`` of point ``i`` goes toward the light's ``L`` from :func:`ray_offset`
     with ``tmax = distance (1 - 1e-4)``; transparent triangles attenuate by the
@@ -154,16 +238,18 @@ def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.
     vis = np.ones((n, li.samples), dtype=np.float32)
     if not n:
         return vis
+    rays = ctx.rays()
+    P32 = P.astype(np.float32)
     for j in range(li.samples):
-        lo = nb.evaluate_light(li, P.astype(np.float32), j, index)
+        lo = nb.evaluate_light(li, P32, j, index)
         L = nb.full(np.asarray(lo["L"], np.float64), n)
         dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
         dist = np.where(np.isfinite(dist), dist, 1e30)
         o = ray_offset(P, Ng, L)
-        vis[:, j] *= transmittance(ctx.bvh, o.astype(np.float32), L.astype(np.float32),
-                                   (dist * (1.0 - 1e-4)).astype(np.float32),
-                                   blocker_mask=blockers, transparent=ctx.transparent,
-                                   transparency=ctx.transparency).astype(np.float32)
+        vis[:, j] *= rays.transmittance(o.astype(np.float32), L.astype(np.float32),
+                                        (dist * (1.0 - 1e-4)).astype(np.float32),
+                                        blocker_mask=blockers, transparent=ctx.transparent,
+                                        transparency=ctx.transparency).astype(np.float32)
     return vis
 
 
