@@ -54,6 +54,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 from .common import CommandError, add_bake_arguments, emit, parse_res
 from .demo import build_bundled_scene, bundled_scenes
+from .render import add_shadow_device_argument
 
 SCENE_SUFFIXES = (".blend", ".usd", ".usda", ".usdc", ".lssnap")
 CYCLES_SUFFIXES = (".blend", ".usd", ".usda", ".usdc")
@@ -412,10 +413,12 @@ class BakeRun:
     half: bool
     light_samples: int | None
     shadow_mode: str | None = None
+    shadow_device: str = "auto"  # --shadow-device: where shadow rays are traced
 
 
 def _session_kwargs(run: BakeRun) -> dict[str, Any]:
-    kw: dict[str, Any] = {"light_samples": run.light_samples}
+    kw: dict[str, Any] = {"light_samples": run.light_samples,
+                          "shadow_device": run.shadow_device}
     if run.shadow_mode is not None:
         kw["shadow_mode"] = run.shadow_mode
     return kw
@@ -608,10 +611,10 @@ def edit_kind_summary(report: dict[str, Any]) -> list[str]:
 
 def _reference_fn(result: Any, session: Any, ctx: Any) -> Callable[[], np.ndarray]:
     """The in-house reference of the session's current state (``demo_reference``: one
-    ``compiler.reference.render_reference`` call), GPU-traced when there is a context."""
+    ``compiler.reference.render_reference`` call), on the session's shadow device."""
     from .demo import demo_reference
 
-    return lambda: demo_reference(result, session, ctx, "gl" if ctx is not None else "numpy")
+    return lambda: demo_reference(result, session, ctx, "auto")
 
 
 # --------------------------------------------------------------------------- sweep
@@ -876,7 +879,9 @@ def markdown(report: dict[str, Any]) -> str:
     other = next(m for m in METRICS if m != metric)
     lines = [f"# lightspeed bench: {sc['name']} at {res[0]}x{res[1]}", "",
              f"Machine: {mach['cpus']} CPUs, GL {mach['gl_renderer']}, backend "
-             f"{report['backend']}; load average {_f(mach['load_before'][0], '.2f')} before, "
+             f"{report['backend']}, shadow rays on the "
+             f"{str(report.get('shadow_device', 'gpu')).upper()}; load average "
+             f"{_f(mach['load_before'][0], '.2f')} before, "
              f"{_f(mach['load_after'][0], '.2f')} after; run {report['total_s']:.1f} s.  "
              f"Error: against converged Cycles ({conv['spp']} spp{limit}, "
              f"{conv['render_s']:.1f} s); the speed ratios use `{metric}`.", "",
@@ -1063,7 +1068,8 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     metric = args.metric
     levels = st["levels"]
     full = max(levels)
-    base = BakeRun("base", st["spp"], args.shading_rate, args.half, args.light_samples)
+    base = BakeRun("base", st["spp"], args.shading_rate, args.half, args.light_samples,
+                   shadow_device=getattr(args, "shadow_device", "auto"))
     images = out_dir / "images"
     images.mkdir(exist_ok=True)
     session = None
@@ -1073,9 +1079,10 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
             raise CommandError(f"the bake is {result.width}x{result.height} but Cycles "
                                f"rendered {res[0]}x{res[1]}: pass --res WxH")
         session = _open_session(out_dir / "cache", args.backend, ctx, base)
+        shadow_device, shadow_note = session.shadow_device, session.backend_note
         first_s = _first_render(session, levels)
-        progress(f"session ({args.backend}): first render of every level {first_s:.2f} s "
-                 f"(traces every light's shadows)")
+        progress(f"session ({args.backend}, shadow rays on the {shadow_device.upper()}): "
+                 f"first render of every level {first_s:.2f} s (traces every light's shadows)")
         edits = measure_edits(session, levels, st["edits"], converged,
                               _reference_fn(result, session, ctx), images, progress,
                               edit_kinds=tuple(st["edit_kinds"]))
@@ -1118,6 +1125,7 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
         "scene": {"name": name, "path": str(scene_path), "cycles_scene": str(cycles_path),
                   "summary": snap.summary()},
         "resolution": list(res), "metric": metric, "levels": levels, "backend": args.backend,
+        "shadow_device": shadow_device, "backend_note": shadow_note,
         "quick": bool(args.quick), "settings": {k: (list(v) if isinstance(v, tuple) else v)
                                                  for k, v in st.items()},
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
@@ -1219,6 +1227,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "the few over-range highlight pixels")
     p.add_argument("--backend", choices=("gl", "numpy"), default="gl",
                    help="relighting backend")
+    add_shadow_device_argument(p)
     p.add_argument("--cycles-scene", default=None,
                    help="the .blend/USD Cycles renders (needed for a .lssnap SCENE)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

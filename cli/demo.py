@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 from .common import (EXIT_OK, CommandError, add_bake_arguments, bake_options, emit,
                      write_scene)
+from .render import add_shadow_device_argument
 
 
 DEMO_ACCENT = "DemoAccent"  # the light the demo adds and removes again
@@ -121,23 +122,33 @@ def demo_edits(session: Any, frames: int) -> list[tuple[str, Callable[[], None]]
     return edits[:frames]
 
 
-def demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str) -> Any:
+#: ``--reference-shadows``: the session's shadow device (auto), the GLSL tracer, the CPU.
+REFERENCE_SHADOWS = ("auto", "gl", "cpu")
+
+
+def demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str = "auto") -> Any:
     """``compiler.reference.render_reference`` of the bake with the session's current
     lights (``Session.light``), sample counts and material inputs.
 
-    Shadows: traced again from scratch by the GPU tracer (``shadows="gl"`` with a
-    context: ``runtime.tracers.GpuTracer``, equal to the numpy tracer) or the numpy
-    tracer (``"numpy"``: slow); transparent shadows always by numpy.
+    Shadows are traced again from scratch: ``"auto"`` on the session's own shadow device
+    (``session.shadow_device``), so preview and reference trace the same rays; ``"gl"``
+    by the GPU tracer (with a context: ``runtime.tracers.GpuTracer``); ``"cpu"`` by the
+    CPU tracer (Embree, else the numpy BVH). Transparent shadows always on the CPU.
     """
     from lightspeed.compiler.bake.shade import WORLD_LIGHT
-    from lightspeed.compiler.reference import NumpyTracer, render_reference
+    from lightspeed.compiler.reference import CpuTracer, render_reference
 
+    if shadows not in REFERENCE_SHADOWS:
+        raise ValueError(f"reference shadows {shadows!r}: expected one of "
+                         f"{', '.join(REFERENCE_SHADOWS)}")
+    if shadows == "auto":
+        shadows = "gl" if getattr(session, "shadow_device", "cpu") == "gpu" else "cpu"
     if shadows == "gl" and ctx is not None:
         from lightspeed.runtime.tracers import GpuTracer
 
         tracer = GpuTracer.for_bake(ctx, bake_result)
     else:
-        tracer = NumpyTracer.for_bake(bake_result)
+        tracer = CpuTracer.for_bake(bake_result)
     try:
         return render_reference(
             bake_result, [session.light(n) for n in session.lights if n != WORLD_LIGHT],
@@ -227,9 +238,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
         from lightspeed.runtime.session import Session
 
+        asked = getattr(args, "shadow_device", "auto")
         try:
             session = Session(str(cache_dir), backend=backend, ctx=ctx,
-                              light_samples=args.light_samples)
+                              light_samples=args.light_samples,
+                              shadow_device=asked if backend == "gl" else "auto")
         except Exception as exc:  # a GL backend that cannot start: relight with numpy
             if backend != "gl":
                 raise
@@ -238,11 +251,15 @@ def cmd_demo(args: argparse.Namespace) -> int:
             say("demo: " + notes[-1])
             session = Session(str(cache_dir), backend="numpy",
                               light_samples=args.light_samples)
+        if backend == "numpy" and asked == "gpu":
+            notes.append("--shadow-device gpu needs the GL backend: shadow rays on the CPU")
+            say("demo: " + notes[-1])
+        shadow_device = session.shadow_device
         t6 = time.perf_counter()
         first = {lv: session.render(lv) for lv in (0, 3)}  # traces every light's shadows
         t7 = time.perf_counter()
-        say(f"demo: session ({backend}) started; first render {t7 - t6:.2f} s; "
-            f"{args.frames} frames ...")
+        say(f"demo: session ({backend}, shadow rays on the {shadow_device.upper()}) "
+            f"started; first render {t7 - t6:.2f} s; {args.frames} frames ...")
         write_image(str(frames_dir / "start.png"), srgb_encode(first[3].image[..., :3]))
 
         frames: list[dict[str, Any]] = []
@@ -298,10 +315,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
                  "write_s": t5 - t4, "timings": result.timings, "stats": bake_stats,
                  "diagnostics": result.diagnostics},
         "session": {"backend": backend, "light_samples": args.light_samples,
+                    "shadow_device": shadow_device, "backend_note": session.backend_note,
                     "start_s": t6 - t5, "first_render_s": t7 - t6, "stats": stats},
         "latency": latency, "frames": frames,
         "error": {"frame": len(frames) - 1, "level": 3, "against": "reference",
-                  "reference_shadows": args.reference_shadows if ctx is not None else "numpy",
+                  "reference_shadows": args.reference_shadows,
+                  "session_shadow_device": getattr(session, "shadow_device", "cpu"),
                   "reference_s": t9 - t8, **err},
         "timings": {"build_s": t1 - t0, "export_s": t2 - t1, "write_s": t3 - t2,
                     "bake_s": t4 - t3, "frames_s": t8 - t7, "reference_s": t9 - t8,
@@ -318,7 +337,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"{len(summary['materials'])} materials; wrote {usd_path}, {snap_path}\n"
             f"  bake {res_w}x{res_h}, {args.spp} spp: {result.timings['total_s']:.2f} s, "
             f"{bake_stats['shading_samples_kept']} shading samples -> {cache_dir}\n"
-            f"  session ({backend}): first render {t7 - t6:.2f} s (every light's shadows)\n"
+            f"  session ({backend}, shadow rays on the {shadow_device.upper()}): first "
+            f"render {t7 - t6:.2f} s (every light's shadows)\n"
             f"  {len(frames)} frames -> {frames_dir}/frame_*.png\n"
             f"  latency level 0 (4x4): median {_ms(l0['median_ms'])} ms, max "
             f"{_ms(l0['max_ms'])} ms (shading only: median {_ms(l0s['median_ms'])}, "
@@ -349,6 +369,9 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
                    help="samples over each light's shape (default: 1, area lights 16)")
     s.add_argument("--backend", choices=("gl", "numpy"), default="gl",
                    help="relighting backend (gl falls back to numpy without GL 4.3)")
-    s.add_argument("--reference-shadows", choices=("gl", "numpy"), default="gl",
-                   help="shadow tracer of the reference (numpy: independent but slow)")
+    s.add_argument("--reference-shadows", choices=REFERENCE_SHADOWS, default="auto",
+                   help="shadow tracer of the reference: auto (the session's shadow device, so "
+                        "both trace the same rays), gl (the GLSL tracer) or cpu (Embree, else "
+                        "the numpy BVH)")
+    add_shadow_device_argument(s)
     s.set_defaults(func=cmd_demo)

@@ -8,7 +8,7 @@ import time
 from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
 
 
-TRACERS = ("auto", "gpu", "numpy")
+TRACERS = ("auto", "gpu", "cpu")
 #: ``compiler.reference.WORLD_SAMPLES`` for the help text (the CLI starts without numpy;
 #: tests/cli/test_render_reference.py checks the two agree).
 HELP_WORLD_SAMPLES = 16
@@ -19,15 +19,17 @@ def cmd_reference(args: argparse.Namespace) -> int:
 
     Bakes SCENE with the sampling flags, then renders ``compiler.reference.render_reference``
     with the session's light and world sample counts unless ``--light-samples`` /
-    ``--world-samples`` say otherwise.  Shadows: the GPU tracer when an OpenGL 4.3
-    context can be made (``--tracer auto``), else the numpy tracer; lights the GPU tracer
-    cannot trace (transparent shadows) always go to numpy.  The JSON names both.
+    ``--world-samples`` say otherwise.  Shadows: ``--tracer auto`` picks what a session
+    would (``runtime.gl_device.resolve_shadow_device``: the GLSL tracer on a hardware
+    GPU, the CPU tracer, Embree, on a software renderer or without GL), so render and
+    reference trace the same rays; lights the GPU tracer cannot trace (transparent
+    shadows) always go to the CPU.  The JSON names both.
     """
     from lightspeed.compiler.bake.baker import BakeError, bake
     from lightspeed.compiler.blendfile import load_scene
     from lightspeed.compiler.gl_context import GLError, create_context
     from lightspeed.compiler.imageio import write_image
-    from lightspeed.compiler.reference import WORLD_SAMPLES, NumpyTracer, render_reference
+    from lightspeed.compiler.reference import WORLD_SAMPLES, CpuTracer, render_reference
 
     for flag, value in (("--light-samples", args.light_samples),
                         ("--world-samples", args.world_samples)):
@@ -50,7 +52,14 @@ def cmd_reference(args: argparse.Namespace) -> int:
         except BakeError as exc:
             raise CommandError(str(exc)) from exc
         t1 = time.perf_counter()
-        if ctx is not None and args.tracer != "numpy":
+        device = "cpu"
+        if ctx is not None and args.tracer != "cpu":
+            from lightspeed.runtime.gl_device import resolve_shadow_device
+
+            chosen = resolve_shadow_device(args.tracer, ctx)
+            device = chosen.device
+            notes.append(chosen.note)
+        if device == "gpu":
             from lightspeed.runtime.shadow_rays import ShadowRayError
             from lightspeed.runtime.tracers import GpuTracer
 
@@ -62,7 +71,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
                         from exc
                 notes.append(f"GPU tracer unavailable ({exc})")
         if tracer is None:
-            tracer = NumpyTracer.for_bake(result)
+            tracer = CpuTracer.for_bake(result)
         stats: dict = {}
         world_samples = args.world_samples if args.world_samples is not None \
             else WORLD_SAMPLES
@@ -112,6 +121,8 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
                    help=f"samples of the world light (default: the session's, "
                         f"{HELP_WORLD_SAMPLES})")
     s.add_argument("--tracer", choices=TRACERS, default="auto",
-                   help="shadow rays: gpu (GLSL tracer), numpy, or auto: gpu when an "
-                        "OpenGL 4.3 context can be made; transparent shadows always numpy")
+                   help="shadow rays: gpu (the GLSL tracer), cpu (Embree, else the numpy "
+                        "BVH), or auto: what `lightspeed render` picks (gpu on a hardware "
+                        "GPU, cpu on a software renderer such as llvmpipe or without GL); "
+                        "transparent shadows always on the CPU")
     s.set_defaults(func=cmd_reference)

@@ -7,6 +7,17 @@ import argparse
 from .common import EXIT_OK, CommandError, emit, parse_set
 
 
+def add_shadow_device_argument(p: argparse.ArgumentParser) -> None:
+    """``--shadow-device auto|cpu|gpu`` (``Session(shadow_device=)``), for every
+    relighting command."""
+    p.add_argument("--shadow-device", choices=("auto", "cpu", "gpu"), default="auto",
+                   help="where the GL backend traces shadow rays: cpu (Embree, else the "
+                        "numpy BVH; the visibility is uploaded) or gpu (the GLSL tracer); "
+                        "auto: cpu when the GL device is a software renderer such as "
+                        "llvmpipe and Embree is installed, else gpu.  The numpy backend "
+                        "always traces on the CPU")
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     """Relight a cache with edits and write one refinement level."""
     from lightspeed.runtime.session import NeedsRebake, Session, SessionError
@@ -16,7 +27,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     try:
         session = Session(args.cache, backend=args.backend, light_samples=args.light_samples,
-                          shadow_mode=args.shadows)
+                          shadow_mode=args.shadows, shadow_device=args.shadow_device)
     except (CacheError, SessionError) as exc:
         raise CommandError(str(exc)) from exc
     try:
@@ -35,9 +46,11 @@ def cmd_render(args: argparse.Namespace) -> int:
     note = f"\nnote: {session.backend_note}" if session.backend_note else ""
     emit(args, {"command": "render", "output": args.output, "level": result.level,
                  "backend": session.backend, "backend_note": session.backend_note,
-                 "shadows": args.shadows, "timings": result.timings,
+                 "shadows": args.shadows, "shadow_device": session.shadow_device,
+                 "timings": result.timings,
                  "stats": session.stats, "nodes_run": session.graph.trail},
-          f"wrote {args.output} (level {result.level}, {session.backend}) in "
+          f"wrote {args.output} (level {result.level}, {session.backend}, shadow rays on "
+          f"the {session.shadow_device.upper()}) in "
           f"{result.timings['total_s'] * 1000:.1f} ms{note}")
     return EXIT_OK
 
@@ -55,6 +68,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
                    help="auto: GL when an OpenGL 4.3 context can be made, else numpy")
     s.add_argument("--shadows", choices=("rays", "maps"), default="rays",
                    help="ray-traced shadows through the bake's BVH, or shadow maps")
+    add_shadow_device_argument(s)
     s.add_argument("--light-samples", type=int, default=None,
                    help="samples over each light's shape (default: 1, area lights 16)")
     s.set_defaults(func=cmd_render)

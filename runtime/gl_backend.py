@@ -5,8 +5,11 @@ material and set of light types (``compiler.backends.glsl.build_kernel``: the su
 code and the light code generated separately and combined here) shades the samples a
 level needs, writing into one colour buffer at the material's offset.  The gather
 (``runtime.gather.GpuGather``) then walks the indirect framebuffer.  Shadows come from
-the GPU ray tracer when it is available (``runtime.shadow_rays``), else from the numpy
-tracer.  Every GL object is released by :meth:`GLBackend.release`.
+the backend's *shadow device* (``runtime.gl_device.resolve_shadow_device``): the GPU
+ray tracer (``runtime.shadow_rays``) or the CPU tracer behind
+``compiler.bake.shade.light_visibility`` (Embree, else the numpy BVH), whose visibility
+is uploaded like the GPU's; transparent shadows always take the CPU tracer.  Every GL
+object is released by :meth:`GLBackend.release`.
 
 What one frame costs, and what it does not redo: a light's visibility is uploaded once
 per visibility array (per material, ``(light samples, samples)`` blocks in one buffer,
@@ -32,6 +35,7 @@ from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.ifb import LEVELS
 
 from .gather import GpuGather
+from .gl_device import SHADOW_DEVICES, ShadowDevice, resolve_shadow_device
 
 #: Byte alignment of storage-buffer binding offsets we rely on (the largest
 #: GL_SHADER_STORAGE_BUFFER_OFFSET_ALIGNMENT of common drivers).
@@ -40,14 +44,19 @@ SSBO_ALIGN = 256
 
 class GLBackendBase:
     """What every GL relighting backend shares: the context, the per-material kernels
-    (compiled on first use), their dispatch, and the GPU shadow tracer.
+    (compiled on first use), their dispatch, and the shadow rays (on the GPU tracer or
+    the CPU one: ``shadow_device``, "auto", "cpu" or "gpu", resolved on the context's
+    GL device; :meth:`set_shadow_device` changes it).
 
     Subclasses own the data (resident for :class:`GLBackend`, streamed for
     ``runtime.tiled.TiledGLBackend``) and release it before calling
     :meth:`release` here.
     """
 
-    def __init__(self, bake: Any, ctx: Any = None) -> None:
+    def __init__(self, bake: Any, ctx: Any = None, shadow_device: str = "auto") -> None:
+        if shadow_device not in SHADOW_DEVICES:  # before a context is made
+            raise ValueError(f"shadow_device must be one of {', '.join(SHADOW_DEVICES)}, "
+                             f"not {shadow_device!r}")
         self.bake = bake
         self.own_ctx = ctx is None
         if ctx is None:
@@ -59,8 +68,28 @@ class GLBackendBase:
         self._res: list = []
         self._kernels: dict[tuple, Any] = {}
         self._tracer = None
+        self._light_rays = None  # GLSL-made rays for the CPU tracer (shadow_rays.GpuLightRays)
         self._modules = {k: glsl.generate_glsl(m.dynamic, m.layout, f"m{k}")
                          for k, m in enumerate(bake.materials)}
+        self.shadow: ShadowDevice = resolve_shadow_device(shadow_device, ctx)
+
+    @property
+    def shadow_device(self) -> str:
+        """Where shadow rays are traced: "cpu" or "gpu" (resolved)."""
+        return self.shadow.device
+
+    def set_shadow_device(self, choice: str) -> ShadowDevice:
+        """Trace shadow rays on ``choice`` ("auto", "cpu" or "gpu") from now on;
+        returns the resolved device with its note.  Visibility already traced stays."""
+        self.shadow = resolve_shadow_device(choice, self.ctx)
+        return self.shadow
+
+    def traces_on_gpu(self, light: Any, shadow_ctx: Any) -> bool:
+        """Whether :meth:`visibility` traces ``light``'s rays with the GPU tracer: the
+        shadow device is the GPU, the light casts shadows, and no material casts
+        transparent shadows (only the CPU tracer evaluates them)."""
+        return (self.shadow.device == "gpu" and shadow_ctx is not None
+                and light.cast_shadow and shadow_ctx.transparent is None)
 
     def _keep(self, obj):
         self._res.append(obj)
@@ -75,6 +104,9 @@ class GLBackendBase:
         if self._tracer is not None:
             self._tracer.release()
             self._tracer = None
+        if self._light_rays is not None:
+            self._light_rays.release()
+            self._light_rays = None
         for obj in reversed(self._res):
             obj.release()
         self._res.clear()
@@ -129,6 +161,42 @@ class GLBackendBase:
 
     # ------------------------------------------------------------------ shadows
 
+    def _cpu_visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
+                        index: np.ndarray | None) -> np.ndarray:
+        """Visibility through the CPU tracer (``shade.trace_rays``: Embree, else the
+        numpy BVH), of rays made here by the GLSL light function
+        (``shadow_rays.GpuLightRays``): the same rays the GPU tracer would trace, and
+        far cheaper to make than with the light's numpy twin."""
+        from .shadow_rays import GpuLightRays
+
+        if self._light_rays is None:
+            self._light_rays = GpuLightRays(self.ctx)
+        P = np.ascontiguousarray(points["P"], np.float32)
+        Ng = np.ascontiguousarray(points["Ng"], np.float32)
+        module = glsl.generate_light_glsl(st.instance.program)
+        mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
+        record = module.pack(st.instance.params)
+        n = len(P)
+        vis = np.ones((n, st.instance.samples), dtype=np.float32)
+        step = self._rays_chunk(n)
+        for a in range(0, n, step):
+            b = min(a + step, n)
+            for j, o, d, tmax in self._light_rays.light_rays(
+                    module, record, st.instance.samples, P[a:b], Ng[a:b],
+                    index=a if index is None else index[a:b]):
+                vis[a:b, j] = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)
+        if receive is not None:
+            vis[~np.asarray(receive, bool)] = 0.0
+        return vis
+
+    #: GL bytes per point while making CPU rays: P, Ng, origin, direction (12 each),
+    #: tmax and the bake index (4 each).
+    RAY_BYTES = 56
+
+    def _rays_chunk(self, points: int) -> int:
+        """Points per GLSL ray-making call for the CPU tracer (all of them here)."""
+        return max(points, 1)
+
     def _visibility_chunk(self, samples: int, points: int) -> int:
         """Shading points traced per tracer call (all of them here)."""
         return max(points, 1)
@@ -136,21 +204,24 @@ class GLBackendBase:
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
                    subset: bool = False, index: np.ndarray | None = None
                    ) -> np.ndarray | None:
-        """Visibility ``(n, samples)`` of one light at every shading sample.
+        """Visibility ``(n, samples)`` of one light at the shading points ``points``.
 
         Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
-        unless some material casts transparent shadows, which only the numpy tracer
-        evaluates so far.  Points are traced in chunks of :meth:`_visibility_chunk`
-        (rays are independent: the chunking does not change the result).  ``index``:
-        the points' bake indices (their light-sample rotation), needed for a subset;
-        None: the points are every sample, in order.
+        when :meth:`traces_on_gpu`, else by the CPU tracer on rays the GLSL light
+        function makes (:meth:`_cpu_visibility`: Embree or the numpy BVH).  GPU
+        points are traced in chunks of :meth:`_visibility_chunk` (rays are
+        independent: the chunking does not change the result).  ``index``: the
+        points' bake indices (their light-sample rotation), needed for a subset; None:
+        the points are every sample, in order.  Either way the array is uploaded by
+        :meth:`GLBackend.shade` (a coarse level's rows only).
         """
         if subset and index is None:
             raise ValueError("a subset of the shading samples needs their bake indices")
-        if shadow_ctx is None or not st.light.cast_shadow or shadow_ctx.transparent is not None:
-            return bshade.light_visibility(shadow_ctx, self.bake.scene, st.light, st.instance,
-                                           points["P"].astype(np.float64),
-                                           points["Ng"].astype(np.float64), receive, index)
+        if shadow_ctx is None or not st.light.cast_shadow:
+            return bshade.light_visibility(None, self.bake.scene, st.light, st.instance,
+                                           points["P"], points["Ng"], receive, index)
+        if not self.traces_on_gpu(st.light, shadow_ctx):
+            return self._cpu_visibility(st, points, shadow_ctx, receive, index)
         from .shadow_rays import GpuShadowTracer
 
         if self._tracer is None:
@@ -186,8 +257,8 @@ class GLBackendBase:
 class GLBackend(GLBackendBase):
     """GPU shading and gather for one bake (see the module docstring)."""
 
-    def __init__(self, bake: Any, ctx: Any = None) -> None:
-        super().__init__(bake, ctx)
+    def __init__(self, bake: Any, ctx: Any = None, shadow_device: str = "auto") -> None:
+        super().__init__(bake, ctx, shadow_device)
         ctx = self.ctx  # the base made one when none was given
         try:
             self.channels = [self._keep(ctx.buffer(np.ascontiguousarray(

@@ -34,6 +34,14 @@ camera, a non-editable material input) raise :class:`NeedsRebake` rather than sh
 something wrong.  The numpy backend is the definition; the GL backend (compute shaders
 through moderngl) must equal it, and ``backend="auto"`` falls back to numpy when no
 OpenGL 4.3 context can be made.
+
+Shadow rays go to the *shadow device* (``shadow_device="auto"|"cpu"|"gpu"``): the GL
+backend traces them with its GLSL tracer ("gpu") or hands them to the CPU tracer of
+``compiler.bake.shade`` (Embree, else the numpy BVH; "cpu") and uploads the visibility;
+"auto" is the CPU on a software GL device when the CPU tracer is Embree
+(``runtime.gl_device``).  The numpy backend always traces on the CPU.  The resolved
+device is :attr:`Session.shadow_device`, and :attr:`Session.backend_note` says which and
+why.
 """
 
 from __future__ import annotations
@@ -56,6 +64,7 @@ from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 
 from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT, Factors,
                             LevelContributions, Scaled, UnitContribution)
+from .gl_device import SHADOW_DEVICES, cpu_tracer_name
 from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
 from .light_cache import LightCache
 
@@ -272,12 +281,18 @@ class Session:
 
     def __init__(self, cache_dir: str, backend: str = "auto", ctx: Any = None,
                  light_samples: int | None = None, world_samples: int = bshade.WORLD_SAMPLES,
-                 shadow_mode: str = "rays") -> None:
+                 shadow_mode: str = "rays", shadow_device: str = "auto") -> None:
         if backend not in BACKENDS:
             raise SessionError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
         if shadow_mode not in SHADOW_MODES:
             raise SessionError(f"shadow_mode must be one of {', '.join(SHADOW_MODES)}, "
                                f"not {shadow_mode!r}")
+        if shadow_device not in SHADOW_DEVICES:
+            raise SessionError(f"shadow_device must be one of {', '.join(SHADOW_DEVICES)}, "
+                               f"not {shadow_device!r}")
+        if backend == "numpy" and shadow_device == "gpu":
+            raise SessionError("shadow_device='gpu' needs the GL backend (the numpy backend "
+                               "traces shadow rays on the CPU)")
         self.bake = load_bake(cache_dir)
         self.cache_dir = cache_dir
         self.light_samples = light_samples
@@ -349,6 +364,7 @@ class Session:
         if shadow_mode == "maps" and self._gl is None:
             raise SessionError("shadow_mode='maps' needs the GL backend; use "
                                "shadow_mode='rays' with backend='numpy'")
+        self.shadow_device = self._resolve_shadow_device(shadow_device)
         self.light_cache = LightCache(LEVELS, self.n, self._contribution, self._emission)
         for name in self._order:
             if self.graph.desc.get(f"light:{name}") is None:
@@ -360,6 +376,23 @@ class Session:
             "shade": self._run_shade, "light_cache": self._run_light_cache,
             "refine": self._run_nothing, "gather": self._run_gather,
             "display": self._run_nothing}
+
+    def _resolve_shadow_device(self, choice: str) -> str:
+        """Set the GL backend's shadow device for ``choice``; returns the resolved one
+        ("cpu" or "gpu") and adds its line to :attr:`backend_note`."""
+        if self._gl is not None:
+            resolved = self._gl.set_shadow_device(choice)
+            device, line = resolved.device, resolved.note
+        else:
+            device, line = "cpu", f"shadow rays on the CPU ({cpu_tracer_name()})"
+            if choice == "gpu":  # the GL backend could not start
+                line += ": no GL context for the GPU tracer"
+        self._note(line)
+        return device
+
+    def _note(self, line: str) -> None:
+        """Add a line to :attr:`backend_note` (lines are joined by "; ")."""
+        self.backend_note = f"{self.backend_note}; {line}" if self.backend_note else line
 
     # ------------------------------------------------------------------ edits
 
@@ -565,8 +598,8 @@ class Session:
         if self._maps is None and self.shadow_mode == "maps":
             if self._shadow_ctx is not None and self._shadow_ctx.transparent is not None:
                 self.shadow_mode = "rays"
-                self.backend_note = ("shadow maps hold no transparency: this scene casts "
-                                     "transparent shadows, so they are ray-traced")
+                self._note("shadow maps hold no transparency: this scene casts "
+                           "transparent shadows, so they are ray-traced")
                 return None
             from .shadow_maps import ShadowMaps
 
@@ -854,7 +887,10 @@ class Session:
         return RenderResult(img, level, {"total_s": time.perf_counter() - t0})
 
     def release(self) -> None:
-        """Release GL resources (the session cannot render afterwards)."""
+        """Release GL resources and the CPU tracer's threads (the session cannot render
+        afterwards)."""
+        if getattr(self, "_shadow_ctx", None) is not None:
+            self._shadow_ctx.release()
         if self._maps is not None:
             self._maps.release()
             self._maps = None

@@ -35,7 +35,7 @@ light does not reach it); blocker masks one uint32 per object id (0: does not bl
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
@@ -81,6 +81,13 @@ def light_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.light_visibility` for one light type."""
     return shader_files.render("shadow_light.glsl", local_size=int(local_size),
                                traversal=_traversal_source(),
+                               light_function=shader_files.light_function(module),
+                               function=module.function, shorten=f"{1.0 - 1e-4!r}LF")
+
+
+def ray_setup_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
+    """The compute shader of :meth:`GpuShadowTracer.light_rays` for one light type."""
+    return shader_files.render("shadow_ray_setup.glsl", local_size=int(local_size),
                                light_function=shader_files.light_function(module),
                                function=module.function, shorten=f"{1.0 - 1e-4!r}LF")
 
@@ -331,8 +338,7 @@ class GpuShadowTracer:
     # ---- shared setup
 
     def _set(self, prog, name: str, value: Any) -> None:
-        if name in prog:  # unused uniforms are optimised away
-            prog[name].value = value
+        _set(prog, name, value)
 
     def _bind_geometry(self, prog, temps: _Temps, blocker_mask: np.ndarray | None,
                        tmin: float) -> None:
@@ -352,12 +358,7 @@ class GpuShadowTracer:
         self._set(prog, "u_tmin", float(tmin))
 
     def _dispatch(self, prog, rays: int) -> None:
-        # Chunks of at most MAX_GROUPS work groups (the portable limit per dimension).
-        step = MAX_GROUPS * self.desc.local_size
-        for first in range(0, rays, step):
-            self._set(prog, "u_first", first)
-            count = min(step, rays - first)
-            prog.run(group_x=(count + self.desc.local_size - 1) // self.desc.local_size)
+        _dispatch(prog, rays, self.desc.local_size)
 
     # ---- raw rays
 
@@ -498,12 +499,117 @@ class GpuShadowTracer:
             temps.release()
 
     def _points(self, temps: _Temps, a: Any, n: int, name: str):
-        if _is_buffer(a):
-            if a.size < 12 * n:
-                raise ShadowRayError(f"{name} buffer holds {a.size // 12} points "
-                                     f"({a.size} bytes), expected {n} (3 float32 each)")
-            return a
-        arr = np.asarray(a, np.float32)
-        if arr.shape != (n, 3):
-            raise ShadowRayError(f"{name} has shape {arr.shape}, expected ({n}, 3)")
-        return temps.upload(arr)
+        return _points(temps, a, n, name)
+
+
+class GpuLightRays:
+    """Shadow rays made on the GPU for a CPU tracer (:meth:`light_rays`).
+
+    Where the CPU traces (Embree, on a software renderer), the light function still runs
+    in GLSL: its numpy twin costs seconds at a frame's points. Needs no BVH on the GPU.
+    Call :meth:`release` when done.
+    """
+
+    def __init__(self, ctx: Any, local_size: int = LOCAL_SIZE) -> None:
+        self.ctx = ctx
+        self.local_size = local_size
+        self._programs: dict[str, Any] = {}
+        self._unused = ctx.buffer(b"\0\0\0\0")
+
+    def light_rays(self, module: GlslLightModule, record: np.ndarray, samples: int,
+                   P: Any, Ng: Any, n: int | None = None, index: Any = 0
+                   ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
+        """The shadow rays of :meth:`GpuShadowTracer.light_visibility`, for a CPU
+        tracer: per light sample ``j``, ``(j, origins (n, 3), directions (n, 3),
+        tmax (n,))`` float32.
+
+        The light function runs here (its numpy twin is slow at a frame's points);
+        the origins are lifted and ``tmax`` shortened exactly as for the GPU's own rays,
+        so a CPU tracer given them traces what this tracer would. Arguments as for
+        :meth:`GpuShadowTracer.light_visibility`; no masks (blockers and receivers are the CPU
+        tracer's and the caller's).
+        """
+        rec = np.asarray(record, np.float32).reshape(-1)
+        if len(rec) != module.size:
+            raise ShadowRayError(f"light record has {len(rec)} floats, the "
+                                 f"{module.light_type} module expects {module.size}")
+        if n is None:
+            n = P.size // 12 if _is_buffer(P) else len(np.asarray(P))
+        n = int(n)
+        if n >= 2 ** 31:
+            raise ShadowRayError(f"{n} points is too many for one call (expected < 2**31)")
+        temps = _Temps(self.ctx)
+        try:
+            pbuf = _points(temps, P, n, "P")
+            nbuf = _points(temps, Ng, n, "Ng")
+            prog = self._programs.get(module.source)
+            if prog is None:
+                prog = self._programs[module.source] = self.ctx.compute_shader(
+                    ray_setup_source(module, self.local_size))
+            temps.upload(rec).bind_to_storage_buffer(3)
+            pbuf.bind_to_storage_buffer(4)
+            nbuf.bind_to_storage_buffer(5)
+            if isinstance(index, (int, np.integer)):
+                self._unused.bind_to_storage_buffer(8)  # not read
+                _set(prog, "u_first_index", int(index))
+                _set(prog, "u_use_index", 0)
+            else:
+                ix = np.asarray(index)
+                if ix.shape != (n,):
+                    raise ShadowRayError(f"index has shape {ix.shape}, expected ({n},)")
+                temps.upload(ix.astype(np.uint32)).bind_to_storage_buffer(8)
+                _set(prog, "u_first_index", 0)
+                _set(prog, "u_use_index", 1)
+            o_buf = temps.reserve(max(12 * n, 4))
+            d_buf = temps.reserve(max(12 * n, 4))
+            t_buf = temps.reserve(max(4 * n, 4))
+            _set(prog, "u_n", n)
+            for j in range(int(samples)):
+                if n == 0:
+                    z = np.zeros((0, 3), np.float32)
+                    yield j, z, z, np.zeros(0, np.float32)
+                    continue
+                o_buf.bind_to_storage_buffer(6)
+                d_buf.bind_to_storage_buffer(7)
+                t_buf.bind_to_storage_buffer(9)
+                _set(prog, "u_sample", j)
+                _dispatch(prog, n, self.local_size)
+                yield (j, np.frombuffer(o_buf.read(), np.float32)[:3 * n].reshape(n, 3),
+                       np.frombuffer(d_buf.read(), np.float32)[:3 * n].reshape(n, 3),
+                       np.frombuffer(t_buf.read(), np.float32)[:n])
+        finally:
+            temps.release()
+
+    def release(self) -> None:
+        """Release the programs and the placeholder buffer."""
+        for prog in self._programs.values():
+            prog.release()
+        self._programs.clear()
+        if self._unused is not None:
+            self._unused.release()
+            self._unused = None
+
+
+def _set(prog: Any, name: str, value: Any) -> None:
+    if name in prog:  # unused uniforms are optimised away
+        prog[name].value = value
+
+
+def _dispatch(prog: Any, count: int, local_size: int) -> None:
+    """``count`` invocations in chunks of at most MAX_GROUPS work groups."""
+    step = MAX_GROUPS * local_size
+    for first in range(0, count, step):
+        _set(prog, "u_first", first)
+        prog.run(group_x=(min(step, count - first) + local_size - 1) // local_size)
+
+
+def _points(temps: "_Temps", a: Any, n: int, name: str):
+    if _is_buffer(a):
+        if a.size < 12 * n:
+            raise ShadowRayError(f"{name} buffer holds {a.size // 12} points "
+                                 f"({a.size} bytes), expected {n} (3 float32 each)")
+        return a
+    arr = np.asarray(a, np.float32)
+    if arr.shape != (n, 3):
+        raise ShadowRayError(f"{name} has shape {arr.shape}, expected ({n}, 3)")
+    return temps.upload(arr)

@@ -26,8 +26,9 @@ streams through the arena:
   image, the bands of tile rows, the tiles, whose data fits the budget.  A coarse
   level's data is small (one record per block), so levels 0 and 1 usually stream in
   one unit, as fast as a resident cache; the full level streams tile by tile.
-* ``visibility``: shadow rays in chunks of points whose rays fit the budget (the arena
-  is released for it: the tracer's buffers take its place).
+* ``visibility``: on the GPU tracer, shadow rays in chunks of points whose rays fit the
+  budget (the arena is released for it: the tracer's buffers take its place); on the
+  CPU tracer (``shadow_device``), all at once, in host memory, the arena kept.
 
 The output is the untiled backend's, bit for bit: each sample is shaded by the same
 kernel with the same inputs, and each pixel sums the same entries in the same order.
@@ -112,11 +113,13 @@ class TiledGLBackend(GLBackendBase):
     """:class:`GLBackend`'s interface over a tiled cache, streamed through one arena
     buffer (see the module docstring).
 
-    ``budget_bytes`` defaults to the bake's ``memory_budget_mb``.
+    ``budget_bytes`` defaults to the bake's ``memory_budget_mb``; ``shadow_device``
+    ("auto", "cpu" or "gpu"): where shadow rays are traced (``GLBackendBase``).
     """
 
-    def __init__(self, bake: Any, ctx: Any = None, budget_bytes: int | None = None) -> None:
-        super().__init__(bake, ctx)
+    def __init__(self, bake: Any, ctx: Any = None, budget_bytes: int | None = None,
+                 shadow_device: str = "auto") -> None:
+        super().__init__(bake, ctx, shadow_device)
         self._arena = None
         self._arena_bytes = 0
         self._temp_bytes = 0  # transient buffers of the call in progress
@@ -455,11 +458,22 @@ class TiledGLBackend(GLBackendBase):
         self._note()
         return step
 
+    def _rays_chunk(self, points: int) -> int:
+        """Points per GLSL ray-making call for the CPU tracer: their buffers
+        (:attr:`RAY_BYTES` a point) fit the arena's bytes."""
+        step = max(1, self.capacity // self.RAY_BYTES)
+        self._temp_bytes = min(step, max(points, 1)) * self.RAY_BYTES
+        self._note()
+        return step
+
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
                    subset: bool = False, index: np.ndarray | None = None
                    ) -> np.ndarray | None:
-        """Visibility ``(n, samples)`` of one light, traced in budget-sized chunks (the
-        arena is released meanwhile; the next stage makes it again)."""
+        """Visibility ``(n, samples)`` of one light, traced in budget-sized chunks: on
+        the GPU, or on the CPU from rays the GPU makes in chunks (the arena is released
+        meanwhile either way; the next stage makes it again)."""
+        if shadow_ctx is None or not st.light.cast_shadow:
+            return super().visibility(st, points, shadow_ctx, receive, subset, index)
         self._drop_arena()
         try:
             return super().visibility(st, points, shadow_ctx, receive, subset, index)

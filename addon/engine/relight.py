@@ -63,9 +63,14 @@ class Status:
     edit_log: list[str] = field(default_factory=list)  # last edits, newest last
 
 
-def session_kwargs(shadow_mode: str | None) -> dict[str, Any]:
-    """Keyword arguments for the Session from the render settings."""
-    return {"shadow_mode": shadow_mode} if shadow_mode else {}
+def session_kwargs(shadow_mode: str | None, shadow_device: str | None = None
+                   ) -> dict[str, Any]:
+    """Keyword arguments for the Session from the render settings (None or "": the
+    Session's default)."""
+    kw: dict[str, Any] = {"shadow_mode": shadow_mode} if shadow_mode else {}
+    if shadow_device:
+        kw["shadow_device"] = shadow_device
+    return kw
 
 
 def apply_edit(session: Any, edit: Edit) -> None:
@@ -110,7 +115,8 @@ class RelightWorker:
 
     def __init__(self, *, light_samples: int | None = None,
                  world_samples: int = WORLD_SAMPLES,
-                 shadow_mode: str | None = None, backend: str = "gl",
+                 shadow_mode: str | None = None, shadow_device: str | None = None,
+                 backend: str = "gl",
                  context_factory: Callable[[], Any] | None = None,
                  session_factory: Callable[..., Any] | None = None,
                  name: str = "lightspeed-relight") -> None:
@@ -119,12 +125,16 @@ class RelightWorker:
         ``context_factory`` makes the GL context on the worker thread (default: the
         project's EGL context, released by the worker; a context from a factory is the
         caller's to release).  ``session_factory(cache_dir, backend=, ctx=,
-        light_samples=, world_samples=, [shadow_mode=])`` makes the session (default:
-        :class:`lightspeed.runtime.session.Session`).
+        light_samples=, world_samples=, [shadow_mode=], [shadow_device=])`` makes the
+        session (default: :class:`lightspeed.runtime.session.Session`).
+        ``shadow_device``: "auto", "cpu" or "gpu" (None: the Session's default); the
+        session's ``backend_note`` says which it resolved to and is kept in
+        :attr:`notes`, which the status panel shows.
         """
         self.light_samples = light_samples
         self.world_samples = world_samples
         self.shadow_mode = shadow_mode
+        self.shadow_device = shadow_device
         self.backend = backend
         self._context_factory = context_factory
         self._session_factory = session_factory
@@ -311,7 +321,7 @@ class RelightWorker:
             session = factory(cache_dir, backend=self.backend, ctx=ctx,
                               light_samples=self.light_samples,
                               world_samples=self.world_samples,
-                              **session_kwargs(self.shadow_mode))
+                              **session_kwargs(self.shadow_mode, self.shadow_device))
             note = getattr(session, "backend_note", "")
             if note and note not in self.notes:
                 self.notes.append(note)

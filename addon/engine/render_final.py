@@ -46,14 +46,17 @@ def update_render_passes(engine: Any, scene: Any, render_layer: Any) -> None:
 
 def relight_final(cache_dir: str, target: Target, groups: dict[str, list[str]],
                   light_samples: int | None = None, shadow_mode: str | None = None,
-                  timeout: float = 600.0) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
+                  timeout: float = 600.0, shadow_device: str | None = None
+                  ) -> tuple[np.ndarray, dict[str, np.ndarray], list[str]]:
     """Full-quality image of a cache showing ``target``, and one image per light group.
 
     Runs on a worker thread with its own EGL context, released before returning.
-    Returns (combined RGBA, {group: RGBA}, notes on fallbacks taken).
+    ``shadow_device``: where shadow rays are traced ("auto", "cpu", "gpu"; None: the
+    Session's default).  Returns (combined RGBA, {group: RGBA}, notes: fallbacks taken
+    and the session's ``backend_note``, which names the shadow device).
     """
     worker = RelightWorker(light_samples=light_samples, shadow_mode=shadow_mode,
-                           name="lightspeed-final").start()
+                           shadow_device=shadow_device, name="lightspeed-final").start()
     try:
         worker.load(cache_dir, target)
 

@@ -57,9 +57,11 @@ def render_size(scene: Any) -> tuple[int, int]:
 
 
 def relight_options(scene: Any) -> dict[str, Any]:
-    """Worker settings: light samples (0 = the runtime's default) and shadow mode."""
+    """Worker settings: light samples (0 = the runtime's default), shadow mode and
+    shadow device ("auto", "cpu" or "gpu": where shadow rays are traced)."""
     p = scene.lightspeed
-    return {"light_samples": p.light_samples or None, "shadow_mode": p.shadow_mode.lower()}
+    return {"light_samples": p.light_samples or None, "shadow_mode": p.shadow_mode.lower(),
+            "shadow_device": p.shadow_device.lower()}
 
 
 def scene_cache_root(scene: Any) -> str:
@@ -119,7 +121,7 @@ class ViewportSession:
             self.needs_sync = True
             return
         if relight_options(scene) != self.worker_options:
-            self._ensure_worker(scene)  # shadow mode or quality changed: same cache
+            self._ensure_worker(scene)  # shadow settings or quality changed: same cache
         editable = editable_paths(bpy.data.materials)
         options = bake_options(settings_of(scene), editable, render_size(scene), True)
         view = read_view_state(depsgraph, options)

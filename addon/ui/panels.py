@@ -76,6 +76,7 @@ class LIGHTSPEED_PT_render(LightspeedPanel, bpy.types.Panel):
         col.prop(p, "opacity_threshold", text="Threshold")
         col = layout.column(align=True, heading="Shadows")
         col.prop(p, "shadow_mode", text="Mode")
+        col.prop(p, "shadow_device", text="Device")
         col.prop(p, "light_samples", text="Quality")
         col = layout.column(align=True)
         col.prop(p, "memory_budget_mb")

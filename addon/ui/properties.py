@@ -72,6 +72,15 @@ class LightspeedSceneSettings(bpy.types.PropertyGroup):
         items=(("RAYS", "Ray Traced", "Shadow rays through the bake's geometry"),
                ("MAPS", "Shadow Maps", "Shadow maps (faster, approximate)")),
         description="How the relighting computes shadows of moved lights")
+    shadow_device: EnumProperty(
+        name="Shadow Device", default="AUTO",
+        items=(("AUTO", "Automatic", "The CPU (Embree) when the GL device is a software "
+                                     "renderer such as llvmpipe, else the GPU"),
+               ("CPU", "CPU", "Shadow rays on the CPU (Embree; the numpy BVH without it), "
+                              "their visibility uploaded to the GPU"),
+               ("GPU", "GPU", "Shadow rays on the GPU (the GLSL BVH tracer)")),
+        description="Where the relighting traces shadow rays (the status panel says "
+                    "which it uses and why)")
     light_samples: IntProperty(
         name="Light Samples", min=0, max=4096, default=0,
         description="Shadow samples per area/soft light (0: the runtime's default)")

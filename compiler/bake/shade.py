@@ -253,6 +253,16 @@ def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.
     return vis
 
 
+def trace_rays(ctx: ShadowContext, origin: np.ndarray, direction: np.ndarray,
+               tmax: np.ndarray, blockers: np.ndarray | None) -> np.ndarray:
+    """Visibility (float32) along rays made elsewhere (the GL runtime's light function,
+    ``GpuShadowTracer.light_rays``) through the CPU tracer, transparent shadows
+    included: what :func:`trace_light` does for one light sample, given its rays."""
+    return ctx.rays().transmittance(origin, direction, tmax, blocker_mask=blockers,
+                                    transparent=ctx.transparent,
+                                    transparency=ctx.transparency).astype(np.float32)
+
+
 def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Light,
                      li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
                      receive: np.ndarray | None, index: np.ndarray | None = None

@@ -3,14 +3,14 @@
 ``render_reference(result, lights, tracer)`` (:mod:`.render`) is the image every preview
 is checked against; the CLI (``lightspeed reference``), the demo, the bench and the
 tests all call it.  A tracer (:class:`ShadowTracer`, :mod:`.tracers`) is made by the
-caller for the bake's shadow geometry: :class:`NumpyTracer` here, the GPU tracer in
+caller for the bake's shadow geometry: :class:`CpuTracer` here, the GPU tracer in
 ``lightspeed.runtime.tracers``; lights a tracer does not support fall back to numpy.
 """
 
 from .render import (LIGHT_SAMPLES, WORLD_SAMPLES, reference_colors, reference_visibility,
                      render_reference)
-from .tracers import NumpyTracer, ShadowTracer, shadow_geometry
+from .tracers import CpuTracer, ShadowTracer, shadow_geometry
 
-__all__ = ["LIGHT_SAMPLES", "WORLD_SAMPLES", "NumpyTracer", "ShadowTracer",
+__all__ = ["LIGHT_SAMPLES", "WORLD_SAMPLES", "CpuTracer", "ShadowTracer",
            "reference_colors", "reference_visibility", "render_reference",
            "shadow_geometry"]

@@ -28,7 +28,7 @@ from ..bake import shade
 from ..bake.baker import BakeResult, _geom_names, _images, load_images
 from ..bake.geometry import geometry_inputs
 from ..scene import Light
-from .tracers import NumpyTracer, ShadowTracer, shadow_geometry
+from .tracers import CpuTracer, ShadowTracer, shadow_geometry
 
 #: Samples over each light's shape unless told otherwise: None is the session's own
 #: default (``lights.light_instance``: 16 for area lights, 1 for the others).
@@ -90,7 +90,7 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
     pts = points if points is not None else shade.shading_points(result)
     P = np.ascontiguousarray(pts["P"], np.float32)
     Ng = np.ascontiguousarray(pts["Ng"], np.float32)
-    fallback: NumpyTracer | None = tracer if isinstance(tracer, NumpyTracer) else None
+    fallback: CpuTracer | None = tracer if isinstance(tracer, CpuTracer) else None
     out: list[np.ndarray | None] = []
     for li in instances:
         lt = by_name[li.name]
@@ -101,7 +101,7 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
         use = tracer
         if use is None or not use.supports(lt):
             if fallback is None:  # made once, over the tracer's geometry when there is one
-                fallback = NumpyTracer(tracer.shadows if tracer is not None
+                fallback = CpuTracer(tracer.shadows if tracer is not None
                                        else shadow_geometry(result))
             use = fallback
         blockers = shade.blocker_mask(use.shadows, scene, lt)

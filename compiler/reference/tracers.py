@@ -1,4 +1,4 @@
-"""Shadow-ray tracers for the reference: the protocol, and the numpy tracer.
+"""Shadow-ray tracers for the reference: the protocol, and the CPU tracer.
 
 A tracer is bound to one bake's shadow geometry when it is made (a
 :class:`~lightspeed.compiler.bake.shade.ShadowContext`: the BVH, the per-object lookups
@@ -9,11 +9,12 @@ are fixed by :func:`lightspeed.compiler.bake.shade.trace_light` (origins lifted 
 every tracer must trace those rays, so the reference does not depend on which one ran.
 
 A tracer says what it can do with :meth:`ShadowTracer.supports`; the reference traces
-the lights a tracer does not support with the :class:`NumpyTracer` over the same
-shadow geometry (the definition: it evaluates every light, transparent and coloured
-shadows included).  Tracers outside the compiler (the GPU one in
-``lightspeed.runtime.tracers``, Embree later) implement the same protocol; the caller
-makes one and passes it in, so the compiler never imports them.
+the lights a tracer does not support with the :class:`CpuTracer` over the same
+shadow geometry (it evaluates every light, transparent and coloured shadows included,
+through ``shade.trace_light``: Embree when ``embreex`` is installed, else the numpy BVH,
+the definition).  Tracers outside the compiler (the GPU one in
+``lightspeed.runtime.tracers``) implement the same protocol; the caller makes one and
+passes it in, so the compiler never imports them.
 """
 
 from __future__ import annotations
@@ -32,8 +33,8 @@ from ..scene import Light
 class ShadowTracer(Protocol):
     """What the reference needs of a shadow-ray tracer.
 
-    ``name``: how it is reported (``"numpy"``, ``"gpu"``); ``shadows``: the shadow
-    geometry it was made for (the numpy fallback traces the same one).
+    ``name``: how it is reported (``"embree"``, ``"numpy"``, ``"gpu"``); ``shadows``: the
+    shadow geometry it was made for (the CPU fallback traces the same one).
     """
 
     name: str
@@ -62,17 +63,20 @@ class ShadowTracer(Protocol):
         ...
 
 
-class NumpyTracer:
-    """The numpy BVH tracer (``shade.trace_light``): every light, transparent and
-    coloured shadows included (the definition the other tracers must equal)."""
-
-    name = "numpy"
+class CpuTracer:
+    """The CPU tracer (``shade.trace_light``: Embree, else the numpy BVH, as the shadow
+    context chose): every light, transparent and coloured shadows included."""
 
     def __init__(self, shadows: shade.ShadowContext) -> None:
         self.shadows = shadows
 
+    @property
+    def name(self) -> str:
+        """``embree`` or ``numpy``: which CPU tracer traces."""
+        return self.shadows.cpu_tracer
+
     @classmethod
-    def for_bake(cls, result: BakeResult) -> "NumpyTracer":
+    def for_bake(cls, result: BakeResult) -> "CpuTracer":
         """A tracer over ``result``'s shadow geometry (its transparent materials let
         light through)."""
         return cls(shadow_geometry(result))
@@ -92,7 +96,8 @@ class NumpyTracer:
         return vis
 
     def release(self) -> None:
-        """Nothing to free (numpy arrays)."""
+        """Drop the CPU tracer's scenes and threads (the geometry stays)."""
+        self.shadows.release()
 
 
 def shadow_geometry(result: BakeResult) -> shade.ShadowContext:

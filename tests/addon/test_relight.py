@@ -201,6 +201,8 @@ def test_describe_session_kwargs_baked_target_and_light_groups() -> None:
     assert describe(SetMaterialInput("M.BSDF.Roughness", 0.2)) == "set M.BSDF.Roughness"
     assert session_kwargs(None) == {} and session_kwargs("") == {}
     assert session_kwargs("maps") == {"shadow_mode": "maps"}
+    assert session_kwargs(None, "cpu") == {"shadow_device": "cpu"}
+    assert session_kwargs("rays", "gpu") == {"shadow_mode": "rays", "shadow_device": "gpu"}
     baked = baked_target(FakeSession("c"), _target(energy=99.0, rough=0.9))
     assert baked.lights["Key"].energy == 10.0  # what the cache shows, not the target
     assert baked.material_values == {"M.BSDF.Roughness": 0.5}
@@ -238,6 +240,28 @@ def test_load_refines_every_level_and_applies_the_target() -> None:
         w.stop()
     assert not w.alive and w.status.state == "stopped"
     assert factory.sessions[0].released_on == "relight-test"
+
+
+def test_the_shadow_device_reaches_the_session_and_its_note_the_panel() -> None:
+    """The scene's shadow device is a Session argument; the Session's note on where
+    shadow rays go joins the worker's notes (the status panel's lines)."""
+    note = "shadow rays on the CPU (Embree 4 (2 threads)): the GL device is llvmpipe"
+
+    def setup(s: FakeSession) -> None:
+        s.backend_note = note
+
+    factory = Factory(setup)
+    w = _worker(factory, shadow_device="cpu")
+    try:
+        w.load("cache", _target())
+        wait_for(_settled(w), "the load to refine")
+        assert factory.sessions[0].kwargs["shadow_device"] == "cpu"
+        assert w.notes == [note]
+        w.load("cache", _target(energy=3.0))  # a reload keeps one copy of the note
+        wait_for(lambda: len(factory.sessions) == 2 and _settled(w)(), "the reload")
+        assert w.notes == [note]
+    finally:
+        w.stop()
 
 
 def test_edits_queued_during_a_render_cost_one_level_zero_render() -> None:

@@ -22,7 +22,7 @@ from lightspeed.compiler.bake.options import (SCHEMA, BakeOptions,  # noqa: E402
 from tests.support.synthetic import scene as synthetic_scene  # noqa: E402
 
 #: Scene properties that are the add-on's own, not bake options.
-ADDON_ONLY = {"resolution_scale", "shadow_mode", "light_samples", "cache_root"}
+ADDON_ONLY = {"resolution_scale", "shadow_mode", "shadow_device", "light_samples", "cache_root"}
 RNA_TYPES = {"int": "INT", "float": "FLOAT", "bool": "BOOLEAN"}
 
 

@@ -118,3 +118,37 @@ def test_a_resolution_beyond_the_gl_device_is_exit_1_not_a_traceback(tmp_path, c
             cli.main(["bake", str(snap), "-o", str(tmp_path / "c"), "--res", "65537x8"])
         assert exit_.value.code == 2
     assert not (tmp_path / "c").exists()
+
+
+@pytest.mark.parametrize("command", ["render", "bench", "demo"])
+def test_relighting_commands_take_shadow_device(command, capsys) -> None:
+    """``--shadow-device auto|cpu|gpu`` on every relighting command, default auto."""
+    argv = {"render": ["render", "cache", "-o", "x.exr"], "bench": ["bench", "demo"],
+            "demo": ["demo"]}[command]
+    parser = cli.build_parser()
+    assert parser.parse_args(argv).shadow_device == "auto"
+    for device in ("cpu", "gpu"):
+        assert parser.parse_args([*argv, "--shadow-device", device]).shadow_device == device
+    with pytest.raises(SystemExit) as exit_:
+        parser.parse_args([*argv, "--shadow-device", "embree"])
+    assert exit_.value.code == 2
+    assert "argument --shadow-device: invalid choice" in capsys.readouterr().err
+
+
+def test_render_reports_its_shadow_device(tmp_path, capsys, gl_ctx) -> None:
+    from lightspeed.compiler.bake.baker import BakeOptions, bake
+    from lightspeed.compiler.bake.cache_io import write_bake
+
+    from tests.support.synthetic import scene
+
+    cache, out = str(tmp_path / "c"), str(tmp_path / "r.exr")
+    write_bake(bake(scene(), BakeOptions(spp=1), ctx=gl_ctx), cache)
+    assert cli.main(["render", cache, "-o", out, "--backend", "numpy", "--level", "0",
+                     "--shadow-device", "cpu", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["shadow_device"] == "cpu" and "shadow rays on the CPU" in rep["backend_note"]
+    assert cli.main(["render", cache, "-o", out, "--backend", "numpy", "--level", "0"]) == 0
+    assert "shadow rays on the CPU" in capsys.readouterr().out
+    code = cli.main(["render", cache, "-o", out, "--backend", "numpy",
+                     "--shadow-device", "gpu", "--json"])
+    assert code == 1 and "needs the GL backend" in json.loads(capsys.readouterr().out)["error"]

@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 
 import blender_scenes
+from lightspeed.compiler.bake import shade
 from lightspeed.cli import main as cli
 from lightspeed.cli import reference as reference_cmd
 from lightspeed.compiler.imageio import read_image, write_image
@@ -83,8 +84,10 @@ def test_render_equals_reference(name: str, tmp_path: Path, capsys, monkeypatch)
     # The same bake on both sides, and the tracer the reference used is reported.
     assert refd["stats"]["shading_samples_kept"] == baked["stats"]["shading_samples_kept"]
     assert refd["world_samples"] == WORLD_SAMPLES and refd["light_samples"] is None
-    assert refd["tracer"] in ("gpu", "numpy")
-    assert set(refd["tracers"].values()) <= {"gpu", "numpy"}
+    cpu = shade.resolve_cpu_tracer()
+    assert refd["tracer"] == rendered["shadow_device"].replace("cpu", cpu), \
+        "auto traces the reference's rays where the session traces its own"
+    assert set(refd["tracers"].values()) <= {"gpu", cpu}
     img, want = read_image(out)[..., :3], read_image(ref)[..., :3]
     err = float(np.abs(img - want).max())
     scale = float(np.abs(want).max())
@@ -97,9 +100,19 @@ def test_render_equals_reference(name: str, tmp_path: Path, capsys, monkeypatch)
     assert scale > 0
     assert err <= TOLERANCE * scale, \
         f"{name}: max_abs {err:.3g} > {TOLERANCE * scale:.3g} (images in {tmp_path})"
-    if name == "basic" and refd["tracer"] == "gpu":
-        # Once: the numpy tracer, when asked for, traces the same rays (bit-equal).
-        numpy_ref = str(tmp_path / "reference_numpy.exr")
-        refn = _run(capsys, "reference", snap, "-o", numpy_ref, *SAMPLING, "--tracer", "numpy")
-        assert refn["tracer"] == "numpy" and set(refn["tracers"].values()) == {"numpy"}
-        assert np.array_equal(read_image(numpy_ref)[..., :3], want)
+    if name == "basic":
+        # Once: the other device, when asked for, traces the same rays. The GLSL tracer
+        # is bit-equal to the numpy BVH; Embree agrees with both on >= 99.9 % of rays
+        # (tests/compiler/test_embree_rays.py), so against Embree a few pixels near a
+        # shadow edge may differ: at most 0.5 % of them by more than the bar.
+        other = "gpu" if refd["tracer"] != "gpu" else "cpu"
+        other_ref = str(tmp_path / f"reference_{other}.exr")
+        refo = _run(capsys, "reference", snap, "-o", other_ref, *SAMPLING, "--tracer", other)
+        got = read_image(other_ref)[..., :3]
+        if {refo["tracer"], refd["tracer"]} <= {"gpu", "numpy"}:
+            assert np.array_equal(got, want)
+        else:
+            over = np.abs(got - want).max(axis=2) > TOLERANCE * scale
+            print(name, f"{refo['tracer']} vs {refd['tracer']} tracer: "
+                        f"{over.mean():.3%} of pixels differ by more than the bar")
+            assert over.mean() <= 0.005

@@ -10,10 +10,12 @@ import pytest
 
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
-from lightspeed.compiler.reference import (WORLD_SAMPLES, NumpyTracer, ShadowTracer,
+from lightspeed.compiler.reference import (WORLD_SAMPLES, CpuTracer, ShadowTracer,
                                            reference_visibility, render_reference)
 from lightspeed.compiler.scene import LinkSet, Light, World
 from tests.support.synthetic import scene as _scene
+
+CPU = shade.resolve_cpu_tracer()  # the CPU tracer's name: embree (CI) or numpy
 
 
 def _lights() -> list[Light]:
@@ -50,7 +52,7 @@ class Recording:
     name = "recording"
 
     def __init__(self, result, only: set[str] | None = None, dark: bool = False) -> None:
-        self.inner = NumpyTracer.for_bake(result)
+        self.inner = CpuTracer.for_bake(result)
         self.shadows = self.inner.shadows
         self.only, self.dark = only, dark
         self.calls: dict[str, dict] = {}
@@ -70,7 +72,7 @@ class Recording:
 
 
 def test_tracers_satisfy_the_protocol(baked) -> None:
-    assert isinstance(NumpyTracer.for_bake(baked["opaque"]), ShadowTracer)
+    assert isinstance(CpuTracer.for_bake(baked["opaque"]), ShadowTracer)
     assert isinstance(Recording(baked["opaque"]), ShadowTracer)
     assert not isinstance(object(), ShadowTracer)
 
@@ -110,21 +112,21 @@ def test_tracer_gets_the_linking_masks(baked) -> None:
 def test_the_tracer_decides_and_unsupported_lights_fall_back_to_numpy(baked) -> None:
     result = baked["opaque"]
     lights = result.scene.lights
-    ref = render_reference(result, lights, NumpyTracer.for_bake(result))
+    ref = render_reference(result, lights, CpuTracer.for_bake(result))
     assert np.array_equal(render_reference(result, lights), ref)  # None: numpy
     assert np.array_equal(render_reference(result, lights, Recording(result)), ref)
     # A tracer that supports nothing is never asked: bit-equal to numpy.
     none = Recording(result, only=set(), dark=True)
     stats: dict = {}
     assert np.array_equal(render_reference(result, lights, none, stats=stats), ref)
-    assert none.calls == {} and set(stats["tracers"].values()) == {"numpy"}
+    assert none.calls == {} and set(stats["tracers"].values()) == {CPU}
     # A dark tracer for the sun only: the sun's shadows are what it says, the others
     # numpy's -- darker than the reference, and only there.
     dark = Recording(result, only={"Sun"}, dark=True)
     stats = {}
     img = render_reference(result, lights, dark, stats=stats)
     assert set(dark.calls) == {"Sun"}
-    assert stats["tracers"]["Sun"] == "recording" and stats["tracers"]["Key"] == "numpy"
+    assert stats["tracers"]["Sun"] == "recording" and stats["tracers"]["Key"] == CPU
     assert (img[..., :3] <= ref[..., :3] + 1e-6).all()
     assert (ref[..., :3] - img[..., :3]).max() > 0.05 * ref[..., :3].max()
     no_sun = render_reference(result, [lt for lt in lights if lt.name != "Sun"])
@@ -145,7 +147,7 @@ def test_numpy_tracer_is_light_visibility(baked) -> None:
     """The numpy tracer traces exactly ``shade.light_visibility``'s rays, linking and
     transparent shadows included."""
     for result in baked.values():
-        tracer = NumpyTracer.for_bake(result)
+        tracer = CpuTracer.for_bake(result)
         scene = result.scene
         pts = shade.shading_points(result)
         P, Ng = pts["P"].astype(np.float64), pts["Ng"].astype(np.float64)
@@ -164,7 +166,7 @@ def test_numpy_tracer_is_light_visibility(baked) -> None:
         baked["transparent"].scene, None))
     key = vis[[lt.name for lt in baked["transparent"].scene.lights].index("Key")]
     assert ((key > 0.05) & (key < 0.95)).any()
-    assert NumpyTracer.for_bake(baked["transparent"]).shadows.transparent is not None
+    assert CpuTracer.for_bake(baked["transparent"]).shadows.transparent is not None
 
 
 def test_lights_are_the_ones_given(baked) -> None:

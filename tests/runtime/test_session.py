@@ -10,7 +10,7 @@ import pytest
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.bake.shade import WORLD_LIGHT
-from lightspeed.compiler.reference import NumpyTracer, render_reference
+from lightspeed.compiler.reference import CpuTracer, render_reference
 from lightspeed.compiler.scene import Light
 from lightspeed.runtime.session import NeedsRebake, Session, SessionError
 
@@ -29,7 +29,7 @@ def cache(tmp_path_factory, gl_ctx):
 def _reference(result, session: Session) -> np.ndarray:
     """The numpy-traced reference of the session's current lights and material inputs."""
     return render_reference(result, [session.light(n) for n in session.lights
-                                     if n != WORLD_LIGHT], NumpyTracer.for_bake(result),
+                                     if n != WORLD_LIGHT], CpuTracer.for_bake(result),
                             light_samples=session.light_samples,
                             world_samples=session.world_samples,
                             params=session.material_params)
@@ -124,9 +124,9 @@ def test_a_session_without_a_given_context_makes_its_own(cache) -> None:
     code = ("from lightspeed.runtime.session import Session\n"
             f"s = Session({path!r}, backend='auto')\n"
             "r = s.render(3)\n"
-            "print(s.backend, repr(s.backend_note), float(r.image[..., :3].max()) > 0)\n"
+            "print(s.backend, 'OpenGL' in s.backend_note, float(r.image[..., :3].max()) > 0)\n"
             "s.release()\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["gl", "''", "True"], out.stdout + out.stderr
+    assert out.stdout.split() == ["gl", "False", "True"], out.stdout + out.stderr

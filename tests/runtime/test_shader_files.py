@@ -28,6 +28,7 @@ def _every_program() -> list[str]:
     for t in LIGHT_TYPES:
         m = _module(t)
         sources.append(shadow_rays.light_source(m))
+        sources.append(shadow_rays.ray_setup_source(m))
         sources += [shadow_maps.lookup_source(m, kind) for kind in
                     (shadow_maps.KIND_CUBE, shadow_maps.KIND_PERSPECTIVE,
                      shadow_maps.KIND_ORTHO)]

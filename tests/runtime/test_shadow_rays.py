@@ -32,7 +32,8 @@ from lightspeed.compiler.backends import glsl
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.bake import bvh as bv
 from lightspeed.compiler.bake import shade
-from lightspeed.runtime.shadow_rays import (STACK_DEPTH, GpuShadowTracer, ShadowRayError,
+from lightspeed.runtime.shadow_rays import (STACK_DEPTH, GpuLightRays, GpuShadowTracer,
+                                            ShadowRayError,
                                             light_source, rays_source)
 
 from tests.support.rays import check_agreement, grazing, matrix, scene_points, soup, toy_scene
@@ -401,3 +402,45 @@ def test_deterministic(toy_tracer, toy):
         runs.append(v.read())
         v.release()
     np.testing.assert_array_equal(runs[0], runs[1])
+
+
+@pytest.mark.parametrize("name", ["POINT", "AREA_rect", "SPOT", "SUN"])
+def test_light_rays_for_a_cpu_tracer(toy_tracer, toy, name):
+    """light_rays hands a CPU tracer the rays light_visibility traces: through the numpy
+    BVH they give its answer bit for bit; through Embree the agreement criterion."""
+    scene, ctx = toy
+    lt = LIGHTS[name]
+    P, Ng, _ = scene_points(scene, np.random.default_rng(21), 2000)
+    li = lights.light_instance(lt, SAMPLES)
+    mod = glsl.generate_light_glsl(li.program)
+    mask = shade.blocker_mask(ctx, scene, lt)
+    vis = toy_tracer.light_visibility(mod, mod.pack(li.params), li.samples, P, Ng,
+                                      blocker_mask=mask)
+    try:
+        gpu = vis.read()
+    finally:
+        vis.release()
+    gen = GpuLightRays(toy_tracer.ctx)
+    try:
+        rays = list(gen.light_rays(mod, mod.pack(li.params), li.samples, P, Ng))
+    finally:
+        gen.release()
+    assert [r[0] for r in rays] == list(range(SAMPLES))
+    numpy_vis = np.stack([shade.trace_rays(ctx, o, d, t, mask) for _, o, d, t in rays])
+    assert np.array_equal(numpy_vis, gpu)
+    pytest.importorskip("embreex")
+    embree = shade.ShadowContext(ctx.bvh, ctx.object_ids, ctx.max_id, cpu_tracer="embree")
+    try:
+        got = np.stack([shade.trace_rays(embree, o, d, t, mask) for _, o, d, t in rays])
+    finally:
+        embree.release()
+
+    def graze(bad):
+        j, i = np.divmod(bad, len(P))
+        o = np.stack([rays[jj][1][ii] for ii, jj in zip(i, j)])
+        d = np.stack([rays[jj][2][ii] for ii, jj in zip(i, j)])
+        t = np.array([rays[jj][3][ii] for ii, jj in zip(i, j)])
+        return grazing(ctx.bvh.geometry, o, d, t)
+
+    check_agreement(f"{name} light, Embree on the GPU's rays", got, gpu, graze,
+                    min_agreement=0.999)

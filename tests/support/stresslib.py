@@ -19,7 +19,7 @@ import numpy as np
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, BakeResult, bake
 from lightspeed.compiler.bake.cache_io import load_bake, write_bake
-from lightspeed.compiler.reference import NumpyTracer, reference_visibility
+from lightspeed.compiler.reference import CpuTracer, reference_visibility
 from lightspeed.compiler.scene import (Camera, Instance, Light, Material, Mesh, Node,
                                        NodeTree, RenderSettings, SceneSnapshot, Socket, World,
                                        Link)
@@ -169,7 +169,7 @@ class Reference:
         from lightspeed.compiler.bake.geometry import geometry_inputs
 
         self.result = result
-        self.tracer = NumpyTracer.for_bake(result)
+        self.tracer = CpuTracer.for_bake(result)
         self.points = shade.shading_points(result)
         self.geom = {}
         for mb in result.materials:
