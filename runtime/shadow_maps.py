@@ -368,8 +368,8 @@ class _Map:
 
 def _geometry_of(source: Any) -> tuple[Any, Any]:
     """(ShadowGeometry, transparent flags or None) of a context, BVH or geometry."""
-    if hasattr(source, "bvh"):  # a ShadowContext
-        return source.bvh.geometry, getattr(source, "transparent", None)
+    if hasattr(source, "transparent") and hasattr(source, "geometry"):  # a ShadowContext
+        return source.geometry, source.transparent
     if hasattr(source, "geometry") and hasattr(source, "node_count"):  # a BVH
         return source.geometry, None
     if hasattr(source, "v0") and hasattr(source, "object_id"):  # a ShadowGeometry

@@ -52,6 +52,7 @@ class BVH:
     right: np.ndarray  # (N,) int32: right child, or first triangle for a leaf
     count: np.ndarray  # (N,) int32: triangles in a leaf (0 for inner nodes)
     geometry: ShadowGeometry  # triangles in BVH order
+    order: np.ndarray | None = None  # (T,) int64: geometry[k] is the input's order[k]
 
     @property
     def node_count(self) -> int:
@@ -104,7 +105,8 @@ def build_bvh(geom: ShadowGeometry) -> BVH:
     if t == 0:
         geo = geom
         return BVH(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.float32),
-                   np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32), geo)
+                   np.zeros(0, np.int32), np.zeros(0, np.int32), np.zeros(0, np.int32), geo,
+                   np.zeros(0, np.int64))
     # Iterative build: (node index, start, end) over ``order``.
     stack = [(0, 0, t)]
     bmin.append(None), bmax.append(None), left.append(-1), right.append(0), count.append(0)
@@ -134,7 +136,7 @@ def build_bvh(geom: ShadowGeometry) -> BVH:
                          None if geom.triangle is None else geom.triangle[order])
     return BVH(np.asarray(bmin, np.float32), np.asarray(bmax, np.float32),
                np.asarray(left, np.int32), np.asarray(right, np.int32),
-               np.asarray(count, np.int32), geo)
+               np.asarray(count, np.int32), geo, order.astype(np.int64))
 
 
 TransparencyFn = Callable[[np.ndarray, np.ndarray], np.ndarray]

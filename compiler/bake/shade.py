@@ -24,7 +24,7 @@ from ..backends import numpy_backend as nb
 from ..lights import light_instance, light_program_for
 from ..scene import Light, SceneSnapshot
 from .baker import BakeResult, _geom_names, _images, load_images
-from .bvh import BVH, build_bvh, shadow_geometry, transmittance
+from .bvh import BVH, ShadowGeometry, build_bvh, shadow_geometry, transmittance
 from .geometry import geometry_inputs
 from .ifb import LEVELS, resolve
 from .needs import SESSION_WORLD_SAMPLES
@@ -38,16 +38,25 @@ CPU_TRACER_ENV = "LIGHTSPEED_CPU_TRACER"
 
 
 class _NumpyRays:
-    """The numpy BVH behind the interface of :class:`embree_rays.EmbreeRays`."""
+    """The numpy BVH behind the interface of :class:`embree_rays.EmbreeRays`.
+
+    Triangle indices in and out (``transparent``, ``transparency``) are the shadow
+    context's geometry order; ``order`` maps BVH order to it (None: the same).
+    """
 
     name = "numpy BVH"
 
-    def __init__(self, bvh: BVH) -> None:
+    def __init__(self, bvh: BVH, order: np.ndarray | None = None) -> None:
         self.bvh = bvh
+        self.order = order
 
     def transmittance(self, origin, direction, tmax, blocker_mask=None, transparent=None,
                       transparency=None) -> np.ndarray:
         """:func:`bvh.transmittance` over this BVH."""
+        if self.order is not None and transparent is not None:
+            order, fn = self.order, transparency
+            transparent = np.asarray(transparent)[order]
+            transparency = None if fn is None else (lambda t, uv: fn(order[t], uv))
         return transmittance(self.bvh, origin, direction, tmax, blocker_mask=blocker_mask,
                              transparent=transparent, transparency=transparency)
 
@@ -87,19 +96,39 @@ def cpu_tracer_name(choice: str | None = None) -> str:
 
 @dataclass
 class ShadowContext:
-    """Shadow geometry, its BVH, per-object lookups for linking, and transparency.
+    """Shadow geometry, per-object lookups for linking, transparency, and the tracers.
 
-    ``cpu_tracer`` names the CPU ray tracer (:func:`resolve_cpu_tracer`); its scenes are
-    built on the first ray and kept (:meth:`rays`) until :meth:`release`.
+    ``geometry`` fixes the triangle order that ``transparent`` (per triangle: lets light
+    through) and ``transparency(triangles, bary)`` use. The numpy BVH (:attr:`bvh`, for
+    the GLSL and numpy tracers) is built on first use, since Embree does not need it:
+    a BVH over half a million triangles takes seconds in Python. ``cpu_tracer`` names
+    the CPU tracer (:func:`resolve_cpu_tracer`); its scenes are built on the first ray
+    and kept (:meth:`rays`) until :meth:`release`.
     """
 
-    bvh: BVH
+    geometry: ShadowGeometry
     object_ids: dict[str, int]  # object name -> object id (largest id wins for instances)
     max_id: int
-    transparent: np.ndarray | None = None  # per BVH triangle: lets light through
+    transparent: np.ndarray | None = None  # per geometry triangle: lets light through
     transparency: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
     cpu_tracer: str = "numpy"
+    _bvh: BVH | None = None
+    _order: np.ndarray | None = None  # BVH order -> geometry order (None: the same)
     _rays: Any = None
+
+    @classmethod
+    def from_bvh(cls, bvh: BVH, object_ids: dict[str, int], max_id: int,
+                 **kw: Any) -> "ShadowContext":
+        """A context over a BVH already built (its geometry order is the context's)."""
+        return cls(bvh.geometry, object_ids, max_id, _bvh=bvh, **kw)
+
+    @property
+    def bvh(self) -> BVH:
+        """The numpy BVH over the geometry, built on first use."""
+        if self._bvh is None:
+            self._bvh = build_bvh(self.geometry)
+            self._order = self._bvh.order
+        return self._bvh
 
     def rays(self) -> Any:
         """The CPU tracer over this geometry (Embree scenes or the numpy BVH)."""
@@ -107,10 +136,11 @@ class ShadowContext:
             if self.cpu_tracer == "embree":
                 from .embree_rays import EmbreeRays
 
-                self._rays = EmbreeRays(self.bvh.geometry)
+                self._rays = EmbreeRays(self.geometry)
                 self._rays.name = cpu_tracer_name("embree")
             else:
-                self._rays = _NumpyRays(self.bvh)
+                bvh = self.bvh
+                self._rays = _NumpyRays(bvh, self._order)
         return self._rays
 
     def release(self) -> None:
@@ -136,8 +166,8 @@ def shadow_context(scene: SceneSnapshot, result: BakeResult | None = None,
         return None
     geom = shadow_geometry(scene)
     ids = {i.object_name: i.object_id for i in scene.instances}
-    ctx = ShadowContext(build_bvh(geom), ids, max((i.object_id for i in scene.instances),
-                                                  default=0), cpu_tracer=tracer)
+    ctx = ShadowContext(geom, ids, max((i.object_id for i in scene.instances), default=0),
+                        cpu_tracer=tracer)
     if result is not None:
         _add_transparency(ctx, scene, result)
     return ctx
@@ -146,7 +176,7 @@ def shadow_context(scene: SceneSnapshot, result: BakeResult | None = None,
 def _add_transparency(ctx: ShadowContext, scene: SceneSnapshot, result: BakeResult) -> None:
 
     see_through = {m.name: m for m in result.materials if not m.opaque}
-    g = ctx.bvh.geometry
+    g = ctx.geometry
     if not see_through or g.instance is None or g.triangle_count == 0:
         return
     names = [m.name for m in result.materials]

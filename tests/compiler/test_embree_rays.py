@@ -113,7 +113,7 @@ def toy():
 
 
 def _context(scene, bvh, tracer: str) -> shade.ShadowContext:
-    return shade.ShadowContext(bvh, {i.object_name: i.object_id for i in scene.instances},
+    return shade.ShadowContext.from_bvh(bvh, {i.object_name: i.object_id for i in scene.instances},
                                max(i.object_id for i in scene.instances), cpu_tracer=tracer)
 
 

@@ -100,7 +100,7 @@ def soup_tracer(gl_ctx, soup_bvh):
 @pytest.fixture(scope="module")
 def toy():
     scene = toy_scene()
-    return scene, shade.ShadowContext(bv.build_bvh(bv.shadow_geometry(scene)),
+    return scene, shade.ShadowContext.from_bvh(bv.build_bvh(bv.shadow_geometry(scene)),
                                       {i.object_name: i.object_id for i in scene.instances},
                                       max(i.object_id for i in scene.instances))
 
@@ -429,7 +429,8 @@ def test_light_rays_for_a_cpu_tracer(toy_tracer, toy, name):
     numpy_vis = np.stack([shade.trace_rays(ctx, o, d, t, mask) for _, o, d, t in rays])
     assert np.array_equal(numpy_vis, gpu)
     pytest.importorskip("embreex")
-    embree = shade.ShadowContext(ctx.bvh, ctx.object_ids, ctx.max_id, cpu_tracer="embree")
+    embree = shade.ShadowContext.from_bvh(ctx.bvh, ctx.object_ids, ctx.max_id,
+                                          cpu_tracer="embree")
     try:
         got = np.stack([shade.trace_rays(embree, o, d, t, mask) for _, o, d, t in rays])
     finally:
