@@ -32,7 +32,13 @@ if [ -f "$stamp" ] && .venv/bin/python -c "import bpy, lightspeed.compiler" >/de
 fi
 [ -x .venv/bin/python ] || "$PY" -m venv .venv
 # One pip command: a separate later numpy install would upgrade numpy and break bpy.
+# It includes embreex (Embree, CPU shadow rays) where the package index has a wheel for
+# this platform (pyproject.toml's markers); elsewhere the GPU or numpy tracer is used.
 .venv/bin/pip install -q --disable-pip-version-check -e ".[blender,test,bench]"
 rm -f .venv/.installed-*
 touch "$stamp"
-echo "setup: .venv ready"
+if .venv/bin/python -c "import embreex" >/dev/null 2>&1; then
+    echo "setup: .venv ready (Embree: CPU shadow rays)"
+else
+    echo "setup: .venv ready (no Embree wheel for this platform: GPU/numpy shadow rays)"
+fi
