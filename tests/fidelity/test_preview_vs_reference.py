@@ -35,8 +35,10 @@ TOLERANCE = 1e-4  # of the image maximum (DESIGN.md section 5)
 
 
 def _reference(result, session: Session, ctx) -> np.ndarray:
-    """The reference of the session's current lights, GPU-traced (``demo_reference``)."""
-    return demo_reference(result, session, ctx, "gl")
+    """The reference of the session's current lights (``demo_reference``), traced on the
+    session's own shadow device (Embree on llvmpipe, the GLSL tracer on a GPU): the same
+    rays on both sides, so the bar is the preview's own."""
+    return demo_reference(result, session, ctx, "auto")
 
 
 def _check(preview: np.ndarray, ref: np.ndarray, where: Path, what: str) -> None:

@@ -151,8 +151,11 @@ def grazing(geom: bv.ShadowGeometry, o: np.ndarray, d: np.ndarray, tmax: np.ndar
         near_edge = ok & (dist <= scale) & in_range
         # Inside the triangle (barycentric) with t near tmin or tmax.
         m = np.stack([e1, e2, np.cross(e1, e2)], axis=2)
+        bary = np.full((len(v0), 3), np.nan)
+        solvable = np.abs(np.linalg.det(m)) > 1e-30  # degenerate triangles: no interior
         with np.errstate(all="ignore"):
-            bary = np.linalg.solve(m, (x - v0)[:, :, None])[:, :, 0]
+            bary[solvable] = np.linalg.solve(m[solvable],
+                                             (x - v0)[solvable][:, :, None])[:, :, 0]
         inside = ok & (bary[:, 0] >= 0) & (bary[:, 1] >= 0) & (bary[:, 0] + bary[:, 1] <= 1)
         near_t = inside & ((np.abs(t - tm) <= scale) | (np.abs(t - tmin) <= scale))
         out[r] = bool(np.any(near_edge | near_t))

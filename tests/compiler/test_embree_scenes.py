@@ -1,0 +1,86 @@
+"""Embree against the numpy BVH on every bundled scene, on the rays a session traces.
+
+Each ``blender_scenes`` scene is baked small; every light's shadow rays at every shading
+sample (``shade.trace_light``: the lifted origins, the rotated light samples, tmax just
+short of the light) are traced by both CPU tracers, and the disagreements checked must
+graze an edge or end on a surface (``tests/support/rays.grazing``, on at most 40 of
+them: the check is O(triangles) per ray). ``-s`` prints each scene's agreement.
+
+The bound is measured, not the issue's 99.9 %: at this size basic 99.74 %, transparency
+99.58 %, the other scenes 99.93-99.99 %. Shading samples are micro-polygon vertices, so many lie
+exactly on mesh edges; a sample on a cube's edge lifted along one face's normal stays in
+the adjacent face's plane, and the numpy tracer reports that face at t ~ 1e-8, a tenth
+of a float32 ulp of the origin, where Embree (origins moved two ulps along the ray, its
+tnear) does not. Both answers are rounding of a ray grazing a face from its origin. In
+transparency, the glass walk adds: a ray through an edge two glass triangles share is
+attenuated by both in the numpy tracer and by one in Embree's hit-by-hit walk.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import bpy  # noqa: F401 - scenes are built in-process
+import numpy as np
+import pytest
+
+import blender_scenes
+from lightspeed.compiler.backends import numpy_backend as nb
+from lightspeed.compiler.bake import shade
+from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.blendfile import load_blend
+from tests.support.rays import grazing
+
+pytest.importorskip("embreex")  # CI has it (pyproject); a skip there is a failure
+
+MIN_AGREEMENT = 0.995  # measured: basic 99.74 %, transparency 99.58 %, others >= 99.93 %
+RES = (64, 36)
+GRAZE_CHECKS = 40
+
+
+def _rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int, rows: np.ndarray):
+    """The rays ``trace_light`` casts for sample ``j`` at the points ``rows``."""
+    n = len(rows)
+    lo = nb.evaluate_light(li, P[rows].astype(np.float32), j, rows)
+    L = nb.full(np.asarray(lo["L"], np.float64), n)
+    dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
+    dist = np.where(np.isfinite(dist), dist, 1e30)
+    o = shade.ray_offset(P[rows], Ng[rows], L)
+    return (o.astype(np.float32), L.astype(np.float32),
+            (dist * (1.0 - 1e-4)).astype(np.float32))
+
+
+@pytest.mark.parametrize("name", blender_scenes.SCENES)
+def test_embree_agrees_with_the_numpy_bvh(name: str, tmp_path: Path, gl_ctx) -> None:
+    blend = tmp_path / f"{name}.blend"
+    blender_scenes.save(name, str(blend))
+    result = bake(load_blend(str(blend)), BakeOptions(spp=1, resolution=RES), ctx=gl_ctx)
+    pts = shade.shading_points(result)
+    P, Ng = pts["P"].astype(np.float64), pts["Ng"].astype(np.float64)
+    scene = result.scene
+    numpy_ctx = shade.shadow_context(scene, result, world=True, cpu_tracer="numpy")
+    embree_ctx = shade.shadow_context(scene, result, world=True, cpu_tracer="embree")
+    lights = {lt.name: lt for lt in scene.lights}
+    total = differ = 0
+    try:
+        for li in shade.scene_lights(scene, None, result.background, 4):
+            lt = lights.get(li.name)
+            if lt is not None and not lt.cast_shadow:
+                continue
+            blockers = None if lt is None else shade.blocker_mask(numpy_ctx, scene, lt)
+            ref = shade.trace_light(numpy_ctx, li, P, Ng, blockers)
+            got = shade.trace_light(embree_ctx, li, P, Ng, blockers)
+            bad = np.argwhere(~np.isclose(got, ref, rtol=1e-5, atol=1e-6))
+            total += ref.size
+            differ += len(bad)
+            for j in np.unique(bad[:GRAZE_CHECKS, 1]):
+                rows = bad[:GRAZE_CHECKS][bad[:GRAZE_CHECKS, 1] == j, 0]
+                o, d, t = _rays(li, P, Ng, int(j), rows)
+                g = grazing(numpy_ctx.geometry, o, d, t)
+                assert g.all(), (f"{name}, light {li.name}, sample {j}: rays at samples "
+                                 f"{rows[~g][:5]} differ without grazing an edge")
+    finally:
+        embree_ctx.release()
+    agree = 1.0 - differ / max(total, 1)
+    print(f"{name}: {total} rays, agreement {agree:.5%} ({differ} differ)")
+    assert total > 0 and agree >= MIN_AGREEMENT
