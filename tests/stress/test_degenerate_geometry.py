@@ -157,7 +157,7 @@ def test_a_bake_failing_late_keeps_the_cache(good_cache, gl_ctx) -> None:
     scene = _scene()
     scene.images["Bad"] = Image("Bad", source="GENERATED", colorspace="Linear Rec.709",
                                 pixels=px, size=(4, 4))
-    from synthetic import principled
+    from tests.support.synthetic import principled
 
     scene.materials["Floor"] = principled("Floor", (0.6, 0.6, 0.6), 0.5, image="Bad")
     with pytest.raises(BakeError, match="material 'Floor'.*not finite"):
