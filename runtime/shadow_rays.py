@@ -40,6 +40,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 
 from lightspeed.compiler.backends.glsl import GlslLightModule, float_literal
+from lightspeed.compiler.bake.shade import RAY_SHORTEN, RAY_TNEAR
 
 from . import shader_files
 
@@ -71,6 +72,11 @@ def _traversal_source() -> str:
                                leaf_bits=LEAF_BITS, leaf_mask=(1 << LEAF_BITS) - 1)
 
 
+def _double(x: float) -> str:
+    """A GLSL double literal that reads back as exactly ``x``."""
+    return f"{float(x)!r}LF"
+
+
 def rays_source(local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.trace_rays`."""
     return shader_files.render("shadow_rays.glsl", local_size=int(local_size),
@@ -82,14 +88,16 @@ def light_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     return shader_files.render("shadow_light.glsl", local_size=int(local_size),
                                traversal=_traversal_source(),
                                light_function=shader_files.light_function(module),
-                               function=module.function, shorten=f"{1.0 - 1e-4!r}LF")
+                               function=module.function, shorten=_double(RAY_SHORTEN),
+                               tnear=_double(RAY_TNEAR))
 
 
 def ray_setup_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.light_rays` for one light type."""
     return shader_files.render("shadow_ray_setup.glsl", local_size=int(local_size),
                                light_function=shader_files.light_function(module),
-                               function=module.function, shorten=f"{1.0 - 1e-4!r}LF")
+                               function=module.function, shorten=_double(RAY_SHORTEN),
+                               tnear=_double(RAY_TNEAR))
 
 
 # --------------------------------------------------------------------------- packing
@@ -414,7 +422,8 @@ class GpuShadowTracer:
         sample numbers ``light_sample_uv(j, index)`` (``index``: the points' bake
         indices, an int for ``index .. index + n - 1`` or an array of ``n``), the light
         function gives ``L`` and the distance,
-        the origin is ``shade.ray_offset(P, Ng, L)`` and ``tmax = distance (1 - 1e-4)``.
+        and the rays are ``shade.shadow_rays``' (lifted origins, tnear, ``tmax`` just
+        short of the light).
 
         ``module``/``record``: the light's :class:`GlslLightModule` and its packed
         parameters (``module.pack(params)``).  ``P``, ``Ng``: ``(n, 3)`` numpy arrays or

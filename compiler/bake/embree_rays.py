@@ -14,10 +14,9 @@ triangle index means the same thing to both):
 Shadow linking (a light whose blockers are a subset of the casters) gets a scene of its
 own per distinct blocker set, built once and kept. Rays are split across a thread pool
 sized to the cores (Embree releases the GIL in a query; queries on a committed scene are
-thread-safe). Embree's ``tnear`` is 0 here, so callers lift the origins off the surface
-first, exactly as for the numpy tracer (:func:`lightspeed.compiler.bake.shade.ray_offset`),
-and each origin is moved a further two ulps along its ray so that a triangle through the
-origin itself is not hit (the numpy tracer asks for ``t > 0``).
+thread-safe). Embree's ``tnear`` is 0 here: the rays come with their origins lifted off
+the surface and moved along themselves already (:func:`lightspeed.compiler.bake.shade.
+shadow_rays`), exactly as every other tracer gets them.
 
 Embree (``embreex``) is optional: :func:`embree_available` says whether it can be used,
 and callers fall back to the numpy BVH with :data:`EMBREE_MISSING_NOTE`.
@@ -270,25 +269,11 @@ class EmbreeRays:
         self._scenes.clear()
 
 
-#: The tnear Embree is not given, as a fraction of the origin's magnitude: the origin
-#: moves this far along the ray (about two float32 ulps), so a triangle through the
-#: origin itself (t = 0, which Embree counts and the numpy tracer's ``t > 0`` does not)
-#: is not hit.
-TNEAR_ULPS = 2.5e-7
-
-
 def _rays(origin: np.ndarray, direction: np.ndarray, tmax: Any
           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Contiguous float32 rays, each origin moved by its tnear (:data:`TNEAR_ULPS`) and
-    tmax shortened to match; a scalar ``tmax`` broadcasts; NaN/negative tmax: no ray."""
-    o = np.asarray(origin, dtype=np.float32).reshape(-1, 3)
+    """Contiguous float32 rays; a scalar ``tmax`` broadcasts; NaN/negative tmax: no ray."""
+    o = np.ascontiguousarray(origin, dtype=np.float32).reshape(-1, 3)
     d = np.ascontiguousarray(direction, dtype=np.float32).reshape(-1, 3)
     tm = np.broadcast_to(np.asarray(tmax, np.float32), (len(o),))
     tm = np.where(np.isfinite(tm) | (tm > 0), np.maximum(tm, 0.0), 0.0)
-    dn = np.linalg.norm(d, axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        tnear = np.where(dn > 0, TNEAR_ULPS * np.maximum(np.abs(o).max(axis=1), 1e-30) / dn,
-                         0.0)
-    o = np.ascontiguousarray(o + d * tnear[:, None].astype(np.float32), dtype=np.float32)
-    tm = np.ascontiguousarray(np.maximum(tm - tnear, 0.0), dtype=np.float32)
-    return o, d, tm
+    return o, d, np.ascontiguousarray(tm, dtype=np.float32)

@@ -252,13 +252,37 @@ def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
     return P + Ng * side * scale
 
 
+#: How far each shadow ray starts along itself past the lifted origin, relative to the
+#: origin's magnitude (about two float32 ulps: tnear, which no tracer is given). A shading
+#: sample on a concave edge (a floor against a wall), lifted along its own face's normal,
+#: stays in the adjacent face's plane and hit it at t ~ 1e-12: a false shadow along every
+#: such edge. GLSL repeats it term by term (shaders/shadow_light.glsl, shadow_ray_setup.glsl).
+RAY_TNEAR = 2.5e-7
+#: tmax of a shadow ray as a fraction of the distance to the light sample.
+RAY_SHORTEN = 1.0 - 1e-4
+
+
+def shadow_rays(P: np.ndarray, Ng: np.ndarray, L: np.ndarray, distance: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The float32 shadow rays ``(origin, direction, tmax)`` toward light samples at
+    ``distance`` along the unit directions ``L`` (float64 in): origins lifted off the
+    surface (:func:`ray_offset`) and moved :data:`RAY_TNEAR` along the ray, tmax just
+    short of the light and shortened by the same amount. Every tracer traces these."""
+    dist = np.where(np.isfinite(distance), distance, 1e30)
+    o = ray_offset(P, Ng, L)
+    tn = RAY_TNEAR * np.abs(o).max(axis=1)
+    o = o + L * tn[:, None]
+    return (o.astype(np.float32), L.astype(np.float32),
+            (dist * RAY_SHORTEN - tn).astype(np.float32))
+
+
 def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
                 blockers: np.ndarray | None, index: np.ndarray | None = None) -> np.ndarray:
     """Shadow-ray visibility ``(n, samples)`` of one light through the CPU tracer
     (``ctx.rays()``: Embree, or the numpy BVH).
 
-    Sample ``j`` of point ``i`` goes toward the light's ``L`` from :func:`ray_offset`
-    with ``tmax = distance (1 - 1e-4)``; transparent triangles attenuate by the
+    Sample ``j`` of point ``i`` goes toward the light's ``L`` (:func:`shadow_rays`:
+    lifted origins, tnear, ``tmax`` just short of the light); transparent triangles attenuate by the
     material's transparency (``ctx.transparency``).  ``blockers``: which object ids may
     block (:func:`blocker_mask`; None: every caster).  ``index``: the points'
     shading-sample indices (their light-sample rotation; None: ``0 .. n - 1``).
@@ -274,11 +298,9 @@ def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.
         lo = nb.evaluate_light(li, P32, j, index)
         L = nb.full(np.asarray(lo["L"], np.float64), n)
         dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
-        dist = np.where(np.isfinite(dist), dist, 1e30)
-        o = ray_offset(P, Ng, L)
-        vis[:, j] *= rays.transmittance(o.astype(np.float32), L.astype(np.float32),
-                                        (dist * (1.0 - 1e-4)).astype(np.float32),
-                                        blocker_mask=blockers, transparent=ctx.transparent,
+        o, d, tmax = shadow_rays(P, Ng, L, dist)
+        vis[:, j] *= rays.transmittance(o, d, tmax, blocker_mask=blockers,
+                                        transparent=ctx.transparent,
                                         transparency=ctx.transparency).astype(np.float32)
     return vis
 

@@ -32,8 +32,8 @@ void main() {
         uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
         vec2 u = ls_sample_u(int(j), gi);
         LightSample ls = ${function}(P, u, 0);
-        // shade.ray_offset and the tmax shortening in double, as numpy computes them,
-        // so that the float32 ray equals numpy's bit for bit given the same L.
+        // shade.shadow_rays (the lift, tnear, the tmax shortening) in double, as numpy
+        // computes them, so that the float32 ray equals numpy's bit for bit given the same L.
         dvec3 Pd = dvec3(P);
         dvec3 Nd = dvec3(Ng);
         precise dvec3 nl = Nd * dvec3(ls.L);
@@ -41,10 +41,13 @@ void main() {
         double side = side_dot < 0.0LF ? -1.0LF : 1.0LF;
         dvec3 ap = abs(Pd);
         precise double scale = max(1.0e-5LF, 1.0e-6LF * max(max(ap.x, ap.y), ap.z));
-        precise dvec3 od = Pd + (Nd * side) * scale;
+        precise dvec3 lifted = Pd + (Nd * side) * scale;
+        dvec3 al = abs(lifted);
+        precise double tn = ${tnear} * max(max(al.x, al.y), al.z);  // shade.RAY_TNEAR
+        precise dvec3 od = lifted + dvec3(ls.L) * tn;
         float dist = ls.distance;
         bool finite = (floatBitsToUint(dist) & 0x7f800000u) != 0x7f800000u;
-        precise double dd = (finite ? double(dist) : 1.0e30LF) * ${shorten};
+        precise double dd = (finite ? double(dist) : 1.0e30LF) * ${shorten} - tn;
         if (occluded_ray(vec3(od), ls.L, float(dd))) v = 0.0;
     }
     vis[u_out_offset + g] = v;

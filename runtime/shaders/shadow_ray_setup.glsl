@@ -31,10 +31,13 @@ void main() {
     double side = side_dot < 0.0LF ? -1.0LF : 1.0LF;
     dvec3 ap = abs(Pd);
     precise double scale = max(1.0e-5LF, 1.0e-6LF * max(max(ap.x, ap.y), ap.z));
-    precise dvec3 od = Pd + (Nd * side) * scale;
+    precise dvec3 lifted = Pd + (Nd * side) * scale;
+    dvec3 al = abs(lifted);
+    precise double tn = ${tnear} * max(max(al.x, al.y), al.z);  // shade.RAY_TNEAR
+    precise dvec3 od = lifted + dvec3(ls.L) * tn;
     float dist = ls.distance;
     bool finite = (floatBitsToUint(dist) & 0x7f800000u) != 0x7f800000u;
-    precise double dd = (finite ? double(dist) : 1.0e30LF) * ${shorten};
+    precise double dd = (finite ? double(dist) : 1.0e30LF) * ${shorten} - tn;
     vec3 o = vec3(od);
     o_out[3u * i] = o.x;
     o_out[3u * i + 1u] = o.y;

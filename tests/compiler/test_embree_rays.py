@@ -143,10 +143,7 @@ def _light_rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int):
     lo = nb.evaluate_light(li, P.astype(np.float32), j, np.arange(n))
     L = nb.full(np.asarray(lo["L"], np.float64), n)
     dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
-    dist = np.where(np.isfinite(dist), dist, 1e30)
-    o = shade.ray_offset(P.astype(np.float64), Ng.astype(np.float64), L)
-    return (o.astype(np.float32), L.astype(np.float32),
-            (dist * (1.0 - 1e-4)).astype(np.float32))
+    return shade.shadow_rays(P.astype(np.float64), Ng.astype(np.float64), L, dist)
 
 
 @pytest.mark.parametrize("name", sorted(LIGHTS))

@@ -6,14 +6,9 @@ short of the light) are traced by both CPU tracers, and the disagreements checke
 graze an edge or end on a surface (``tests/support/rays.grazing``, on at most 40 of
 them: the check is O(triangles) per ray). ``-s`` prints each scene's agreement.
 
-The bound is measured, not the issue's 99.9 %: at this size basic 99.74 %, transparency
-99.58 %, the other scenes 99.93-99.99 %. Shading samples are micro-polygon vertices, so many lie
-exactly on mesh edges; a sample on a cube's edge lifted along one face's normal stays in
-the adjacent face's plane, and the numpy tracer reports that face at t ~ 1e-8, a tenth
-of a float32 ulp of the origin, where Embree (origins moved two ulps along the ray, its
-tnear) does not. Both answers are rounding of a ray grazing a face from its origin. In
-transparency, the glass walk adds: a ray through an edge two glass triangles share is
-attenuated by both in the numpy tracer and by one in Embree's hit-by-hit walk.
+Measured at this size: 99.99-100 % on every scene (basic 99.995 %, many_lights
+99.995 %). Before shadow rays started a tnear along themselves (``shade.RAY_TNEAR``),
+basic was at 99.1 %: samples on concave edges hit the adjacent face at t ~ 1e-12.
 """
 
 from __future__ import annotations
@@ -33,7 +28,7 @@ from tests.support.rays import grazing
 
 pytest.importorskip("embreex")  # CI has it (pyproject); a skip there is a failure
 
-MIN_AGREEMENT = 0.995  # measured: basic 99.74 %, transparency 99.58 %, others >= 99.93 %
+MIN_AGREEMENT = 0.999  # issue #13; measured >= 99.99 % on every scene
 RES = (64, 36)
 GRAZE_CHECKS = 40
 
@@ -44,10 +39,7 @@ def _rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int, rows: np.
     lo = nb.evaluate_light(li, P[rows].astype(np.float32), j, rows)
     L = nb.full(np.asarray(lo["L"], np.float64), n)
     dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
-    dist = np.where(np.isfinite(dist), dist, 1e30)
-    o = shade.ray_offset(P[rows], Ng[rows], L)
-    return (o.astype(np.float32), L.astype(np.float32),
-            (dist * (1.0 - 1e-4)).astype(np.float32))
+    return shade.shadow_rays(P[rows], Ng[rows], L, dist)
 
 
 @pytest.mark.parametrize("name", blender_scenes.SCENES)

@@ -275,12 +275,12 @@ def _numpy_rays(li, P, Ng, pairs):
     for i, j in pairs:
         lo = nb.evaluate_light(li, P[i:i + 1], int(j), np.array([i]))
         L = nb.full(np.asarray(lo["L"], np.float64), 1)
-        dist = float(nb.full(np.asarray(lo["distance"], np.float64), 1).reshape(-1)[0])
-        dist = dist if np.isfinite(dist) else 1e30
-        o.append(shade.ray_offset(P[i:i + 1].astype(np.float64),
-                                  Ng[i:i + 1].astype(np.float64), L)[0])
-        d.append(L[0])
-        t.append(dist * (1.0 - 1e-4))
+        dist = nb.full(np.asarray(lo["distance"], np.float64), 1).reshape(1)
+        oo, dd, tt = shade.shadow_rays(P[i:i + 1].astype(np.float64),
+                                       Ng[i:i + 1].astype(np.float64), L, dist)
+        o.append(oo[0])
+        d.append(dd[0])
+        t.append(tt[0])
     return (np.asarray(o, np.float32), np.asarray(d, np.float32),
             np.asarray(t, np.float32))
 
