@@ -77,6 +77,11 @@ def _double(x: float) -> str:
     return f"{float(x)!r}LF"
 
 
+def _ray_start_source() -> str:
+    return shader_files.render("shadow_ray_start.glsl", shorten=_double(RAY_SHORTEN),
+                               tnear=_double(RAY_TNEAR))
+
+
 def rays_source(local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.trace_rays`."""
     return shader_files.render("shadow_rays.glsl", local_size=int(local_size),
@@ -88,16 +93,14 @@ def light_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     return shader_files.render("shadow_light.glsl", local_size=int(local_size),
                                traversal=_traversal_source(),
                                light_function=shader_files.light_function(module),
-                               function=module.function, shorten=_double(RAY_SHORTEN),
-                               tnear=_double(RAY_TNEAR))
+                               function=module.function, ray_start=_ray_start_source())
 
 
 def ray_setup_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
     """The compute shader of :meth:`GpuShadowTracer.light_rays` for one light type."""
     return shader_files.render("shadow_ray_setup.glsl", local_size=int(local_size),
                                light_function=shader_files.light_function(module),
-                               function=module.function, shorten=_double(RAY_SHORTEN),
-                               tnear=_double(RAY_TNEAR))
+                               function=module.function, ray_start=_ray_start_source())
 
 
 # --------------------------------------------------------------------------- packing

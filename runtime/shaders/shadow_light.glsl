@@ -17,6 +17,7 @@ uniform int u_use_receivers;
 uniform uint u_first_index;  // the bake index of point 0 (its light-sample rotation)
 uniform int u_use_index;     // 1: the bake index of point i is index_data[i]
 ${light_function}
+${ray_start}
 void main() {
     uint g = u_first + gl_GlobalInvocationID.x;
     if (g >= u_rays) return;
@@ -32,23 +33,10 @@ void main() {
         uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
         vec2 u = ls_sample_u(int(j), gi);
         LightSample ls = ${function}(P, u, 0);
-        // shade.shadow_rays (the lift, tnear, the tmax shortening) in double, as numpy
-        // computes them, so that the float32 ray equals numpy's bit for bit given the same L.
-        dvec3 Pd = dvec3(P);
-        dvec3 Nd = dvec3(Ng);
-        precise dvec3 nl = Nd * dvec3(ls.L);
-        precise double side_dot = (nl.x + nl.y) + nl.z;
-        double side = side_dot < 0.0LF ? -1.0LF : 1.0LF;
-        dvec3 ap = abs(Pd);
-        precise double scale = max(1.0e-5LF, 1.0e-6LF * max(max(ap.x, ap.y), ap.z));
-        precise dvec3 lifted = Pd + (Nd * side) * scale;
-        dvec3 al = abs(lifted);
-        precise double tn = ${tnear} * max(max(al.x, al.y), al.z);  // shade.RAY_TNEAR
-        precise dvec3 od = lifted + dvec3(ls.L) * tn;
-        float dist = ls.distance;
-        bool finite = (floatBitsToUint(dist) & 0x7f800000u) != 0x7f800000u;
-        precise double dd = (finite ? double(dist) : 1.0e30LF) * ${shorten} - tn;
-        if (occluded_ray(vec3(od), ls.L, float(dd))) v = 0.0;
+        vec3 o;
+        float tmax;
+        shadow_ray_start(P, Ng, ls, o, tmax);
+        if (occluded_ray(o, ls.L, tmax)) v = 0.0;
     }
     vis[u_out_offset + g] = v;
 }

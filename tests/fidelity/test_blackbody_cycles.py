@@ -25,7 +25,7 @@ import pytest
 
 from lightspeed.compiler.blackbody import blackbody_rgb
 from lightspeed.compiler.nodelib import LIBRARY, load_all
-from tests.support.cycles_harness import render_values
+from tests.support.cycles_harness import render_values, reset_scene
 
 load_all()
 
@@ -67,21 +67,8 @@ def test_blackbody_node_matches_cycles() -> None:
 
 def _render_sun_on_plane(kelvin: float) -> np.ndarray:
     """Mean RGB of a white diffuse plane lit by a unit sun at ``kelvin`` (Cycles)."""
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    sc = bpy.context.scene
-    sc.render.engine = "CYCLES"
-    sc.cycles.device = "CPU"
-    sc.cycles.samples = 1
-    sc.cycles.use_adaptive_sampling = False
-    sc.cycles.use_denoising = False
-    sc.cycles.max_bounces = 0
+    sc = reset_scene()
     sc.render.resolution_x = sc.render.resolution_y = 4
-    sc.render.resolution_percentage = 100
-    sc.render.use_compositing = False
-    sc.render.use_sequencer = False
-    sc.view_settings.view_transform = "Standard"
-    sc.render.image_settings.file_format = "OPEN_EXR"
-    sc.render.image_settings.color_depth = "32"
     sc.world = None  # no world light: the sun alone
 
     mesh = bpy.data.meshes.new("plane")

@@ -34,6 +34,7 @@ from lightspeed.compiler.closures import lower_surface
 from lightspeed.compiler.frontends.blender_nodes import lower_light_tree, lower_material
 from lightspeed.compiler.frontends.textures import load_image
 from lightspeed.compiler.lights import light_instance
+from tests.support.cycles_harness import reset_scene
 
 pytestmark = [pytest.mark.blender, pytest.mark.cycles]
 
@@ -448,23 +449,7 @@ CASES_BOTTOM = [
 
 
 def _reset():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    sc = bpy.context.scene
-    sc.render.engine = "CYCLES"
-    sc.cycles.device = "CPU"
-    sc.cycles.samples = 1
-    sc.cycles.use_adaptive_sampling = False
-    sc.cycles.use_denoising = False
-    sc.cycles.max_bounces = 0
-    sc.cycles.pixel_filter_type = "BOX"
-    sc.cycles.filter_width = 0.01
-    sc.cycles.seed = 0
-    sc.render.use_compositing = False
-    sc.render.use_sequencer = False
-    sc.view_settings.view_transform = "Standard"
-    sc.view_settings.look = "None"
-    sc.render.image_settings.file_format = "OPEN_EXR"
-    sc.render.image_settings.color_depth = "32"
+    sc = reset_scene()
     world = bpy.data.worlds.new("World")
     world.color = (0.0, 0.0, 0.0)
     bg = world.node_tree.nodes.get("Background")

@@ -108,7 +108,9 @@ class RenderResult:
     positions: np.ndarray  # (K, N, 3) world position of each pixel centre
 
 
-def _reset_scene() -> "bpy.types.Scene":
+def reset_scene() -> "bpy.types.Scene":
+    """A factory-reset scene set up for exact comparisons: Cycles on the CPU, one sample,
+    direct light only, a box filter of one pixel, Standard view, 32-bit EXR output."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     sc = bpy.context.scene
     sc.render.engine = "CYCLES"
@@ -158,7 +160,7 @@ def render_cases(inputs: dict[str, np.ndarray], cases: Sequence[Builder], *,
     rows = max(4, math.ceil(n / width))
     k_cases = len(cases)
     w, h = width, rows * k_cases
-    sc = _reset_scene()
+    sc = reset_scene()
     sc.render.resolution_x = w
     sc.render.resolution_y = h
 
