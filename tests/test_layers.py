@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import ast
 import subprocess
-import sys
 import textwrap
 import tomllib
 from dataclasses import dataclass
@@ -28,11 +27,9 @@ from pathlib import Path
 
 import pytest
 
+from tests.support.blocking import BLENDER_MODULES, run_blocked
+
 REPO = Path(__file__).resolve().parent.parent
-#: Top-level modules of Blender's Python API (bpy's wheel installs them all).
-BLENDER_MODULES = ("bpy", "mathutils", "gpu", "bmesh", "bpy_extras", "gpu_extras", "aud",
-                   "freestyle", "idprop", "imbuf", "blf", "bl_math", "bl_ui",
-                   "bl_operators", "addon_utils")
 #: Package -> the packages (prefixes) it must never import.
 FORBIDDEN: dict[str, tuple[str, ...]] = {
     "lightspeed.compiler": ("lightspeed.runtime", "lightspeed.cli", "lightspeed.addon",
@@ -42,20 +39,8 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
     "lightspeed.cli": ("lightspeed.addon", *BLENDER_MODULES),
 }
 
-BLOCK = textwrap.dedent("""
-    import importlib.abc, sys
-    class Block(importlib.abc.MetaPathFinder):
-        def find_spec(self, name, path=None, target=None):
-            if name.split('.')[0] in ('bpy', 'mathutils', 'gpu', 'bmesh', 'bpy_extras'):
-                raise ImportError(f'{name} is blocked in this test')
-            return None
-    sys.meta_path.insert(0, Block())
-""")
-
-
 def _run(code: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-c", BLOCK + textwrap.dedent(code)],
-                          capture_output=True, text=True, timeout=180, cwd=REPO)
+    return run_blocked(code, timeout=180, cwd=REPO)
 
 
 def package_dirs() -> dict[str, Path]:

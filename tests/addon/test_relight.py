@@ -11,9 +11,6 @@ loads a missing cache through the real :class:`~lightspeed.runtime.session.Sessi
 
 from __future__ import annotations
 
-import subprocess
-import sys
-import textwrap
 import threading
 import time
 from types import SimpleNamespace as NS
@@ -30,18 +27,8 @@ from lightspeed.addon.engine.updates import (AddLight, RemoveLight, SetLight,
 from lightspeed.compiler.scene import (Light, Material, Node, NodeTree, SceneSnapshot,
                                        Socket)
 from lightspeed.runtime.session import NeedsRebake, SessionError
+from tests.support.blocking import BLENDER_MODULES, run_blocked
 
-#: Prepended to a child's code: every import of Blender's modules fails.
-BLOCK = textwrap.dedent("""
-    import importlib.abc, sys
-    class Block(importlib.abc.MetaPathFinder):
-        def find_spec(self, name, path=None, target=None):
-            if name.split('.')[0] in ('bpy', 'mathutils', 'gpu', 'bmesh', 'bpy_extras',
-                                      'blf', 'gpu_extras'):
-                raise ImportError(f'{name} is blocked in this test')
-            return None
-    sys.meta_path.insert(0, Block())
-""")
 TIMEOUT = 20.0
 
 
@@ -161,18 +148,15 @@ def _target(energy: float = 10.0, rough: float = 0.5) -> Target:
 
 def test_relight_imports_with_bpy_blocked() -> None:
     """The worker module imports, and a worker starts and stops, without Blender."""
-    code = BLOCK + textwrap.dedent("""
+    proc = run_blocked(f"""
         import lightspeed.addon.engine.relight as r
         w = r.RelightWorker(backend='numpy').start()
         w.stop()
         assert w.status.state == 'stopped'
-        blender = ('bpy', 'mathutils', 'gpu', 'bmesh', 'bpy_extras', 'blf', 'gpu_extras')
-        loaded = [m for m in sys.modules if m.split('.')[0] in blender]
+        loaded = [m for m in sys.modules if m.split('.')[0] in {BLENDER_MODULES!r}]
         assert not loaded, loaded
         print('ok')
-    """)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
+    """, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.split()[-1] == "ok"
 

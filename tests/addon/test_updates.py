@@ -8,9 +8,6 @@ process where bpy cannot be imported at all.
 
 from __future__ import annotations
 
-import subprocess
-import sys
-import textwrap
 from types import SimpleNamespace as NS
 
 import numpy as np
@@ -42,28 +39,9 @@ from lightspeed.addon.engine.updates import (
     sort_updates,
     view_reasons,
 )
+from tests.support.blocking import BLENDER_MODULES, run_blocked
 from lightspeed.compiler.scene import (Camera, Instance, Light, Material, Mesh, Node,
                                        NodeTree, SceneSnapshot, Socket)
-
-#: Prepended to a child's code: every import of Blender's modules fails.
-BLOCK = textwrap.dedent("""
-    import importlib.abc, sys
-    class Block(importlib.abc.MetaPathFinder):
-        def find_spec(self, name, path=None, target=None):
-            if name.split('.')[0] in ('bpy', 'mathutils', 'gpu', 'bmesh', 'bpy_extras',
-                                      'blf', 'gpu_extras'):
-                raise ImportError(f'{name} is blocked in this test')
-            return None
-    sys.meta_path.insert(0, Block())
-""")
-BLENDER_MODULES = ("bpy", "mathutils", "gpu", "bmesh", "bpy_extras", "blf", "gpu_extras")
-
-
-def run_blocked(code: str) -> subprocess.CompletedProcess[str]:
-    """Run ``code`` in a fresh interpreter where Blender's modules cannot be imported."""
-    return subprocess.run([sys.executable, "-c", BLOCK + textwrap.dedent(code)],
-                          capture_output=True, text=True, timeout=120)
-
 
 # --------------------------------------------------------------------------- bpy-free
 
