@@ -6,7 +6,7 @@ the add-on).  Everything else is derived from it:
 
 * ``BakeOptions(...)`` validates every field and raises :class:`OptionError`, whose
   message names the option, the value and the range (``"spp: -3 is outside 1..4096"``);
-* the command line's flags (``lightspeed.cli.common.add_bake_arguments``) take their
+* the command line's flags (generated in the application layer) take their
   names, types, ranges, defaults and help from :data:`SCHEMA`;
 * the compiler service checks a job's options with :func:`check_options` (HTTP 400 with
   the same text);

@@ -7,8 +7,8 @@ passes, and gathered through the bake's indirect framebuffer.  The preview must 
 it (DESIGN.md section 5: ``max_abs <= 1e-4`` of the image max), which is what proves
 that specialization, caching and compression lose nothing.
 
-Sample counts: by default those of a relighting session
-(:class:`lightspeed.runtime.session.Session`): light samples from
+Sample counts: by default those of a relighting session (both read the
+same constants): light samples from
 ``lights.light_instance`` (16 for area lights, 1 for the others) and
 ``shade.WORLD_SAMPLES`` for the world, so a preview and a reference made with the same
 settings see the same light samples.

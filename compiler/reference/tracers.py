@@ -12,8 +12,8 @@ A tracer says what it can do with :meth:`ShadowTracer.supports`; the reference t
 the lights a tracer does not support with the :class:`CpuTracer` over the same
 shadow geometry (it evaluates every light, transparent and coloured shadows included,
 through ``shade.trace_light``: Embree when ``embreex`` is installed, else the numpy BVH,
-the definition).  Tracers outside the compiler (the GPU one in
-``lightspeed.runtime.tracers``) implement the same protocol; the caller makes one and
+the definition).  Tracers outside the compiler (the GPU one in the
+relighting library) implement the same protocol; the caller makes one and
 passes it in, so the compiler never imports them.
 """
 
