@@ -1,18 +1,39 @@
-"""``lightspeed bench``: a tiny real run (bpy scene, Cycles, bake, GL session) and its
-equal-error arithmetic."""
+"""``lightspeed bench``: a tiny real run (bpy scene, Cycles plain and denoised, bake, GL
+session) and its equal-error arithmetic."""
 
 from __future__ import annotations
 
+import functools
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import OpenImageIO as oiio
 import pytest
 
 from lightspeed.cli import common, main as cli
-from lightspeed.cli.bench import (EDIT_KINDS, cycles_time_at, kind_edit,
-                                           pareto_front, parse_edit_kinds, ratio_at)
+from lightspeed.cli.bench import (EDIT_KINDS, cycles_time_at, kind_edit, markdown,
+                                  pareto_front, parse_edit_kinds, ratio_at)
+from lightspeed.compiler.cycles import render_cycles
+from lightspeed.compiler.imageio import read_image
+from lightspeed.compiler.metrics import compare_images
+
+#: What ``render_cycles(..., denoise=True)`` reports it set (the viewport's denoiser).
+DENOISER = {"denoiser": "OPENIMAGEDENOISE", "denoising_input_passes": "RGB_ALBEDO_NORMAL",
+            "denoising_prefilter": "FAST", "denoising_quality": "BALANCED",
+            "denoising_use_gpu": False}
+
+
+@functools.cache
+def oidn_in_build() -> bool:
+    """Whether this bpy build's Cycles has OpenImageDenoise (asked in a child process)."""
+    proc = subprocess.run([sys.executable, "-c", "import bpy, _cycles; "
+                           "print(bool(_cycles.with_openimagedenoise))"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stdout.strip().splitlines()[-1] == "True"
 
 
 def _series(*pts: tuple[int, float, float]) -> list[dict]:
@@ -63,6 +84,24 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
     assert series[1]["mean_8bit_pct"] < series[0]["mean_8bit_pct"]
     assert report["cycles"]["converged"]["spp"] == 16
 
+    # The second curve: denoised Cycles (--cycles-denoise auto: when the build has OIDN).
+    den = report["cycles"]["denoised"]
+    assert den["mode"] == "auto"
+    curves = {"plain", "denoised"} if oidn_in_build() else {"plain"}
+    if oidn_in_build():
+        assert den["available"] is True and den["used"] is True and den["note"] is None
+        assert den["settings"] == DENOISER
+        dseries = den["series"]
+        assert [c["spp"] for c in dseries] == [1, 4]
+        assert all(c["render_s"] > 0 and math.isfinite(c["mean_8bit_pct"]) for c in dseries)
+        # Denoised, not a copy of the plain render: at 1 spp it is much closer to converged.
+        assert dseries[0]["mean_8bit_pct"] < 0.8 * series[0]["mean_8bit_pct"]
+        assert (out / "cycles" / "cycles_denoised_4.exr").exists()
+    else:
+        assert den["available"] is False and not den["used"] and den["series"] == []
+        assert "not available" in den["note"]
+        assert any("OpenImageDenoise" in n for n in report["notes"])
+
     ls = report["lightspeed"]
     assert ls["bake"]["bake_s"] > 0 and ls["bake"]["cache_bytes"] > 0
     for kind in ("one_light", "all_lights"):
@@ -71,8 +110,12 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
             assert rec["median_ms"] > 0
             assert rec["cumulative_median_ms"] >= rec["median_ms"]
             assert math.isfinite(rec["vs_cycles"]["rmse"])
-            assert rec["speed_ratio"]["kind"] in ("interpolated", "lower_bound",
-                                                  "upper_bound")
+            sr = rec["speed_ratio"]
+            assert sr["kind"] in ("interpolated", "lower_bound", "upper_bound")
+            # Against the faster curve: both curves' ratios beside it, the one used named.
+            assert set(sr["by_curve"]) == curves and sr["curve"] in curves
+            assert sr["time_s"] <= max(r["time_s"] for r in sr["by_curve"].values())
+            assert set(rec["speed_ratio_by_metric"]["rmse"]["by_curve"]) == curves
     top = ls["edits"]["one_light"]["level3"]
     # The preview equals the in-house reference at the same settings (DESIGN.md bar).
     assert top["vs_reference"]["max_rel"] <= 1e-4
@@ -81,6 +124,10 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
 
     head = report["headline"]
     assert head["level"] == 3
+    assert head["curve"] in curves and set(head["by_curve"]) == curves
+    assert head["ratio"] == pytest.approx(
+        ls["edits"]["one_light"]["level3"]["speed_ratio"]["ratio"])
+    assert set(ls["bake_vs_cycles"]["by_curve"]) == curves
     assert head["ratio"] is not None and math.isfinite(head["ratio"]) and head["ratio"] > 0
     assert head["kind"] in ("interpolated", "lower_bound", "upper_bound")
     assert ls["bake_vs_cycles"]["ratio"] > 0
@@ -115,6 +162,17 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
     # Moves retrace the moved light's shadows on every edit; a specular edit never does.
     assert all(n > 0 for n in kinds["move_area"]["shadow_passes_per_edit"])
     assert all(n == 0 for n in kinds["specular"]["shadow_passes_per_edit"])
+    # Shadow work per kind, from Session.stats' counters around each timed edit.
+    samples = ls["bake"]["shading_samples"]
+    area = kinds["move_area"]
+    assert area["shading_samples"] == samples
+    assert area["rays_per_shading_sample"] == pytest.approx(
+        sum(area["shadow_rays_per_edit"]) / len(area["shadow_rays_per_edit"]) / samples)
+    assert area["rays_per_shading_sample"] > 0 and 0 <= area["uncertain_share"] <= 1
+    assert area["uncertain_share"] == pytest.approx(
+        sum(area["shadow_uncertain_per_edit"]) / sum(area["shadow_points_per_edit"]))
+    spec = kinds["specular"]
+    assert spec["rays_per_shading_sample"] == 0 and spec["uncertain_share"] is None
     summary = report["edit_kind_summary"]
     assert len(summary) == len(EDIT_KINDS) and all(
         line.startswith(f"speed ratio at equal error, {k} at full refinement: ")
@@ -122,6 +180,20 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
 
     md = (out / "bench.md").read_text()
     assert "## One-light edits by kind" in md
+    assert "| curve | speed ratio (mean_8bit_pct) | vs plain | vs denoised |" in md
+    assert ("## Cycles denoised" in md) == oidn_in_build()
+    assert ("| edit | light | shadow passes per edit | rays per shading sample | "
+            "uncertain share |") in md
+    assert (f"| move_area | Area | {sum(area['shadow_passes_per_edit']) / 2:.3g} | "
+            f"{area['rays_per_shading_sample']:.3g} | {area['uncertain_share']:.3g} |") in md
+    assert "| specular | Key | 0 | 0 | - |" in md
+    # Without the denoised curve the table says why (what a build without OIDN records).
+    alt = json.loads(json.dumps(report))
+    alt["cycles"]["denoised"] = {"mode": "auto", "available": False, "used": False,
+                                 "settings": None, "series": [],
+                                 "note": "not available: no OpenImageDenoise"}
+    assert "Cycles with a denoiser: not available: no OpenImageDenoise." in markdown(alt)
+    assert any(p["group"] == "cycles_denoised" for p in report["points"]) == oidn_in_build()
     assert md.count("| move_area (Area) |") == 4 and md.count("| specular (Key) |") == 4
     assert all(line in md for line in summary)
     assert "| spp | render s | rmse |" in md and "speed ratio" in md
@@ -176,3 +248,25 @@ def test_edit_kinds_flag_and_a_kind_the_scene_lacks() -> None:
 
     light, edit, note = kind_edit(Lights(), "spot_blend", "Key")
     assert light is None and edit is None and note == "the scene has no spot light"
+
+
+def test_denoised_cycles_render_is_the_viewport_denoiser(tmp_path) -> None:
+    """``render_cycles(denoise=True)`` at 32x18, 4 spp: OpenImageDenoise with albedo and
+    normal passes, closer to converged than the same samples undenoised."""
+    if not oidn_in_build():
+        pytest.skip("this bpy build has no OpenImageDenoise (the bench records the "
+                    "denoised curve as unavailable)")
+    from lightspeed.cli.demo import build_bundled_scene
+
+    blend = str(build_bundled_scene("basic", tmp_path))
+    conv = render_cycles(blend, str(tmp_path / "conv.exr"), spp=64, res=(32, 18), seed=1)
+    plain = render_cycles(blend, str(tmp_path / "p4.exr"), spp=4, res=(32, 18), seed=2)
+    den = render_cycles(blend, str(tmp_path / "d4.exr"), spp=4, res=(32, 18), seed=2,
+                        denoise=True)
+    assert plain["denoise"] is None and den["denoise"] == DENOISER
+    assert den["resolution"] == [32, 18] and den["render_s"] > 0
+    ref, p, d = (read_image(str(tmp_path / f"{n}.exr"))[..., :3]
+                 for n in ("conv", "p4", "d4"))
+    assert conv["spp"] == 64 and np.isfinite(d).all()
+    assert np.abs(d - p).max() > 0.01  # the same samples, denoised
+    assert compare_images(d, ref)["mean_8bit_pct"] < compare_images(p, ref)["mean_8bit_pct"]
