@@ -1,11 +1,15 @@
-"""Moves of a light at full refinement with shadow rays on the GPU tracer and on the CPU.
+"""Moves of a light at full refinement: shadow devices and adaptive shadow sampling.
 
 ``python bench/shadow_device_bench.py CACHE [--repeats N]``: one process, one cache (any
-``lightspeed bake`` output, e.g. the bench's ``OUT/cache``), sessions with
-``shadow_device="gpu"`` (the GLSL tracer) and ``"cpu"`` (Embree, rays made by the GLSL
-light function). For the first point light and the first area light: moved, and the area
-light resized, each edit followed by level 0 (as the refinement loop does) and a timed
-level 3. Prints the median times, the speed-up and how far the two images are apart.
+``lightspeed bake`` output, e.g. the bench's ``OUT/cache``), four sessions:
+``shadow_device="gpu"`` (the GLSL tracer) or ``"cpu"`` (Embree, rays made by the GLSL
+light function), each with every light sample traced everywhere (``adaptive_shadows=
+False``, what a move cost before adaptive sampling) and adaptively (the default:
+``compiler.bake.shadow_sampling``). For the first point light and the first area light:
+moved, and the area light resized, each edit followed by level 0 (as the refinement loop
+does) and a timed level 3. Prints the median times, the speed-up of each configuration
+over the GPU tracer with full sampling, the rays traced per shading sample, and how far
+each image is from that baseline's.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import time
 import numpy as np
 
 from lightspeed.compiler.gl_context import create_context
+from lightspeed.compiler.metrics import compare_images
 from lightspeed.runtime.session import Session
 
 MOVE = np.array([0.06, -0.04, 0.03])
@@ -37,9 +42,17 @@ def _edits(session: Session) -> list[tuple[str, str, str]]:
     return out
 
 
-def time_device(cache: str, ctx, device: str, repeats: int) -> dict[str, tuple[float, np.ndarray]]:
-    """Median level-3 seconds and the last image per edit kind on ``device``."""
-    s = Session(cache, backend="gl", ctx=ctx, shadow_device=device)
+#: (name, shadow device, adaptive shadows); the first is the baseline.
+CONFIGS = (("gpu_full", "gpu", False), ("cpu_full", "cpu", False),
+           ("gpu_adaptive", "gpu", True), ("cpu_adaptive", "cpu", True))
+
+
+def time_device(cache: str, ctx, device: str, repeats: int, adaptive: bool = True
+                ) -> dict[str, tuple[float, np.ndarray, float]]:
+    """Median level-3 seconds, the last image and the rays per shading sample of the
+    last edit, per edit kind on ``device``."""
+    s = Session(cache, backend="gl", ctx=ctx, shadow_device=device,
+                adaptive_shadows=adaptive)
     out = {}
     try:
         s.render(3)
@@ -54,10 +67,12 @@ def time_device(cache: str, ctx, device: str, repeats: int) -> dict[str, tuple[f
                 else:
                     s.set_light(light, size=size0 * (1.1 + 0.05 * k))
                 s.render(0)
+                rays0 = s.stats["shadow_rays"]
                 t0 = time.perf_counter()
                 img = s.render(3).image
                 times.append(time.perf_counter() - t0)
-            out[kind] = (statistics.median(times), img)
+                rays = (s.stats["shadow_rays"] - rays0) / max(s.n, 1)
+            out[kind] = (statistics.median(times), img, rays)
             if what == "location":
                 s.set_light(light, location=tuple(loc0))
             else:
@@ -73,21 +88,33 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("cache", help="a cache directory (lightspeed bake)")
     ap.add_argument("--repeats", type=int, default=3, help="timed edits per kind (median)")
+    ap.add_argument("--configs", default=",".join(c[0] for c in CONFIGS),
+                    help="comma-separated subset of " + ", ".join(c[0] for c in CONFIGS)
+                    + " (the first given is the baseline)")
     args = ap.parse_args()
+    chosen = [c for name in args.configs.split(",") for c in CONFIGS if c[0] == name]
     ctx = create_context()
     try:
-        gpu = time_device(args.cache, ctx, "gpu", args.repeats)
-        cpu = time_device(args.cache, ctx, "cpu", args.repeats)
+        runs = {name: time_device(args.cache, ctx, dev, args.repeats, adaptive)
+                for name, dev, adaptive in chosen}
     finally:
         ctx.release()
-    report = {}
-    for kind in gpu:
-        (tg, a), (tc, b) = gpu[kind], cpu[kind]
-        rel = float(np.abs(a[..., :3] - b[..., :3]).max() / max(np.abs(a[..., :3]).max(), 1e-12))
-        report[kind] = {"gpu_ms": tg * 1e3, "cpu_ms": tc * 1e3, "speedup": tg / tc,
-                        "max_rel_difference": rel}
-        print(f"{kind}: L3 gpu {tg * 1e3:.0f} ms, cpu {tc * 1e3:.0f} ms, speed-up "
-              f"{tg / tc:.2f}x, images differ by {rel:.2e} of the max")
+    base_name = chosen[0][0]
+    base = runs[base_name]
+    report: dict = {}
+    for kind in base:
+        tb, a, _ = base[kind]
+        scale = max(float(np.abs(a[..., :3]).max()), 1e-12)
+        for name, run in runs.items():
+            t, b, rays = run[kind]
+            diff = compare_images(b[..., :3], a[..., :3])
+            report.setdefault(kind, {})[name] = {
+                "l3_ms": t * 1e3, "speedup": tb / t, "rays_per_sample": rays,
+                "max_rel_difference": float(np.abs(a[..., :3] - b[..., :3]).max() / scale),
+                "mean_8bit_pct": diff["mean_8bit_pct"], "p99_8bit_pct": diff["p99_8bit_pct"]}
+            print(f"{kind} {name}: L3 {t * 1e3:.0f} ms, {tb / t:.2f}x {base_name}, "
+                  f"{rays:.2f} rays/sample, vs {base_name} mean {diff['mean_8bit_pct']:.2e} "
+                  f"p99 {diff['p99_8bit_pct']:.2e} (8-bit %)")
     print(json.dumps(report, sort_keys=True))
 
 

@@ -153,7 +153,8 @@ def demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str = "aut
         return render_reference(
             bake_result, [session.light(n) for n in session.lights if n != WORLD_LIGHT],
             tracer, light_samples=session.light_samples,
-            world_samples=session.world_samples, params=session.material_params)
+            world_samples=session.world_samples, params=session.material_params,
+            shadow_rule=session.shadow_rule)  # the session's decisions
     finally:
         tracer.release()
 

@@ -6,6 +6,7 @@ import argparse
 import time
 
 from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
+from .render import add_shadow_sampling_argument
 
 
 TRACERS = ("auto", "gpu", "cpu")
@@ -29,6 +30,7 @@ def cmd_reference(args: argparse.Namespace) -> int:
     from lightspeed.compiler.blendfile import load_scene
     from lightspeed.compiler.gl_context import GLError, create_context
     from lightspeed.compiler.imageio import write_image
+    from lightspeed.compiler.bake.shadow_sampling import RULES
     from lightspeed.compiler.reference import WORLD_SAMPLES, CpuTracer, render_reference
 
     for flag, value in (("--light-samples", args.light_samples),
@@ -77,7 +79,8 @@ def cmd_reference(args: argparse.Namespace) -> int:
             else WORLD_SAMPLES
         img = render_reference(result, result.scene.lights, tracer,
                                light_samples=args.light_samples,
-                               world_samples=world_samples, stats=stats)
+                               world_samples=world_samples, stats=stats,
+                               shadow_rule=RULES[args.shadow_sampling])
         t2 = time.perf_counter()
     finally:
         if tracer is not None:
@@ -94,7 +97,9 @@ def cmd_reference(args: argparse.Namespace) -> int:
     emit(args, {"command": "reference", "output": args.output, "timings": timings,
                 "tracer": tracer.name, "tracers": stats["tracers"],
                 "light_samples": args.light_samples,
-                "world_samples": world_samples,
+                "world_samples": world_samples, "shadow_sampling": args.shadow_sampling,
+                "shadow_rays": stats["shadow_rays"],
+                "shadow_uncertain": stats["shadow_uncertain"],
                 "notes": notes, "stats": result.stats()},
          f"wrote {args.output} ({img.shape[1]}x{img.shape[0]}, {tracer.name} tracer) in "
          f"{t2 - t0:.2f} s" + "".join(f"\nnote: {n}" for n in notes))
@@ -125,4 +130,5 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
                         "BVH), or auto: what `lightspeed render` picks (gpu on a hardware "
                         "GPU, cpu on a software renderer such as llvmpipe or without GL); "
                         "transparent shadows always on the CPU")
+    add_shadow_sampling_argument(s)
     s.set_defaults(func=cmd_reference)

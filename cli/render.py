@@ -18,6 +18,18 @@ def add_shadow_device_argument(p: argparse.ArgumentParser) -> None:
                         "always traces on the CPU")
 
 
+def add_shadow_sampling_argument(p: argparse.ArgumentParser) -> None:
+    """``--shadow-sampling adaptive|full`` (``compiler.bake.shadow_sampling.RULES``),
+    for every command that traces shadows at the full level."""
+    from lightspeed.compiler.bake.shadow_sampling import RULES
+
+    p.add_argument("--shadow-sampling", choices=tuple(RULES), default=next(iter(RULES)),
+                   help="adaptive: every light sample of a soft light only where its first "
+                        "quarter disagrees, near such samples, or where the light "
+                        "straddles the horizon (the others take the agreed value); full: "
+                        "every sample everywhere (the unbiased check); default adaptive")
+
+
 def cmd_render(args: argparse.Namespace) -> int:
     """Relight a cache with edits and write one refinement level."""
     from lightspeed.runtime.session import NeedsRebake, Session, SessionError
@@ -27,7 +39,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     try:
         session = Session(args.cache, backend=args.backend, light_samples=args.light_samples,
-                          shadow_mode=args.shadows, shadow_device=args.shadow_device)
+                          shadow_mode=args.shadows, shadow_device=args.shadow_device,
+                          adaptive_shadows=args.shadow_sampling == "adaptive")
     except (CacheError, SessionError) as exc:
         raise CommandError(str(exc)) from exc
     try:
@@ -47,6 +60,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     emit(args, {"command": "render", "output": args.output, "level": result.level,
                  "backend": session.backend, "backend_note": session.backend_note,
                  "shadows": args.shadows, "shadow_device": session.shadow_device,
+                 "shadow_sampling": args.shadow_sampling,
                  "timings": result.timings,
                  "stats": session.stats, "nodes_run": session.graph.trail},
           f"wrote {args.output} (level {result.level}, {session.backend}, shadow rays on "
@@ -69,6 +83,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
     s.add_argument("--shadows", choices=("rays", "maps"), default="rays",
                    help="ray-traced shadows through the bake's BVH, or shadow maps")
     add_shadow_device_argument(s)
+    add_shadow_sampling_argument(s)
     s.add_argument("--light-samples", type=int, default=None,
                    help="samples over each light's shape (default: 1, area lights 16)")
     s.set_defaults(func=cmd_render)

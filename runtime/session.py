@@ -59,6 +59,8 @@ from lightspeed.compiler.bake import graphgen
 from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.cache_io import load_bake
 from lightspeed.compiler.bake.ifb import LEVELS
+from lightspeed.compiler.bake.shadow_sampling import (DEFAULT_RULE, FULL_RULE, PixelNeighbours,
+                                                      adaptable, adaptive_visibility)
 from lightspeed.compiler.lights import emitted_color, light_instance
 from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 
@@ -265,7 +267,7 @@ class _Visibility:
         if self.done_full:
             return self.full
         if level >= LEVELS - 1:
-            self.full = session._trace(self, None)
+            self.full = session._trace_full(self)
             self.done_full = True
             self.partial.clear()
             return self.full
@@ -281,7 +283,8 @@ class Session:
 
     def __init__(self, cache_dir: str, backend: str = "auto", ctx: Any = None,
                  light_samples: int | None = None, world_samples: int = bshade.WORLD_SAMPLES,
-                 shadow_mode: str = "rays", shadow_device: str = "auto") -> None:
+                 shadow_mode: str = "rays", shadow_device: str = "auto",
+                 adaptive_shadows: bool = True) -> None:
         if backend not in BACKENDS:
             raise SessionError(f"backend must be one of {', '.join(BACKENDS)}, not {backend!r}")
         if shadow_mode not in SHADOW_MODES:
@@ -298,6 +301,10 @@ class Session:
         self.light_samples = light_samples
         self.world_samples = world_samples
         self.shadow_mode = shadow_mode
+        # Full level: every light sample only where the shadow is uncertain
+        # (compiler.bake.shadow_sampling; False: everywhere, the unbiased check).
+        self.shadow_rule = DEFAULT_RULE if adaptive_shadows else FULL_RULE
+        self._neighbours: PixelNeighbours | None = None
         self.scene = self.bake.scene
         self.n = len(self.bake.sample_triangle)
         try:
@@ -339,8 +346,13 @@ class Session:
         # Per level: the unfrozen light's colours and unit contributions, the gathered
         # images, the display's image; keyed by the graph's versions.
         self.contributions = LevelContributions(self.graph, LEVELS, self.n)
+        # Cumulative counters; shadow_rays / shadow_points: rays traced and the shading
+        # points they left from, shadow_uncertain: points that needed more than the
+        # first light samples (adaptive sampling).
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
-                                      "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0}
+                                      "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0,
+                                      "shadow_rays": 0, "shadow_points": 0,
+                                      "shadow_uncertain": 0}
         self._gl = None
         self._maps = None
         self.backend = backend
@@ -552,10 +564,46 @@ class Session:
             self._vis[key] = _Visibility(copy.deepcopy(st.light), st.instance, recv)
         return self._vis[key].get(self, level)
 
+    def _trace_full(self, vis: "_Visibility") -> np.ndarray | None:
+        """The full level's visibility of one light: every sample, by the adaptive rule
+        (``shadow_sampling.adaptive_visibility``: every light sample only where the
+        shadow is uncertain), which the reference applies too."""
+        light = vis.light
+        if (not light.cast_shadow or self.shadow_mode == "maps"
+                or not adaptable(vis.instance, self.shadow_rule)):
+            return self._trace(vis, None)
+        if self._neighbours is None:
+            self._neighbours = PixelNeighbours(self.bake.ifb, self.n)
+        res = adaptive_visibility(lambda idx, k: self._trace_part(vis, idx, k),
+                                  vis.instance, self._points["P"], self._points["Ng"],
+                                  self._neighbours, self.shadow_rule)
+        self.stats["shadow_uncertain"] += res.uncertain
+        self.stats["shadow_points"] += self.n
+        return res.visibility
+
     def _trace(self, vis: "_Visibility", idx: np.ndarray | None,
                light_samples: int | None = None) -> np.ndarray | None:
         """Trace one light's shadow rays at the samples ``idx`` (None: all), over its
         first ``light_samples`` samples (None: all; the other columns get their mean)."""
+        total = vis.instance.samples
+        part = self._trace_part(vis, idx, light_samples)
+        if part is not None and vis.light.cast_shadow:
+            self.stats["shadow_points"] += len(part)
+        if part is not None and part.shape[1] < total:
+            part = np.ascontiguousarray(np.concatenate(
+                [part, np.repeat(part.mean(axis=1, keepdims=True), total - part.shape[1], 1)],
+                axis=1), dtype=np.float32)
+        if idx is None or part is None:
+            return part
+        full = np.ones((self.n, total), dtype=np.float32)
+        full[idx] = part
+        return full
+
+    def _trace_part(self, vis: "_Visibility", idx: np.ndarray | None,
+                    light_samples: int | None = None) -> np.ndarray | None:
+        """Visibility ``(len(idx), light_samples)`` of one light's first
+        ``light_samples`` samples (None: all) at the shading samples ``idx`` (None: all),
+        or None when the light reaches every sample unshadowed."""
         light = vis.light
         if not light.cast_shadow and vis.receive is None:
             return None
@@ -581,17 +629,11 @@ class Session:
             part = bshade.light_visibility(self._shadow_ctx, self.scene, light, inst,
                                            pts["P"].astype(np.float64),
                                            pts["Ng"].astype(np.float64), recv, idx)
-        if part is not None and inst.samples < total:
-            part = np.ascontiguousarray(np.concatenate(
-                [part, np.repeat(part.mean(axis=1, keepdims=True), total - inst.samples, 1)],
-                axis=1), dtype=np.float32)
         self.stats["shadow_passes"] += 1
+        if part is not None and light.cast_shadow:
+            self.stats["shadow_rays"] += len(part) * inst.samples
         self.stats["shadow_s"] = self.stats.get("shadow_s", 0.0) + time.perf_counter() - t0
-        if idx is None or part is None:
-            return part
-        full = np.ones((self.n, total), dtype=np.float32)
-        full[idx] = part
-        return full
+        return part
 
     def _shadow_maps(self) -> Any:
         """The shadow maps (None, with a note, when the scene needs rays instead)."""

@@ -52,13 +52,21 @@ class GpuTracer:
 
     def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
                    light: Light, blockers: np.ndarray | None,
-                   receivers: np.ndarray | None) -> np.ndarray:
+                   receivers: np.ndarray | None, index: np.ndarray | None = None
+                   ) -> np.ndarray:
         """See :meth:`lightspeed.compiler.reference.ShadowTracer.visibility`."""
         module = glsl.generate_light_glsl(instance.program)  # cheap; programs cached by source
-        pbuf, nbuf = self._resident(P, Ng)
-        res = self._tracer.light_visibility(module, module.pack(instance.params),
-                                            instance.samples, pbuf, nbuf, n=len(P),
-                                            blocker_mask=blockers, receiver_mask=receivers)
+        if index is None:  # every point: the resident arrays
+            pbuf, nbuf = self._resident(P, Ng)
+            res = self._tracer.light_visibility(module, module.pack(instance.params),
+                                                instance.samples, pbuf, nbuf, n=len(P),
+                                                blocker_mask=blockers,
+                                                receiver_mask=receivers)
+        else:  # a subset (adaptive sampling's second pass): uploaded for this call
+            res = self._tracer.light_visibility(
+                module, module.pack(instance.params), instance.samples,
+                np.ascontiguousarray(P, np.float32), np.ascontiguousarray(Ng, np.float32),
+                blocker_mask=blockers, receiver_mask=receivers, index=np.asarray(index))
         try:
             return np.ascontiguousarray(res.read().T)  # the tracer's is sample-major
         finally:

@@ -48,7 +48,7 @@ from pathlib import Path
 
 from ..common import add_bake_arguments, emit
 from ..demo import build_bundled_scene
-from ..render import add_shadow_device_argument
+from ..render import add_shadow_device_argument, add_shadow_sampling_argument
 from .bakes import BakeRun, dir_bytes, shadow_modes_supported
 from .curves import (CURVES, DENOISE_MODES, METRICS, curve_set, cycles_series,
                      cycles_time_at, denoised_series, faster_time_at, image_metrics,
@@ -139,6 +139,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=("gl", "numpy"), default="gl",
                    help="relighting backend")
     add_shadow_device_argument(p)
+    add_shadow_sampling_argument(p)
     p.add_argument("--cycles-scene", default=None,
                    help="the .blend/USD Cycles renders (needed for a .lssnap SCENE)")
     p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")

@@ -27,6 +27,7 @@ class BakeRun:
     light_samples: int | None
     shadow_mode: str | None = None
     shadow_device: str = "auto"  # --shadow-device: where shadow rays are traced
+    shadow_sampling: str = "adaptive"  # --shadow-sampling: compiler.bake.shadow_sampling
 
 
 def dir_bytes(path: Path) -> int:
@@ -37,7 +38,8 @@ def dir_bytes(path: Path) -> int:
 def session_kwargs(run: BakeRun) -> dict[str, Any]:
     """The :class:`lightspeed.runtime.session.Session` keywords of a run."""
     kw: dict[str, Any] = {"light_samples": run.light_samples,
-                          "shadow_device": run.shadow_device}
+                          "shadow_device": run.shadow_device,
+                          "adaptive_shadows": run.shadow_sampling == "adaptive"}
     if run.shadow_mode is not None:
         kw["shadow_mode"] = run.shadow_mode
     return kw

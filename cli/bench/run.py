@@ -150,7 +150,8 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     levels = st["levels"]
     full = max(levels)
     base = BakeRun("base", st["spp"], args.shading_rate, args.half, args.light_samples,
-                   shadow_device=getattr(args, "shadow_device", "auto"))
+                   shadow_device=getattr(args, "shadow_device", "auto"),
+                   shadow_sampling=getattr(args, "shadow_sampling", "adaptive"))
     images = out_dir / "images"
     images.mkdir(exist_ok=True)
     session = None
@@ -206,6 +207,7 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
                   "summary": snap.summary()},
         "resolution": list(res), "metric": metric, "levels": levels, "backend": args.backend,
         "shadow_device": shadow_device, "backend_note": shadow_note,
+        "shadow_sampling": base.shadow_sampling,
         "quick": bool(args.quick), "settings": {k: (list(v) if isinstance(v, tuple) else v)
                                                  for k, v in st.items()},
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),

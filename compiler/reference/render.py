@@ -7,6 +7,11 @@ passes, and gathered through the bake's indirect framebuffer.  The preview must 
 it (DESIGN.md section 5: ``max_abs <= 1e-4`` of the image max), which is what proves
 that specialization, caching and compression lose nothing.
 
+Shadow rays follow the session's adaptive rule (``bake.shadow_sampling``: every light
+sample only where the first ones disagree, near such samples, or where the light
+straddles the horizon), so preview and reference make the same decisions;
+``shadow_rule=FULL_RULE`` traces every sample everywhere (the unbiased check).
+
 Sample counts: by default those of a relighting session (both read the
 same constants): light samples from
 ``lights.light_instance`` (16 for area lights, 1 for the others) and
@@ -27,6 +32,7 @@ from ..backends import numpy_backend as nb
 from ..bake import shade
 from ..bake.baker import BakeResult, _geom_names, _images, load_images
 from ..bake.geometry import geometry_inputs
+from ..bake.shadow_sampling import DEFAULT_RULE, AdaptiveRule, PixelNeighbours, adaptive_visibility
 from ..scene import Light
 from .tracers import CpuTracer, ShadowTracer, shadow_geometry
 
@@ -42,7 +48,8 @@ def render_reference(result: BakeResult, lights: Sequence[Light],
                      light_samples: int | None = LIGHT_SAMPLES,
                      world_samples: int = WORLD_SAMPLES,
                      params: Mapping[str, Any] | None = None,
-                     stats: dict[str, Any] | None = None) -> np.ndarray:
+                     stats: dict[str, Any] | None = None,
+                     shadow_rule: AdaptiveRule = DEFAULT_RULE) -> np.ndarray:
     """The reference image (RGBA float32) of ``result`` lit by ``lights``.
 
     ``lights``: snapshot :class:`Light` objects (``result.scene.lights``, or a session's
@@ -53,8 +60,10 @@ def render_reference(result: BakeResult, lights: Sequence[Light],
     ``tracer``: the shadow-ray tracer, made for ``result`` (None: the numpy tracer);
     lights it does not support are traced by the numpy tracer over the same geometry.
     ``params``: editable material input values (``Session.material_params``).
-    ``stats``, when given, receives ``shadows_s``, ``shading_s`` and ``tracers`` (per
-    light, the name of the tracer that traced its shadows; absent: none needed).
+    ``stats``, when given, receives ``shadows_s``, ``shading_s``, ``tracers`` (per
+    light, the name of the tracer that traced its shadows; absent: none needed),
+    ``shadow_rays`` and ``shadow_uncertain`` (per light).  ``shadow_rule``: how light
+    samples are spent (``bake.shadow_sampling``).
     """
     res = copy.copy(result)
     res.scene = dataclasses.replace(result.scene, lights=list(lights))
@@ -62,19 +71,25 @@ def render_reference(result: BakeResult, lights: Sequence[Light],
                                    world_samples)
     t0 = time.perf_counter()
     tracers: dict[str, str] = {}
-    vis = reference_visibility(res, instances, tracer, tracers=tracers)
+    costs: dict[str, tuple[int, int]] = {}
+    vis = reference_visibility(res, instances, tracer, tracers=tracers, rule=shadow_rule,
+                               costs=costs)
     t1 = time.perf_counter()
     img = shade.gather(res, reference_colors(res, instances, vis, params))
     if stats is not None:
         stats.update(shadows_s=t1 - t0, shading_s=time.perf_counter() - t1,
-                     tracers=tracers)
+                     tracers=tracers,
+                     shadow_rays={k: v[0] for k, v in costs.items()},
+                     shadow_uncertain={k: v[1] for k, v in costs.items()})
     return img
 
 
 def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstance],
                          tracer: ShadowTracer | None = None,
                          points: Mapping[str, np.ndarray] | None = None,
-                         tracers: dict[str, str] | None = None
+                         tracers: dict[str, str] | None = None,
+                         rule: AdaptiveRule = DEFAULT_RULE,
+                         costs: dict[str, tuple[int, int]] | None = None
                          ) -> list[np.ndarray | None]:
     """Per light instance, the visibility ``(n, samples)`` of every shading sample (None
     when the light reaches every sample unshadowed).
@@ -82,7 +97,9 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
     The instances' lights are ``result.scene.lights`` by name (the world: a shadowing
     sun-like light).  ``tracer``: see :func:`render_reference`; ``points``: the shading
     points (``shade.shading_points(result)``, computed when None).  ``tracers``, when
-    given, receives per light the name of the tracer that traced it.
+    given, receives per light the name of the tracer that traced it; ``rule``: the
+    adaptive shadow rule (``bake.shadow_sampling``); ``costs``, when given, receives per
+    light (rays traced, shading samples that traced every light sample).
     """
     scene = result.scene
     by_name = {lt.name: lt for lt in scene.lights}
@@ -91,6 +108,7 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
     P = np.ascontiguousarray(pts["P"], np.float32)
     Ng = np.ascontiguousarray(pts["Ng"], np.float32)
     fallback: CpuTracer | None = tracer if isinstance(tracer, CpuTracer) else None
+    neighbours: PixelNeighbours | None = None
     out: list[np.ndarray | None] = []
     for li in instances:
         lt = by_name[li.name]
@@ -105,11 +123,28 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
                                        else shadow_geometry(result))
             use = fallback
         blockers = shade.blocker_mask(use.shadows, scene, lt)
-        vis = np.asarray(use.visibility(P, Ng, li, lt, blockers, recv), np.float32)
-        if vis.shape != (len(P), li.samples):
-            raise ValueError(f"tracer {use.name!r} returned visibility {vis.shape} for "
-                             f"light {li.name!r}, expected {(len(P), li.samples)}")
-        out.append(vis)
+
+        def trace(idx: np.ndarray | None, k: int, use=use, li=li, lt=lt, blockers=blockers,
+                  recv=recv) -> np.ndarray:
+            sub = nb.LightInstance(li.program, li.params, k, li.name)
+            if idx is None:
+                v = use.visibility(P, Ng, sub, lt, blockers, recv)
+            else:
+                v = use.visibility(P[idx], Ng[idx], sub, lt, blockers,
+                                   None if recv is None else recv[idx], index=idx)
+            v = np.asarray(v, np.float32)
+            want = (len(P) if idx is None else len(idx), k)
+            if v.shape != want:
+                raise ValueError(f"tracer {use.name!r} returned visibility {v.shape} for "
+                                 f"light {li.name!r}, expected {want}")
+            return v
+
+        if neighbours is None:
+            neighbours = PixelNeighbours(result.ifb, len(P))
+        got = adaptive_visibility(trace, li, P, Ng, neighbours, rule)
+        out.append(got.visibility)
+        if costs is not None:
+            costs[li.name] = (got.rays, got.uncertain)
         if tracers is not None:
             tracers[li.name] = use.name
     return out

@@ -46,12 +46,15 @@ class ShadowTracer(Protocol):
 
     def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
                    light: Light, blockers: np.ndarray | None,
-                   receivers: np.ndarray | None) -> np.ndarray:
+                   receivers: np.ndarray | None, index: np.ndarray | None = None
+                   ) -> np.ndarray:
         """Visibility ``(n, instance.samples)`` float32 of one shadow-casting light.
 
         ``P``/``Ng``: ``(n, 3)`` float32 shading points (terminator-lifted) and their
-        geometric normals, in bake order (sample ``j`` of point ``i`` uses the light
-        sample of shading sample ``i``); ``instance``: the light's program, parameters
+        geometric normals; ``index``: their shading-sample indices, whose rotated light
+        samples they use (None: ``0 .. n - 1``, every point in bake order: sample ``j``
+        of point ``i`` uses the light sample of shading sample ``i``); ``instance``: the
+        light's program, parameters
         and sample count; ``light``: its snapshot light; ``blockers``: bool per object
         id, which objects may block it (None: every caster); ``receivers``: bool per
         point, which points it reaches (None: all; 0 visibility elsewhere).
@@ -87,10 +90,11 @@ class CpuTracer:
 
     def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
                    light: Light, blockers: np.ndarray | None,
-                   receivers: np.ndarray | None) -> np.ndarray:
+                   receivers: np.ndarray | None, index: np.ndarray | None = None
+                   ) -> np.ndarray:
         """See :meth:`ShadowTracer.visibility`."""
         vis = shade.trace_light(self.shadows, instance, np.asarray(P, np.float64),
-                                np.asarray(Ng, np.float64), blockers)
+                                np.asarray(Ng, np.float64), blockers, index)
         if receivers is not None:
             vis[~np.asarray(receivers, bool)] = 0.0
         return vis

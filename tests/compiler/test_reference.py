@@ -10,6 +10,7 @@ import pytest
 
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.bake.shadow_sampling import FULL_RULE
 from lightspeed.compiler.reference import (WORLD_SAMPLES, CpuTracer, ShadowTracer,
                                            reference_visibility, render_reference)
 from lightspeed.compiler.scene import LinkSet, Light, World
@@ -61,10 +62,13 @@ class Recording:
     def supports(self, light: Light) -> bool:
         return self.only is None or light.name in self.only
 
-    def visibility(self, P, Ng, instance, light, blockers, receivers) -> np.ndarray:
-        self.calls[light.name] = {"samples": instance.samples, "blockers": blockers,
-                                  "receivers": receivers, "n": len(P)}
-        vis = self.inner.visibility(P, Ng, instance, light, blockers, receivers)
+    def visibility(self, P, Ng, instance, light, blockers, receivers, index=None
+                   ) -> np.ndarray:
+        # The call over every point (adaptive sampling's second call is a subset).
+        if index is None:
+            self.calls[light.name] = {"samples": instance.samples, "blockers": blockers,
+                                      "receivers": receivers, "n": len(P)}
+        vis = self.inner.visibility(P, Ng, instance, light, blockers, receivers, index)
         return np.zeros_like(vis) if self.dark else vis
 
     def release(self) -> None:
@@ -83,7 +87,8 @@ def test_default_sample_counts_are_the_sessions(baked) -> None:
     result = baked["opaque"]
     tracer = Recording(result)
     stats: dict = {}
-    render_reference(result, result.scene.lights, tracer, stats=stats)
+    render_reference(result, result.scene.lights, tracer, stats=stats,
+                     shadow_rule=FULL_RULE)  # every sample of every light, in one call
     samples = {name: c["samples"] for name, c in tracer.calls.items()}
     assert samples == {"Key": 1, "Sun": 1, "Panel": 16, shade.WORLD_LIGHT: WORLD_SAMPLES}
     assert WORLD_SAMPLES == shade.WORLD_SAMPLES
@@ -91,7 +96,8 @@ def test_default_sample_counts_are_the_sessions(baked) -> None:
     assert stats["tracers"] == {n: "recording" for n in samples}
     assert stats["shadows_s"] >= 0 and stats["shading_s"] > 0
     tracer.calls.clear()
-    render_reference(result, result.scene.lights, tracer, light_samples=3, world_samples=5)
+    render_reference(result, result.scene.lights, tracer, light_samples=3, world_samples=5,
+                     shadow_rule=FULL_RULE)
     assert {n: c["samples"] for n, c in tracer.calls.items()} == \
         {"Key": 3, "Sun": 3, "Panel": 3, shade.WORLD_LIGHT: 5}
 
