@@ -25,6 +25,7 @@ their dispatch and the shadow rays.
 from __future__ import annotations
 
 import weakref
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Sequence
 
 import numpy as np
@@ -179,12 +180,24 @@ class GLBackendBase:
         n = len(P)
         vis = np.ones((n, st.instance.samples), dtype=np.float32)
         step = self._rays_chunk(n)
-        for a in range(0, n, step):
-            b = min(a + step, n)
-            for j, o, d, tmax in self._light_rays.light_rays(
-                    module, record, st.instance.samples, P[a:b], Ng[a:b],
-                    index=a if index is None else index[a:b]):
-                vis[a:b, j] = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)
+
+        def trace(a: int, b: int, j: int, o, d, tmax) -> None:
+            vis[a:b, j] = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)
+
+        # GL makes sample j + 1's rays (on this thread: the context is current here)
+        # while the CPU tracer, which releases the GIL, traces sample j's.
+        with ThreadPoolExecutor(1) as pool:
+            pending = None
+            for a in range(0, n, step):
+                b = min(a + step, n)
+                for j, o, d, tmax in self._light_rays.light_rays(
+                        module, record, st.instance.samples, P[a:b], Ng[a:b],
+                        index=a if index is None else index[a:b]):
+                    if pending is not None:
+                        pending.result()
+                    pending = pool.submit(trace, a, b, j, o, d, tmax)
+            if pending is not None:
+                pending.result()
         if receive is not None:
             vis[~np.asarray(receive, bool)] = 0.0
         return vis

@@ -641,10 +641,14 @@ void main() {{
         int ns = int(light_data[base + 1]);
         vec3 acc = vec3(0.0);
         for (int j = 0; j < ns; ++j) {{
+            float vis_j = {vis};
+            // A sample in full shadow adds 0 (numpy: 0 x a finite value): skip its light
+            // function and lobes (shadowed regions, light-linking non-receivers).
+            if (vis_j == 0.0) continue;
             vec2 u = ls_sample_u(j, gi);
             LightSample ls;
 {chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'}
-            ls.visibility = {vis};
+            ls.visibility = vis_j;
             acc += {s.shade}(s, ls);
         }}
         vrow += ns;

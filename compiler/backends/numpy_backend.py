@@ -538,7 +538,11 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
                 local = dict(memo)
                 run(per_light, Env(n, env.geom, env.params, env.channels, lin,
                                    images=env.images), local)
-                acc = acc + full(local[direct], n)
+                # A sample in full shadow adds exactly 0 (GLSL skips it), whatever its
+                # lobes are worth (an infinite radiance at a degenerate point).
+                shadowed = lin["visibility"] == 0.0
+                acc = acc + np.where(np.reshape(shadowed, (-1, 1)) if np.ndim(shadowed)
+                                     else shadowed, np.float32(0.0), full(local[direct], n))
             total = total + acc / np.float32(light.samples)
     if include_emission and program.has_output("emission"):
         em = program.output("emission")
