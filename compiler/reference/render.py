@@ -152,11 +152,13 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
 
 def reference_colors(result: BakeResult, instances: Sequence[nb.LightInstance],
                      visibility: Sequence[np.ndarray | None],
-                     params: Mapping[str, Any] | None = None) -> np.ndarray:
+                     params: Mapping[str, Any] | None = None,
+                     emission: bool = True) -> np.ndarray:
     """Full, unspecialized shading ``(n, 3)`` of every shading sample: each material's
     lowered program, geometry inputs recomputed and textures sampled, against
     ``instances`` with their ``visibility`` (per instance, as
-    :func:`reference_visibility` returns); ``params``: material input values."""
+    :func:`reference_visibility` returns); ``params``: material input values;
+    ``emission``: add the surfaces' own emission (False: the lights' part alone)."""
     scene = result.scene
     images: dict[str, np.ndarray] = {}
 
@@ -169,6 +171,6 @@ def reference_colors(result: BakeResult, instances: Sequence[nb.LightInstance],
                      images=load_images(scene, _images(prog), images),
                      sample_index=np.arange(a, b))
         vis = [None if v is None else v[a:b] for v in visibility]
-        return nb.shade(prog, env, instances, vis)
+        return nb.shade(prog, env, instances, vis, include_emission=emission)
 
     return shade.per_material_colors(result, one)
