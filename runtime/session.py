@@ -756,9 +756,10 @@ class Session:
             entry.scaled = None
             if lit:
                 c, scaled = self._unfrozen_colors_for(level, u, lit, reached)
-                for k in lit:
+                for k in lit:  # a level reads its prefix of each material only
                     mb = self.bake.materials[k]
-                    buf[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+                    m = self._count(mb, level)
+                    buf[mb.start:mb.start + m] = c[mb.start:mb.start + m]
                 # The full level's gather is the expensive one (every IFB entry); the
                 # coarse levels' block gathers are cheaper than an image multiply-add.
                 if lit == reached and level == LEVELS - 1:
@@ -815,16 +816,25 @@ class Session:
             c = self._shade_with(level, [unit], [vis], False, todo, coarse)
             for k in todo:
                 mb = self.bake.materials[k]
-                unit_c.colors[mb.start:mb.start + mb.count] = c[mb.start:mb.start + mb.count]
+                m = self._count(mb, level)  # the rest is never read at this level
+                unit_c.colors[mb.start:mb.start + m] = c[mb.start:mb.start + m]
             unit_c.shaded.update(todo)
             shaded = True
         self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not shaded)
         weights = [(basis, scale * np.float32(a)) for basis, a in terms]
         if not weights:  # zero factors, or none that a reached material reads
             return np.zeros((self.n, 3), np.float32), (entry, weights)
-        out = bases[weights[0][0]].colors * weights[0][1]
-        for basis, w in weights[1:]:
-            out += bases[basis].colors * w
+        if level == LEVELS - 1:
+            out = bases[weights[0][0]].colors * weights[0][1]
+            for basis, w in weights[1:]:
+                out += bases[basis].colors * w
+            return out, (entry, weights)
+        out = np.zeros((self.n, 3), np.float32)  # a coarse level: its prefixes only
+        for k in mats:
+            mb = self.bake.materials[k]
+            a, b = mb.start, mb.start + self._count(mb, level)
+            for basis, w in weights:
+                out[a:b] += bases[basis].colors[a:b] * w
         return out, (entry, weights)
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:

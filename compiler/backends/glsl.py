@@ -36,6 +36,7 @@ would rather coalesce channel-major, so ``storage="channel_major"`` stays availa
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, Iterable, Mapping, Sequence
 
@@ -493,8 +494,10 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
                       f"shade_{m}", f"emission_{m}")
 
 
+@lru_cache(maxsize=256)
 def generate_light_glsl(light: Program) -> GlslLightModule:
-    """``LightSample light_<type>(vec3 P, vec2 u, int base)`` for a light program."""
+    """``LightSample light_<type>(vec3 P, vec2 u, int base)`` for a light program (made
+    once per program: a moved light asks for its module on every trace and shade)."""
     ltype = identifier(str(light.get_meta("light_type", light.name)).lower())
     params = []
     offset = 0
