@@ -194,6 +194,21 @@ def coarse_shadow_samples(level: int, samples: int) -> int:
     return max(1, samples >> (2 * (LEVELS - 1 - level)))
 
 
+#: Light samples a moved or reshaped light is shaded with at a coarse level (at most):
+#: its 4x4 level's shading then costs a quarter of a 16-sample area light's, and a
+#: coarse block already averages over many shading samples.
+COARSE_SHADING_SAMPLES = 4
+
+
+def coarse_shading_samples(level: int, samples: int) -> int:
+    """Light samples the unfrozen light is shaded with at ``level`` before its full
+    visibility exists: at least the traced ones (:func:`coarse_shadow_samples`), at most
+    :data:`COARSE_SHADING_SAMPLES` more; every sample at the full level."""
+    if level >= LEVELS - 1:
+        return samples
+    return min(samples, max(coarse_shadow_samples(level, samples), COARSE_SHADING_SAMPLES))
+
+
 def factor_terms(f: Factors, bases: list[Factors], tol: float = 1e-9
                  ) -> list[tuple[Factors, float]] | None:
     """How factors ``f`` combine from contributions shaded at factors ``bases``.
@@ -595,7 +610,9 @@ class Session:
                 axis=1), dtype=np.float32)
         if idx is None or part is None:
             return part
-        full = np.ones((self.n, total), dtype=np.float32)
+        # Only the rows idx (a coarse level's prefix) are ever read: zeros cost nothing
+        # until written, where ones would fill n x samples floats on every move.
+        full = np.zeros((self.n, total), dtype=np.float32)
         full[idx] = part
         return full
 
@@ -804,6 +821,11 @@ class Session:
             terms = factor_terms(f, list(bases))
         shaded = False
         coarse = level < LEVELS - 1 and not full
+        samples, shade_vis = plain.samples, vis
+        if coarse:  # a moved light's coarse levels: its first light samples only
+            samples = coarse_shading_samples(level, plain.samples)
+            if vis is not None and vis.ndim == 2 and samples < vis.shape[1]:
+                shade_vis = vis[:, :samples]  # a view: only the level's rows are read
         for basis, _ in terms:
             unit_c = bases[basis]
             todo = mats - unit_c.shaded
@@ -812,8 +834,8 @@ class Session:
             unit = nb.LightInstance(plain.program, {
                 **plain.params, "color": (1.0, 1.0, 1.0), "energy": 1.0, "exposure": 0.0,
                 "diffuse_factor": basis[0], "specular_factor": basis[1]},
-                plain.samples, plain.name)
-            c = self._shade_with(level, [unit], [vis], False, todo, coarse)
+                samples, plain.name)
+            c = self._shade_with(level, [unit], [shade_vis], False, todo, coarse)
             for k in todo:
                 mb = self.bake.materials[k]
                 m = self._count(mb, level)  # the rest is never read at this level

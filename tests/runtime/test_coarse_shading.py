@@ -1,0 +1,55 @@
+"""A moved light's coarse levels: a prefix of its light samples, traced and shaded.
+
+The 4x4, 2x2 and per-pixel levels of a moved area light shade at most
+``COARSE_SHADING_SAMPLES`` light samples (a quarter of the work of 16); the GL backend
+equals the numpy definition there, and the full level is exactly a fresh session's.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.bake.cache_io import write_bake
+from lightspeed.compiler.scene import Light
+from lightspeed.runtime.session import (COARSE_SHADING_SAMPLES, Session,
+                                        coarse_shading_samples)
+from tests.support.synthetic import scene as _scene
+
+
+def test_coarse_shading_samples() -> None:
+    assert COARSE_SHADING_SAMPLES == 4
+    assert [coarse_shading_samples(lv, 16) for lv in range(4)] == [4, 4, 4, 16]
+    assert [coarse_shading_samples(lv, 64) for lv in range(4)] == [4, 4, 16, 64]
+    assert [coarse_shading_samples(lv, 1) for lv in range(4)] == [1, 1, 1, 1]
+
+
+def test_moved_area_light_coarse_levels(tmp_path, gl_ctx) -> None:
+    sc = _scene()
+    sc.lights.append(Light("Panel", type="AREA", energy=80.0, size=1.5, matrix_world=np.array(
+        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    path = str(tmp_path / "c")
+    write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
+    images = {}
+    for backend in ("numpy", "gl"):
+        s = Session(path, backend=backend, ctx=gl_ctx if backend == "gl" else None)
+        try:
+            s.render(3)
+            s.set_light("Panel", location=(-0.7, 0.3, 2.0))
+            images[backend] = [s.render(lv).image for lv in range(4)]
+        finally:
+            s.release()
+    fresh = Session(path, backend="numpy")
+    try:
+        fresh.set_light("Panel", location=(-0.7, 0.3, 2.0))
+        full = fresh.render(3).image
+        before = fresh.render(0).image  # full visibility exists: every sample at L0 too
+    finally:
+        fresh.release()
+    scale = max(float(np.abs(full).max()), 1e-6)
+    for lv in range(4):  # GL equals the numpy definition at every level
+        d = np.abs(images["gl"][lv] - images["numpy"][lv]).max() / scale
+        assert d <= 1e-5, (lv, d)
+    assert np.abs(images["numpy"][3] - full).max() / scale <= 1e-6
+    # The moved light's 4x4 level used its first samples only: not the full-sample L0.
+    assert np.abs(images["numpy"][0] - before).max() / scale > 1e-4
