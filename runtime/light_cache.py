@@ -92,7 +92,8 @@ class LightCache:
             self._accumulate(lc, new, 1.0)
             lc.keys[name] = wanted[name]
             done["added"] += 1
-        if self.drift_bound(level) > self.rebase_threshold:
+        # Drift only grows with an update (and the bound's max is a pass over the cache).
+        if (stale or fresh) and self.drift_bound(level) > self.rebase_threshold:
             self._rebuild(level, wanted)
             lc = self.levels[level]
             lc.rebases += 1

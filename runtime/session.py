@@ -287,7 +287,7 @@ class _Visibility:
             self.partial.clear()
             return self.full
         if level not in self.partial:
-            idx = np.nonzero(session._prefix_mask[level])[0]
+            idx = session._prefix_index(level)
             k = coarse_shadow_samples(level, self.instance.samples)
             self.partial[level] = session._trace(self, idx, k)
         return self.partial[level]
@@ -358,6 +358,8 @@ class Session:
         # had: the light cache reshades old configurations to subtract them (paper 5.3).
         self._configs: dict[tuple[str, int], tuple[nb.LightInstance, Any]] = {}
         self._prefix_mask = self._level_masks()
+        self._prefix_idx: dict[int, np.ndarray] = {}
+        self._subset_points: dict[int, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
         # Per level: the unfrozen light's colours and unit contributions, the gathered
         # images, the display's image; keyed by the graph's versions.
         self.contributions = LevelContributions(self.graph, LEVELS, self.n)
@@ -565,6 +567,23 @@ class Session:
             masks.append(m)
         return masks
 
+    def _prefix_index(self, level: int) -> np.ndarray:
+        """The shading samples a coarse level reads (made once per level)."""
+        if level not in self._prefix_idx:
+            self._prefix_idx[level] = np.nonzero(self._prefix_mask[level])[0]
+        return self._prefix_idx[level]
+
+    def _points_at(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """The shading points at ``idx`` (a coarse level's are kept: every move asks)."""
+        key = id(idx)
+        hit = self._subset_points.get(key)
+        if hit is not None and hit[0] is idx:
+            return hit[1]
+        pts = {k: v[idx] for k, v in self._points.items()}
+        if any(idx is p for p in self._prefix_idx.values()):
+            self._subset_points[key] = (idx, pts)
+        return pts
+
     @staticmethod
     def _count(mb: Any, level: int) -> int:
         return mb.prefix[level] if level < LEVELS - 1 else mb.count
@@ -627,7 +646,7 @@ class Session:
         if self._shadow_ctx is None:
             self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
         t0 = time.perf_counter()
-        pts = self._points if idx is None else {k: v[idx] for k, v in self._points.items()}
+        pts = self._points if idx is None else self._points_at(idx)
         recv = vis.receive if idx is None or vis.receive is None else vis.receive[idx]
         total = vis.instance.samples
         inst = vis.instance
@@ -908,6 +927,8 @@ class Session:
         return self._finite(img)
 
     def _finite(self, img: np.ndarray) -> np.ndarray:
+        if np.isfinite(np.sum(img, dtype=np.float64)):  # one pass, nothing allocated
+            return img
         bad = ~np.isfinite(img)
         if bad.any():  # never show NaN/Inf: report it
             img = np.where(bad, 0.0, img).astype(np.float32)
