@@ -913,8 +913,14 @@ class Session:
                     c, level, (0.0, 0.0, 0.0)))[..., :3] * w
             contrib.images[level] = self._finite(img)
         else:
-            if entry is not None:
+            if entry is not None and level == LEVELS - 1:
                 colors = colors + entry.colors
+            elif entry is not None:  # a coarse level reads its prefixes only
+                summed = np.zeros_like(colors)
+                for mb in self.bake.materials:
+                    a, b = mb.start, mb.start + self._count(mb, level)
+                    summed[a:b] = colors[a:b] + entry.colors[a:b]
+                colors = summed
             contrib.images[level] = self._gather(colors, level, self.bake.background)
         self._tick("gather_s", t0)
 
