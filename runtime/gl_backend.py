@@ -346,8 +346,9 @@ class GLBackend(GLBackendBase):
         for off, r, mb in zip(offsets, rows, self.bake.materials):
             blk = v32[mb.start:mb.start + r]
             blk = blk.T if blk.ndim == 2 else np.broadcast_to(blk[None, :], (samples, r))
-            data[off // 4:off // 4 + samples * r] = blk.reshape(-1)
-        buf = self.ctx.buffer(data.tobytes())
+            # Transposed straight into place (one pass, no flattened copy).
+            data[off // 4:off // 4 + samples * r].reshape(samples, r)[...] = blk
+        buf = self.ctx.buffer(data)  # the array itself: no 4 bytes x rows x samples copy
         self._vis_gpu[key] = (weakref.ref(v), buf, offsets, rows)
         return buf, offsets, rows
 
