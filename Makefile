@@ -9,13 +9,16 @@ setup:
 	@bash scripts/setup.sh
 
 test: setup
-	$(VENV)/bin/python -m pytest -q $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -q --durations=25 $(PYTEST_ARGS)
 
 demo: setup
 	$(VENV)/bin/lightspeed demo -o $(OUT)/demo
 
+# One zip per platform in $(OUT)/ (lightspeed-<version>-<platform>.zip), each checked,
+# and this machine's installed, rendered (F12) and unregistered through bpy. Wheels are
+# downloaded from the package index. EXTENSION_ARGS="--platforms linux-x64 --no-verify".
 extension: setup
-	$(VENV)/bin/python scripts/build_extension.py --out $(OUT)
+	$(VENV)/bin/python scripts/build_extension.py --out "$(abspath $(OUT))" $(EXTENSION_ARGS)
 
 clean:
 	rm -rf $(OUT) .pytest_cache
