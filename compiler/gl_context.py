@@ -1,4 +1,5 @@
-"""The OpenGL context factory: one standalone context through EGL.
+"""The OpenGL context factory: one standalone context (EGL on Linux, the platform's own
+elsewhere: glcontext ships only ``wgl`` on Windows and ``darwin`` on macOS).
 
 The compiler's baker rasterises with GL (``bake.raster``) and the runtime shades,
 gathers and traces shadows with GL compute shaders; both get their context here (the
@@ -8,6 +9,7 @@ Mesa's llvmpipe serves machines without a GPU.
 
 from __future__ import annotations
 
+import sys
 from typing import Any
 
 #: The OpenGL version every GL path needs (compute shaders, std430 storage buffers).
@@ -19,13 +21,23 @@ class GLError(RuntimeError):
     the message says which."""
 
 
+def context_backend(platform: str = sys.platform) -> str | None:
+    """The glcontext backend for ``platform``: ``egl`` on Linux (headless, Mesa's
+    llvmpipe without a display), None elsewhere (moderngl's default: WGL, CGL)."""
+    return "egl" if platform.startswith("linux") else None
+
+
 def create_context(require: int = REQUIRED_VERSION) -> Any:
-    """A standalone moderngl context of at least OpenGL ``require`` (430: 4.3) through
-    EGL; :class:`GLError` saying why when none can be made."""
+    """A standalone moderngl context of at least OpenGL ``require`` (430: 4.3), through
+    EGL on Linux (:func:`context_backend`); :class:`GLError` saying why when none can be
+    made (macOS stops at OpenGL 4.1)."""
     import moderngl
 
+    backend = context_backend()
+    kwargs = {"backend": backend} if backend else {}
     try:
-        return moderngl.create_context(standalone=True, backend="egl", require=require)
+        return moderngl.create_context(standalone=True, require=require, **kwargs)
     except Exception as exc:  # moderngl raises plain Exception subclasses
+        via = f" through {backend.upper()}" if backend else ""
         raise GLError(f"cannot create an OpenGL {require // 100}.{require % 100 // 10} "
-                      f"context through EGL: {exc}") from exc
+                      f"context{via}: {exc}") from exc

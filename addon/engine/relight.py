@@ -221,6 +221,24 @@ class RelightWorker:
 
         return create_context()
 
+    def _gl_or_numpy(self) -> Any:
+        """A GL context, or None after falling back to the numpy backend (no OpenGL 4.3
+        here, e.g. macOS, which stops at 4.1): relighting goes on on the CPU, and the
+        panel says why."""
+        try:
+            return self._make_context()
+        except Exception as exc:  # GLError, or whatever the platform's GL raises
+            self.backend = "numpy"
+            if self.shadow_mode == "maps":  # maps are GL-only
+                self.shadow_mode = "rays"
+            if self.shadow_device == "gpu":
+                self.shadow_device = "auto"
+            note = (f"no OpenGL 4.3 context ({_one_line(exc)}): relighting on the CPU "
+                    f"with numpy")
+            if note not in self.notes:
+                self.notes.append(note)
+            return None
+
     def _run(self) -> None:
         ctx = None
         session = None
@@ -229,7 +247,7 @@ class RelightWorker:
         since = time.perf_counter()
         try:
             if self.backend == "gl":
-                ctx = self._make_context()  # made current on this thread only
+                ctx = self._gl_or_numpy()  # made current on this thread only
             self._set("idle", "waiting for a cache")
             while True:
                 block = session is None or level >= LEVELS

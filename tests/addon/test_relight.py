@@ -482,19 +482,27 @@ def test_the_context_is_made_on_the_worker_thread() -> None:
     assert w.status.state == "stopped"
 
 
-def test_a_context_that_cannot_be_made_stops_the_worker_with_an_error() -> None:
+def test_without_a_gl_context_relighting_falls_back_to_numpy() -> None:
+    """No OpenGL 4.3 here (macOS stops at 4.1, a headless box may have no EGL): the
+    worker relights with the numpy backend, ray-traced shadows on the CPU, and says so."""
     def make() -> object:
         raise RuntimeError("EGL: no display")
 
     factory = Factory()
-    w = RelightWorker(backend="gl", context_factory=make, session_factory=factory).start()
-    wait_for(lambda: not w.alive, "the worker to end")
-    st = w.status
-    assert st.state == "error" and st.message == "relighting stopped: EGL: no display"
-    assert w.latest() is None
-    w.load("cache", _target())  # nobody takes it: no session is ever made
-    w.stop()
-    assert not w.alive and factory.sessions == []
+    w = RelightWorker(backend="gl", context_factory=make, session_factory=factory,
+                      shadow_mode="maps", shadow_device="gpu").start()
+    try:
+        w.load("cache", _target())
+        wait_for(_settled(w), "the load")
+        kw = factory.sessions[0].kwargs
+        assert kw["backend"] == "numpy" and kw["ctx"] is None
+        assert kw.get("shadow_mode", "rays") == "rays" and kw.get("shadow_device") != "gpu"
+        assert w.status.state != "error"
+        assert any("no OpenGL 4.3 context (EGL: no display)" in n and "numpy" in n
+                   for n in w.notes)
+    finally:
+        w.stop()
+    assert not w.alive
 
 
 def test_the_edit_log_keeps_the_last_twenty() -> None:

@@ -101,6 +101,10 @@ def test_the_context_factory_says_why_no_context_was_made(monkeypatch) -> None:
     with pytest.raises(gl_context.GLError, match="cannot create an OpenGL 4.6 context "
                                                  "through EGL: no EGL device"):
         gl_context.create_context(require=460)
+    # EGL on Linux only: glcontext's Windows and macOS wheels have wgl / darwin alone.
+    assert gl_context.context_backend("linux") == "egl"
+    assert gl_context.context_backend("win32") is None
+    assert gl_context.context_backend("darwin") is None
     # One place makes contexts; the rasteriser's own errors are GL errors too.
     assert not hasattr(raster, "create_context")
     assert issubclass(raster.RasterError, gl_context.GLError)
