@@ -13,7 +13,7 @@ def cmd_cycles(args: argparse.Namespace) -> int:
 
     try:
         report = render_cycles(args.scene, args.output, spp=args.spp,
-                               res=parse_res(args.res), seed=args.seed)
+                               res=parse_res(args.res), seed=args.seed, camera=args.camera)
     except CyclesError as exc:
         raise CommandError(str(exc)) from exc
     emit(args, {"command": "cycles", **report},
@@ -29,4 +29,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
     s.add_argument("--spp", type=int, default=64)
     s.add_argument("--res", help="WxH (default: the scene's)")
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--camera", metavar="PRIM",
+                   help="USD stages: the camera's prim path (default: the stage's first "
+                        "render camera)")
     s.set_defaults(func=cmd_cycles)

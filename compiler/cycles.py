@@ -23,12 +23,13 @@ class DenoiserUnavailable(CyclesError):
 
 def render_cycles(scene: str, output: str, spp: int = 64, res: tuple[int, int] | None = None,
                   seed: int = 0, time_limit: float = 0.0, timeout: float = 3600.0,
-                  denoise: bool = False) -> dict:
+                  denoise: bool = False, camera: str | None = None) -> dict:
     """Render ``scene`` with Cycles (direct lighting, matched settings) to an EXR.
 
     ``denoise``: denoise with OpenImageDenoise as an artist's viewport does (albedo and
     normal guiding passes, the viewport's default prefilter ``FAST`` and quality
     ``BALANCED``; the child's ``DENOISE``); ``render_s`` then includes the denoising.
+    ``camera``: a USD stage's camera prim path (default: its first render camera).
     Raises :class:`DenoiserUnavailable` when the build has no OpenImageDenoise.  Returns
     the child's report: ``{"output", "spp", "render_s", "resolution", "denoise"}``
     (``denoise``: the denoiser settings used, or None).
@@ -43,6 +44,8 @@ def render_cycles(scene: str, output: str, spp: int = 64, res: tuple[int, int] |
         cmd += ["--time-limit", str(time_limit)]
     if denoise:
         cmd.append("--denoise")
+    if camera:
+        cmd += ["--camera", str(camera)]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired as exc:

@@ -1,13 +1,19 @@
 """Cycles renders with settings matched to Lightspeed's (run in a subprocess).
 
-``python -m lightspeed.addon.engine.cycles_batch SCENE.blend OUT.exr [--spp N]
-[--res WxH] [--seed S] [--time-limit SECONDS] [--denoise]`` opens the file with auto-run
-scripts off, sets Cycles to direct lighting only (no diffuse, glossy, transmission or
+``python -m lightspeed.addon.engine.cycles_batch SCENE OUT.exr [--spp N]
+[--res WxH] [--seed S] [--time-limit SECONDS] [--denoise] [--camera PRIM]`` opens the file
+(a ``.blend`` with auto-run scripts off, or a USD stage imported with Blender's own
+``wm.usd_import`` into an empty scene with a black world, as an artist would: then the
+scene camera is the stage's camera as :func:`lightspeed.compiler.usd.foreign.stage_camera`
+chooses it, ``--camera`` naming its prim path, and the resolution is the one ``read_usd``
+gives the bake), sets Cycles to direct lighting only (no diffuse, glossy, transmission or
 volume bounces; transparent bounces kept so layered transparency still matches), no
 denoising (``--denoise``: OpenImageDenoise with the :data:`DENOISE` settings), no
 adaptive sampling, a fixed seed, the scene's own camera and pixel filter, and writes
 the Combined pass as a linear float EXR.  A JSON line with the render time goes to
-stdout.  Exit status 4: ``--denoise`` but this Blender build has no OpenImageDenoise.
+stdout.  Exit status 3: the scene cannot be opened; 4: ``--denoise`` but this Blender
+build has no OpenImageDenoise; 5: a USD stage without a camera (or ``--camera`` names no
+camera of it).
 """
 
 from __future__ import annotations
@@ -15,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 
@@ -28,6 +35,75 @@ DENOISE: dict[str, object] = {"denoiser": "OPENIMAGEDENOISE",
                               "denoising_use_gpu": False}
 #: Exit status when ``--denoise`` is asked of a build without OpenImageDenoise.
 EXIT_NO_DENOISER = 4
+#: Exit status for a USD stage Cycles cannot be pointed at: no camera, or ``--camera``
+#: names none of its cameras.
+EXIT_NO_CAMERA = 5
+USD_EXTENSIONS = (".usd", ".usda", ".usdc", ".usdz")
+
+
+class NoCamera(RuntimeError):
+    """The USD stage gives Cycles no camera to render through (the message says why)."""
+
+
+def _base_name(name: str) -> str:
+    """A Blender name without its ``.001`` style de-duplication suffix."""
+    return re.sub(r"\.\d{3}$", "", name)
+
+
+def black_world(scene) -> None:
+    """Give ``scene`` a black world before a USD import: Blender's importer turns a
+    DomeLight into the scene's world only where the scene has one (an artist's default
+    scene does), and a stage without a dome then lights nothing, as ``read_usd`` reads
+    it."""
+    import bpy
+
+    world = bpy.data.worlds.new("World")
+    world.color = (0.0, 0.0, 0.0)
+    tree = getattr(world, "node_tree", None)
+    background = tree.nodes.get("Background") if tree is not None else None
+    if background is not None:
+        background.inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)
+    scene.world = world
+
+
+def set_usd_camera(scene, stage_path: str, camera: str | None = None) -> tuple[str, object]:
+    """After ``wm.usd_import`` of ``stage_path``: make the stage's camera (``camera``: its
+    prim path) the scene camera; returns ``(prim path, StageCamera)``.
+
+    Blender's importer leaves ``scene.camera`` unset.  The prim is chosen with usd-core
+    exactly as the CLI's reader chooses it; the Blender object is the imported camera
+    named after the prim (or, where the importer merged a lone camera into its parent
+    transform, after the parent), the nearest to the prim's world position among several.
+    Raises :class:`NoCamera` with a message naming the file and what to do.
+    """
+    from lightspeed.compiler.scene import SnapshotError
+    from lightspeed.compiler.usd.foreign import stage_camera
+
+    try:
+        chosen = stage_camera(stage_path, camera)
+    except SnapshotError as exc:
+        raise NoCamera(str(exc)) from exc
+    if chosen is None:
+        raise NoCamera(f"{stage_path}: the USD stage has no camera, so Cycles has nothing "
+                       f"to render through; add a UsdGeom.Camera prim to the stage (its "
+                       f"first camera, or the RenderSettings' camera, is used)")
+    objects = [o for o in scene.objects if o.type == "CAMERA"]
+    parts = chosen.path.strip("/").split("/")
+    names = {parts[-1]} | ({parts[-2]} if len(parts) > 1 else set())
+    named = [o for o in objects if _base_name(o.name) in names]
+    candidates = named or objects
+    if not candidates:
+        raise NoCamera(f"{stage_path}: Blender's USD import made no camera object for "
+                       f"<{chosen.path}>")
+    want = chosen.matrix_world[:3, 3]
+
+    def distance(obj) -> float:
+        t = obj.matrix_world.translation
+        return sum((float(t[i]) - float(want[i])) ** 2 for i in range(3))
+
+    obj = min(candidates, key=distance)
+    scene.camera = obj
+    return chosen.path, chosen
 
 
 def has_oidn() -> bool:
@@ -93,6 +169,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--time-limit", type=float, default=0.0)
     p.add_argument("--denoise", action="store_true",
                    help="denoise with OpenImageDenoise (the DENOISE settings)")
+    p.add_argument("--camera", default=None,
+                   help="USD stages: prim path of the camera (default: the first render "
+                        "camera)")
     args = p.parse_args(argv)
     import bpy
 
@@ -105,9 +184,14 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.scene}: no such file", file=sys.stderr)
         return 3
     bpy.context.preferences.filepaths.use_scripts_auto_execute = False
+    is_usd = args.scene.lower().endswith(USD_EXTENSIONS)
+    if args.camera and not is_usd:
+        print(f"{args.scene}: --camera applies to USD stages only", file=sys.stderr)
+        return EXIT_NO_CAMERA
     try:
-        if args.scene.lower().endswith((".usd", ".usda", ".usdc")):
+        if is_usd:
             bpy.ops.wm.read_factory_settings(use_empty=True)
+            black_world(bpy.context.scene)
             bpy.ops.wm.usd_import(filepath=args.scene)
         else:
             bpy.ops.wm.open_mainfile(filepath=args.scene, load_ui=False, use_scripts=False)
@@ -118,11 +202,21 @@ def main(argv: list[str] | None = None) -> int:
     if args.res:
         w, h = args.res.lower().split("x")
         res = (int(w), int(h))
+    camera_path = None
+    if is_usd:
+        try:
+            camera_path, chosen = set_usd_camera(bpy.context.scene, args.scene, args.camera)
+        except NoCamera as exc:
+            print(str(exc), file=sys.stderr)
+            return EXIT_NO_CAMERA
+        if res is None:
+            res = chosen.resolution
     scene = bpy.context.scene
     configure(scene, args.spp, res, args.seed, args.time_limit, args.denoise)
     seconds = render_to(args.output)
     print(json.dumps({"output": args.output, "spp": args.spp, "render_s": seconds,
                       "denoise": DENOISE if args.denoise else None,
+                      "camera": camera_path,
                       "resolution": [scene.render.resolution_x * scene.render.resolution_percentage
                                      // 100,
                                      scene.render.resolution_y * scene.render.resolution_percentage

@@ -62,19 +62,24 @@ module writes the same and inverts them when reading):
   as Blender's (use_temperature, temperature_color = ``compiler.blackbody.blackbody_rgb``,
   the fit Cycles and Blender use).
 
-Blender's importer applies the same inverses to the files written here.  Reading other
-tools' stages also follows the schemas: a SphereLight with normalize=0 emits its
-intensity as radiance (power = pi * intensity * 4 pi r^2); metersPerUnit and upAxis
-(USD's fallbacks 0.01 and Y when unauthored) go into the world matrices (Y up turns +90
-degrees about X); camera lengths are tenths of a scene unit; polygons are fan
+Blender's importer applies the same inverses to the files written here.  Other tools'
+stages are read as Blender's importer builds them, not as the UsdLux spec reads them
+(``docs/usd.md`` lists every difference): power = pi * intensity (sun: 4 * intensity)
+with ``normalize`` as Blender's, whose Cycles factors for point lights (4 pi r^2) and
+suns (pi sin^2(angle / 2)) are folded into the energy; sphere light radii in scene units;
+spots only where a cone angle is authored; enableColorTemperature on at any temperature;
+implicit prims tessellated as Blender does, without material bindings.  metersPerUnit and
+upAxis (USD's fallbacks 0.01 and Y when unauthored) go into the world matrices (Y up
+turns +90 degrees about X); camera lengths are tenths of a scene unit; polygons are fan
 triangulated, left-handed faces flipped; missing normals are flat; time-sampled
 transforms become motion samples over the camera's shutter (Blender's default 0.5
 centred shutter when none is authored, with motion blur off).
 
 Modules: :mod:`.write` (the writer), :mod:`.read` (``read_usd``: our own stages, exactly),
 :mod:`.foreign` (other tools' stages from the standard schemas: a second frontend beside
-the Blender exporter), :mod:`.documents` (the ``lightspeed:<kind>`` documents both our
-writer and reader use) and :mod:`.common` (constants and conversions all of them share).
+the Blender exporter), :mod:`.implicit` (implicit prims as Blender's importer meshes
+them), :mod:`.documents` (the ``lightspeed:<kind>`` documents both our writer and reader
+use) and :mod:`.common` (constants and conversions all of them share).
 """
 
 from .common import USD_FORMAT_VERSION

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -19,18 +20,62 @@ from ..scene import (Attribute, Camera, Image, Instance, Light, Link, LinkSet, M
                      Node, NodeTree, SceneSnapshot, SnapshotError, Socket, World)
 from .common import (MM_PER_TENTH_METRE, NS, SUN_ANGLE_SCALE, SUN_INTENSITY_SCALE, as_float,
                      as_rgb, check_geometry, from_gf)
+from .implicit import IMPLICIT_TYPES, ImplicitError, tessellate, vertex_normals
 
-__all__ = ["read_foreign", "ForeignReader"]
+__all__ = ["read_foreign", "ForeignReader", "StageCamera", "stage_camera"]
 
 
-def read_foreign(stage: Usd.Stage, path: str, diagnostics: list[str]) -> SceneSnapshot:
+def read_foreign(stage: Usd.Stage, path: str, diagnostics: list[str],
+                 camera: str | None = None) -> SceneSnapshot:
     """Convert ``stage`` (opened from ``path``) from the standard schemas into a snapshot.
+
+    ``camera``: the prim path of the scene camera (default: the RenderSettings' camera,
+    else the stage's first camera).
 
     ``diagnostics`` is the list of messages so far; unsupported prims add theirs and it
     becomes ``snapshot.diagnostics``.  Bad data raises
     :class:`~lightspeed.compiler.scene.SnapshotError` naming the prim.
     """
-    return ForeignReader(stage, path, diagnostics).read()
+    return ForeignReader(stage, path, diagnostics, camera).read()
+
+
+@dataclass
+class StageCamera:
+    """The camera a foreign stage is seen through (what :func:`read_usd` reads)."""
+
+    #: Prim path of the camera.
+    path: str
+    #: Its world matrix in Blender's conventions (Z up, metres, no scale), 4x4.
+    matrix_world: np.ndarray
+    #: The render resolution read_usd gives the snapshot (RenderSettings, else 1920 wide
+    #: at the camera's aperture ratio).
+    resolution: tuple[int, int]
+
+
+def stage_camera(path: str, camera: str | None = None) -> StageCamera | None:
+    """The scene camera of the USD stage at ``path`` as :func:`read_usd` chooses it
+    (``camera``: a prim path; default: the RenderSettings' camera, else the first camera
+    in stage order), or None when the stage has no camera.  Raises
+    :class:`~lightspeed.compiler.scene.SnapshotError` when ``camera`` is not a camera of
+    the stage or the stage cannot be opened."""
+    path = os.fspath(path)
+    try:
+        stage = Usd.Stage.Open(os.path.abspath(path))
+    except Exception as exc:  # noqa: BLE001 - pxr raises Tf.ErrorException and others
+        raise SnapshotError(f"{path}: cannot open USD stage ({exc})") from exc
+    if stage is None:
+        raise SnapshotError(f"{path}: cannot open USD stage")
+    reader = ForeignReader(stage, path, [], camera)
+    found = reader.collect()
+    rs = reader.render_settings(found["settings"])
+    prim, _ = reader.choose_camera(rs, found["cameras"])
+    if prim is None:
+        return None
+    reader.read_render(rs, [prim])
+    r = reader.snap.render
+    return StageCamera(path=str(prim.GetPath()),
+                       matrix_world=np.array(reader.snap.camera.matrix_world, np.float64),
+                       resolution=(int(r.resolution_x), int(r.resolution_y)))
 
 
 def _unique_key(name: str, used: set[str] | dict[str, Any]) -> str:
@@ -134,8 +179,10 @@ class ForeignReader:
     """Reads any stage from the standard schemas into Blender conventions (one reader per
     stage: :meth:`read` makes the snapshot)."""
 
-    def __init__(self, stage: Usd.Stage, path: str, diagnostics: list[str]) -> None:
+    def __init__(self, stage: Usd.Stage, path: str, diagnostics: list[str],
+                 camera: str | None = None) -> None:
         self.stage = stage
+        self.requested_camera = camera
         self.path = path
         self.diag = diagnostics
         self.mpu = float(UsdGeom.GetStageMetersPerUnit(stage)) or 1.0
@@ -208,15 +255,20 @@ class ForeignReader:
 
     # ---- main
 
-    def read(self) -> SceneSnapshot:
-        meshes, cameras, lights, domes, settings = [], [], [], [], []
+    def collect(self) -> dict[str, list[Usd.Prim]]:
+        """The prims this reader converts, by kind (``meshes``: meshes and implicit
+        prims, ``cameras``, ``lights``, ``domes``, ``settings``), in stage order;
+        invisible prims and guide or proxy purposes are pruned, unsupported prims noted
+        in the diagnostics."""
+        found: dict[str, list[Usd.Prim]] = {k: [] for k in (
+            "meshes", "cameras", "lights", "domes", "settings")}
         pred = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
         it = iter(Usd.PrimRange.Stage(self.stage, pred))
         for prim in it:
             t = prim.GetTypeName()
             if t in _PRUNED_TYPES or prim.IsA(UsdShade.NodeGraph) or prim.IsA(UsdShade.Shader):
                 if prim.IsA(UsdRender.Settings):
-                    settings.append(prim)
+                    found["settings"].append(prim)
                 it.PruneChildren()
                 continue
             if prim.IsA(UsdGeom.Imageable):
@@ -226,27 +278,40 @@ class ForeignReader:
                     it.PruneChildren()
                     continue
             if prim.IsA(UsdGeom.Mesh):
-                meshes.append(prim)
+                found["meshes"].append(prim)
                 if prim.HasAPI(UsdLux.LightAPI):
                     self.diag.append(f"skipped the light of mesh <{prim.GetPath()}>: mesh "
                                      f"lights are not supported")
+            elif t in IMPLICIT_TYPES:
+                found["meshes"].append(prim)
             elif prim.IsA(UsdGeom.Camera):
-                cameras.append(prim)
+                found["cameras"].append(prim)
             elif prim.IsA(UsdLux.DomeLight) or t == "DomeLight_1":
-                domes.append(prim)
+                found["domes"].append(prim)
             elif t in _LIGHT_TYPES:
-                lights.append(prim)
+                found["lights"].append(prim)
             elif t in _CONTAINER_TYPES:
                 continue
             else:
                 self.diag.append(f"skipped USD prim <{prim.GetPath()}>: type "
                                  f"'{t}' is not supported")
                 it.PruneChildren()
+        return found
+
+    def render_settings(self, settings: list[Usd.Prim]) -> Usd.Prim | None:
+        """The stage's RenderSettings prim: ``renderSettingsPrimPath``, else the first."""
         rs = settings[0] if settings else None
         sp = self.stage.GetMetadata("renderSettingsPrimPath") \
             if self.stage.HasMetadata("renderSettingsPrimPath") else ""
         if sp and self.stage.GetPrimAtPath(sp).IsA(UsdRender.Settings):
             rs = self.stage.GetPrimAtPath(sp)
+        return rs
+
+    def read(self) -> SceneSnapshot:
+        found = self.collect()
+        meshes, cameras, lights, domes = (found[k] for k in ("meshes", "cameras", "lights",
+                                                              "domes"))
+        rs = self.render_settings(found["settings"])
         self.read_render(rs, cameras)
         for prim in meshes:
             self.read_instance(prim)
@@ -265,10 +330,13 @@ class ForeignReader:
 
     # ---- render settings and camera
 
-    def read_render(self, rs: Usd.Prim | None, cameras: list[Usd.Prim]) -> None:
-        r = self.snap.render
-        r.frame = int(round(self.frame))
-        r.fps = float(self.stage.GetTimeCodesPerSecond())
+    def choose_camera(self, rs: Usd.Prim | None,
+                      cameras: list[Usd.Prim]) -> tuple[Usd.Prim | None, tuple[int, int] | None]:
+        """The scene camera and the authored resolution (None when not authored).
+
+        The camera is ``self.requested_camera`` when given (a prim path; an error when it
+        is not a camera), else the RenderSettings' camera, else the first camera in stage
+        order."""
         cam_prim = None
         resolution = None
         if rs is not None:
@@ -279,11 +347,28 @@ class ForeignReader:
             res = s.GetResolutionAttr().Get()
             if s.GetResolutionAttr().HasAuthoredValue() and res is not None:
                 resolution = (int(res[0]), int(res[1]))
-            par = s.GetPixelAspectRatioAttr().Get()
-            if par:
-                r.pixel_aspect_x, r.pixel_aspect_y = float(par), 1.0
+        if self.requested_camera:
+            want = self.stage.GetPrimAtPath(Sdf.Path(self.requested_camera)) \
+                if Sdf.Path.IsValidPathString(self.requested_camera) else None
+            if not want or not want.IsA(UsdGeom.Camera):
+                names = ", ".join(str(c.GetPath()) for c in cameras) or "none"
+                raise SnapshotError(
+                    f"{self.path}: --camera {self.requested_camera} is not a camera prim of "
+                    f"the stage (its cameras: {names})")
+            cam_prim = want
         if cam_prim is None and cameras:
             cam_prim = cameras[0]
+        return cam_prim, resolution
+
+    def read_render(self, rs: Usd.Prim | None, cameras: list[Usd.Prim]) -> None:
+        r = self.snap.render
+        r.frame = int(round(self.frame))
+        r.fps = float(self.stage.GetTimeCodesPerSecond())
+        if rs is not None:
+            par = UsdRender.Settings(rs).GetPixelAspectRatioAttr().Get()
+            if par:
+                r.pixel_aspect_x, r.pixel_aspect_y = float(par), 1.0
+        cam_prim, resolution = self.choose_camera(rs, cameras)
         for c in cameras:
             if c != cam_prim:
                 self.diag.append(f"skipped camera <{c.GetPath()}>: the scene camera is "
@@ -370,7 +455,7 @@ class ForeignReader:
                 if stack:
                     parts.append((str(p.GetPath().MakeRelativePath(prim.GetPath())), n,
                                   stack[0].layer.identifier, str(stack[0].path)))
-        return ("specs", tuple(sorted(parts)))
+        return ("specs", prim.GetTypeName(), tuple(sorted(parts)))
 
     def read_instance(self, prim: Usd.Prim) -> None:
         key = self.geometry_key(prim)
@@ -384,7 +469,14 @@ class ForeignReader:
         name, uncovered, n_subsets = known
         binding = UsdShade.MaterialBindingAPI(prim)
         materials = []
-        if n_subsets:
+        if prim.GetTypeName() in IMPLICIT_TYPES:
+            # Blender 5.0.1's importer binds no material to the meshes it makes of
+            # implicit prims (they render with Blender's default surface): nor does this.
+            if binding.ComputeBoundMaterial()[0]:
+                self.diag.append(f"{prim.GetTypeName().lower()} <{prim.GetPath()}>: material "
+                                 f"binding ignored (Blender's USD import binds none to "
+                                 f"implicit prims)")
+        elif n_subsets:
             for sub in binding.GetMaterialBindSubsets():
                 materials.append(self.bound_material(sub.GetPrim()))
             if uncovered:
@@ -404,13 +496,28 @@ class ForeignReader:
         self.instance_paths.append((str(prim.GetPath()), obj))
 
     def read_mesh(self, prim: Usd.Prim) -> tuple[Mesh, list[np.ndarray], bool]:
-        um = UsdGeom.Mesh(prim)
         t = self.time
-        pts = um.GetPointsAttr().Get(t)
-        points = np.array(pts if pts is not None else [], dtype=np.float32).reshape(-1, 3)
-        counts = np.array(um.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
-        idx = np.array(um.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
         where = str(prim.GetPath())
+        implicit = None
+        if prim.GetTypeName() in IMPLICIT_TYPES:
+            try:
+                implicit = tessellate(prim, t)
+            except ImplicitError as exc:
+                raise self.err(prim, str(exc)) from exc
+            points, counts, idx = implicit.points, implicit.counts, implicit.indices
+            um = None
+            for name in ("radius", "size", "height", "width", "length", "radiusTop",
+                         "radiusBottom"):
+                a = prim.GetAttribute(name)
+                if a and a.ValueMightBeTimeVarying():
+                    self.diag.append(f"{prim.GetTypeName().lower()} <{where}>: animated "
+                                     f"{name} read at frame {self.frame:g}")
+        else:
+            um = UsdGeom.Mesh(prim)
+            pts = um.GetPointsAttr().Get(t)
+            points = np.array(pts if pts is not None else [], dtype=np.float32).reshape(-1, 3)
+            counts = np.array(um.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
+            idx = np.array(um.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
         if counts.sum() != len(idx):
             raise self.err(prim, f"faceVertexCounts add up to {int(counts.sum())} but "
                                  f"faceVertexIndices has {len(idx)} entries")
@@ -418,7 +525,7 @@ class ForeignReader:
             f = int(np.flatnonzero(counts < 3)[0])
             raise self.err(prim, f"face {f} has {int(counts[f])} vertices (at least 3 needed)")
         check_geometry(where, points, idx)
-        if um.GetPointsAttr().ValueMightBeTimeVarying():
+        if um is not None and um.GetPointsAttr().ValueMightBeTimeVarying():
             self.diag.append(f"mesh <{where}>: deforming points read at frame {self.frame:g} "
                              f"(deformation motion blur is not supported)")
         # Fan triangulation in corner indices: face f, corners start[f] + (0, j+1, j+2).
@@ -430,7 +537,7 @@ class ForeignReader:
         s = start[face_of_tri]
         corners = np.stack([s, s + j + 1, s + j + 2], axis=1) if len(j) else \
             np.zeros((0, 3), np.int64)
-        if um.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
+        if um is not None and um.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
             corners = corners[:, [0, 2, 1]]  # Blender's front faces wind counter-clockwise
         tris = idx[corners].astype(np.int32) if len(corners) else np.zeros((0, 3), np.int32)
         n_tri = len(tris)
@@ -467,7 +574,10 @@ class ForeignReader:
         pvs = UsdGeom.PrimvarsAPI(prim)
         normals = None
         npv = pvs.GetPrimvar("normals")
-        if npv and npv.HasAuthoredValue():
+        if implicit is not None:
+            if implicit.smooth:  # Blender's vertex normals, as its import shades them
+                normals = vertex_normals(points, counts, idx)[tris]
+        elif npv and npv.HasAuthoredValue():
             normals = per_corner(npv, "normals")
         elif um.GetNormalsAttr().HasAuthoredValue():
             normals = spread(um.GetNormalsAttr().Get(t), um.GetNormalsInterpolation(), 1,
@@ -706,10 +816,10 @@ class ForeignReader:
         lt.diffuse_factor = float(g(api.GetDiffuseAttr(), 1.0))
         lt.specular_factor = float(g(api.GetSpecularAttr(), 1.0))
         if bool(g(api.GetEnableColorTemperatureAttr(), False)):
-            # 6500 K is USD's white point (and what Blender 5.0.1 writes for every light,
-            # temperature on or not): only other temperatures become Blender's.
+            # As Blender's importer: enableColorTemperature turns Blender's temperature on
+            # at whatever temperature, 6500 K included (Blender's 6500 K is not white).
             k = float(g(api.GetColorTemperatureAttr(), 6500.0))
-            if k != 6500.0 and math.isfinite(k):
+            if math.isfinite(k):
                 lt.use_temperature, lt.temperature = True, k
                 lt.temperature_color = blackbody_rgb(k)
         if not all(map(math.isfinite, (intensity, lt.exposure))):
@@ -719,21 +829,30 @@ class ForeignReader:
         lt.matrix_world = m
         if t == "SphereLight":
             sl = UsdLux.SphereLight(prim)
+            # Blender's importer keeps the radius in scene units and Cycles applies no
+            # transform scale to a point light's radius: neither does this reader.
             r = 0.0 if g(sl.GetTreatAsPointAttr(), False) else float(g(sl.GetRadiusAttr(), 0.5))
-            lt.radius = r * self.mpu
-            # normalize=1: power = pi * intensity (what Blender writes: W / pi);
-            # otherwise the radiance is the intensity over a sphere of area 4 pi r^2.
-            area = 4.0 * math.pi * lt.radius ** 2
-            lt.energy = math.pi * intensity * (1.0 if normalize or area == 0 else area)
+            lt.radius = r
+            # Blender: power = pi * intensity with normalize as authored.  Cycles' point
+            # light without normalize emits 4 pi r^2 times what it does with it, 4 times
+            # at r = 0 (measured with Cycles 5.0.1), which the snapshot's (always
+            # normalised) point light carries in its energy.
+            factor = 1.0 if normalize else (4.0 * math.pi * r * r if r > 0 else 4.0)
+            lt.energy = math.pi * intensity * factor
             lt.type = "POINT"
-            if prim.HasAPI(UsdLux.ShapingAPI):
+            cone = UsdLux.ShapingAPI(prim).GetShapingConeAngleAttr() \
+                if prim.HasAPI(UsdLux.ShapingAPI) else None
+            if cone is not None and cone.HasAuthoredValue():
+                # A spot only where the cone angle is authored (as Blender's importer);
+                # spot_size is twice the angle, unclamped, as Blender stores it.
                 sh = UsdLux.ShapingAPI(prim)
                 lt.type = "SPOT"
-                lt.spot_size = math.radians(2.0 * float(g(sh.GetShapingConeAngleAttr(), 90.0)))
-                lt.spot_size = min(lt.spot_size, math.pi)
+                lt.spot_size = math.radians(2.0 * float(g(cone, 90.0)))
                 lt.spot_blend = float(g(sh.GetShapingConeSoftnessAttr(), 0.0))
+            if prim.HasAPI(UsdLux.ShapingAPI):
+                sh = UsdLux.ShapingAPI(prim)
                 if float(g(sh.GetShapingFocusAttr(), 0.0)) != 0.0:
-                    self.diag.append(f"{where}: shaping focus ignored")
+                    self.diag.append(f"{where}: shaping focus ignored (as Blender's import)")
                 if sh.GetShapingIesFileAttr().HasAuthoredValue():
                     self.diag.append(f"{where}: IES profile ignored")
         elif t in ("RectLight", "DiskLight"):
@@ -755,9 +874,15 @@ class ForeignReader:
                 self.diag.append(f"{where}: shaping of an area light ignored")
         elif t == "DistantLight":
             lt.type = "SUN"
-            lt.energy = SUN_INTENSITY_SCALE * intensity
             lt.angle = math.radians(SUN_ANGLE_SCALE * float(g(UsdLux.DistantLight(prim)
                                                                  .GetAngleAttr(), 0.53)))
+            # Blender: strength = 4 * intensity with normalize as authored; Cycles' sun
+            # without normalize gives pi sin^2(angle / 2) of the irradiance it gives with
+            # it (1 at angle 0; measured with Cycles 5.0.1), carried in the energy of the
+            # snapshot's (always normalised) sun.
+            half = 0.5 * lt.angle
+            factor = 1.0 if normalize or half == 0.0 else math.pi * math.sin(half) ** 2
+            lt.energy = SUN_INTENSITY_SCALE * intensity * factor
         if prim.HasAPI(UsdLux.ShadowAPI):
             lt.cast_shadow = bool(g(UsdLux.ShadowAPI(prim).GetShadowEnableAttr(), True))
         lt.receivers = self.link_set(api.GetLightLinkCollectionAPI(), lt.name, "lightLink")
@@ -787,8 +912,12 @@ class ForeignReader:
         dome = UsdLux.DomeLight(prim)
         g = lambda a, fb: fb if a.Get(self.time) is None else a.Get(self.time)  # noqa: E731
         color = as_rgb(g(dome.GetColorAttr(), (1.0, 1.0, 1.0)), (1.0, 1.0, 1.0))
-        strength = float(g(dome.GetIntensityAttr(), 1.0)) * 2.0 ** float(
-            g(dome.GetExposureAttr(), 0.0))
+        # Blender's importer sets the Background strength to the intensity and ignores
+        # the exposure (measured with bpy 5.0.1): so does this reader.
+        strength = float(g(dome.GetIntensityAttr(), 1.0))
+        if float(g(dome.GetExposureAttr(), 0.0)) != 0.0:
+            self.diag.append(f"dome light <{prim.GetPath()}>: exposure ignored (as "
+                             f"Blender's import)")
         name = self.blender_name(prim, "data_name") or prim.GetName()
         tree = NodeTree(name=name, nodes=[
             Node(name="Background", type="ShaderNodeBackground",

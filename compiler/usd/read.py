@@ -18,7 +18,8 @@ from .foreign import read_foreign
 __all__ = ["read_usd"]
 
 
-def read_usd(path: str, standard_only: bool = False) -> SceneSnapshot:
+def read_usd(path: str, standard_only: bool = False,
+             camera: str | None = None) -> SceneSnapshot:
     """Read a USD stage into a snapshot.
 
     A file written by :func:`write_usd` comes back exactly as it was written.  Any other
@@ -27,6 +28,11 @@ def read_usd(path: str, standard_only: bool = False) -> SceneSnapshot:
     Z up, metres, Blender light units, Principled BSDF node trees.  Unsupported prims are
     skipped with a line in ``snapshot.diagnostics``; bad data raises
     :class:`~lightspeed.compiler.scene.SnapshotError` naming the prim.
+
+    ``camera``: the prim path of the scene camera of a stage from another tool (default:
+    the RenderSettings' camera, else the first camera in stage order).  A stage written
+    by :func:`write_usd` keeps the camera it was written with; naming another one there
+    is an error.
     """
     path = os.fspath(path)
     if not os.path.exists(path):
@@ -49,11 +55,23 @@ def read_usd(path: str, standard_only: bool = False) -> SceneSnapshot:
         if attr and attr.HasAuthoredValue():
             version = attr.Get()
             if version == USD_FORMAT_VERSION:
-                return _read_lightspeed(stage, path)
+                snap = _read_lightspeed(stage, path)
+                if camera and camera != _stored_camera_path(stage):
+                    raise SnapshotError(
+                        f"{path}: written by Lightspeed with the camera "
+                        f"{_stored_camera_path(stage) or '(none)'}; --camera {camera} "
+                        f"applies to stages from other tools only")
+                return snap
             diagnostics.append(
                 f"{path}: lightspeed data format {version}, this build reads "
                 f"{USD_FORMAT_VERSION}; read from the standard USD schemas instead")
-    return read_foreign(stage, path, diagnostics)
+    return read_foreign(stage, path, diagnostics, camera)
+
+
+def _stored_camera_path(stage: Usd.Stage) -> str | None:
+    """The camera prim path recorded in a Lightspeed stage's index."""
+    doc, _ = load_doc(stage.GetPrimAtPath(ROOT), "scene")
+    return doc.get("index", {}).get("camera") or None
 
 
 def _read_lightspeed(stage: Usd.Stage, path: str) -> SceneSnapshot:

@@ -400,6 +400,9 @@ class _Writer:
         elif lt.type == "SUN":
             ul = UsdLux.DistantLight.Define(stage, path)
             ul.CreateAngleAttr(math.degrees(lt.angle) / SUN_ANGLE_SCALE)
+            # Snapshot suns are normalised (Blender's default); without normalize
+            # Blender's importer and Cycles would dim them by the sun's solid angle.
+            ul.CreateNormalizeAttr(True)
             ul.CreateIntensityAttr(float(lt.energy) / SUN_INTENSITY_SCALE)
         else:
             ul = None  # an unknown type only travels in its JSON

@@ -157,4 +157,5 @@ def test_blender_exported_temperature(tmp_path):
     assert warm.use_temperature and warm.temperature == 3000.0
     assert warm.temperature_color == pytest.approx(
         tuple(bpy.data.lights["Warm"].temperature_color), abs=1e-5)
-    assert not s.light("Plain").use_temperature  # 6500 K reads as USD's white
+    plain = s.light("Plain")  # enableColorTemperature: on at 6500 K, as Blender imports it
+    assert plain.use_temperature and plain.temperature == 6500.0

@@ -630,7 +630,8 @@ def test_foreign_stage_reads_into_blender_conventions(tmp_path):
     path = str(tmp_path / "other.usda")
     _foreign_stage(path)
     s = read_usd(path)
-    assert any("/World/Box" in d and "Cube" in d for d in s.diagnostics)
+    # issue 17: an implicit Cube is meshed as Blender's importer meshes it
+    assert s.meshes[s.instance("Box").mesh].triangle_count == 12
     quad_inst = s.instance("Quad")
     quad = s.meshes[quad_inst.mesh]
     assert quad.triangle_count == 2
@@ -689,12 +690,14 @@ def test_foreign_stage_reads_into_blender_conventions(tmp_path):
     # Blender 5.0.1's temperature_color for 3000 K (bpy)
     assert bulb.temperature_color == pytest.approx((1.770841, 0.844285, 0.272223), abs=1e-5)
     panel = s.light("Panel")
-    assert not panel.use_temperature and panel.temperature_color == (1.0, 1.0, 1.0)
+    # enableColorTemperature at 6500 K: on, as Blender's importer sets it (issue 17)
+    assert panel.use_temperature and panel.temperature == 6500.0
     assert (panel.type, panel.shape, panel.size, panel.size_y) == ("AREA", "RECTANGLE", 2, 0.5)
     assert panel.energy == pytest.approx(20.0 * math.pi) and panel.normalize
     sun = s.light("Sun")
     assert sun.type == "SUN"
-    assert sun.energy == pytest.approx(10.0)  # Blender writes strength / 4
+    # strength = 4 * intensity, not normalized: Cycles' pi sin^2(angle / 2) (issue 17)
+    assert sun.energy == pytest.approx(10.0 * math.pi * math.sin(math.radians(0.5)) ** 2)
     assert sun.angle == pytest.approx(math.radians(1.0))  # and half the angle
     np.testing.assert_allclose(sun.direction, [0, math.sin(math.radians(30)),
                                                -math.cos(math.radians(30))], atol=1e-12)
@@ -723,7 +726,7 @@ def test_y_up_centimetre_stage_converts_to_z_up_metres(tmp_path):
     spot = s.light("Spot")
     np.testing.assert_allclose(spot.location, [0.01, -0.03, 0.02], atol=1e-12)
     np.testing.assert_allclose(np.linalg.norm(spot.matrix_world[:3, :3], axis=0), 1.0)
-    assert spot.radius == pytest.approx(0.0025)
+    assert spot.radius == pytest.approx(0.25)  # scene units, as Blender and Cycles (issue 17)
     assert s.light("Panel").size == pytest.approx(0.02)
     # the camera looked down USD's -Z, which is Blender's +Y after the Y-up turn
     np.testing.assert_allclose(-s.camera.matrix_world[:3, 2], [0, 1, 0], atol=1e-12)
@@ -807,11 +810,9 @@ def test_unknown_prims_are_skipped_with_a_diagnostic(tmp_path):
     UsdGeom.SetStageMetersPerUnit(stage, 1.0)
     UsdGeom.BasisCurves.Define(stage, "/World/Hair")
     UsdLux.CylinderLight.Define(stage, "/World/Tube")
-    UsdGeom.Sphere.Define(stage, "/World/Ball")
     stage.GetRootLayer().Save()
     s = read_usd(path)
-    for p, t in (("/World/Hair", "BasisCurves"), ("/World/Tube", "CylinderLight"),
-                 ("/World/Ball", "Sphere")):
+    for p, t in (("/World/Hair", "BasisCurves"), ("/World/Tube", "CylinderLight")):
         assert any(f"<{p}>" in d and t in d for d in s.diagnostics), s.diagnostics
     assert s.meshes == {} and s.lights == []
 
