@@ -8,7 +8,8 @@ from .common import EXIT_OK, CommandError, emit
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    """Statistics of a cache: compression (Figures 5, 10), what the scene needs, timings."""
+    """Statistics of a cache: compression (Figures 5, 10), what the scene needs, timings
+    and, where the bake recorded them, time and memory per stage."""
     from lightspeed.compiler.bake.cache import CacheError, read_manifest
 
     try:
@@ -37,6 +38,10 @@ def cmd_info(args: argparse.Namespace) -> int:
         lines += format_report(needs["report"])
     lines.append("  timings: " + ", ".join(f"{k}={v:.3f}" for k, v in m.get("timings", {})
                                            .items()))
+    if st.get("profile"):  # time and memory per stage (caches before it have none)
+        from lightspeed.compiler.stats import format_profile
+
+        lines += format_profile(st["profile"])
     emit(args, {"command": "info", "cache": args.cache, **m}, "\n".join(lines))
     return EXIT_OK
 

@@ -1,6 +1,7 @@
 """The bake: a scene snapshot to deep and indirect framebuffers (paper sections 3-5).
 
-Steps, each timed:
+Steps, each timed (``timings``) and measured (``profile``: seconds and peak-RSS growth
+per stage and per part of the visibility stage, ``stats.StageMeter``):
 
 1. *compile*: every material a camera-visible triangle uses is lowered from its node tree
    and specialized for the editable inputs (``program.compile_material``); lights get
@@ -11,8 +12,8 @@ Steps, each timed:
 3. *IFB*: entries are coalesced, culled and ordered (grouped by material, each
    refinement level a prefix of each group);
 4. *deep framebuffer*: each material's static program runs (numpy) over its samples,
-   and the channels the dynamic part reads are compressed (constants inlined, duplicates
-   merged) and packed;
+   ``STATIC_CHUNK`` at a time, and the channels the dynamic part reads are compressed
+   (constants inlined, duplicates merged) and packed;
 5. *shadow geometry*: the casters' triangles and their BVH.
 
 :class:`BakeResult` keeps everything in memory; ``cache_io`` writes and reads it.
@@ -24,7 +25,7 @@ opacity evaluation, and shadow geometry is built only when some light casts shad
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Callable
 
 import numpy as np
@@ -34,6 +35,7 @@ from ..backends.numpy_backend import Env
 from ..passes.split import ChannelLayout, rebind_channels
 from ..program import CompiledMaterial, compile_material
 from ..scene import SceneSnapshot
+from ..stats import StageMeter
 from .compress import ChannelStorage, Compression, apply_storage, choose_storage, \
     compress_channels
 from .geometry import geometry_inputs
@@ -89,6 +91,9 @@ class BakeResult:
     timings: dict[str, float] = field(default_factory=dict)
     diagnostics: list[str] = field(default_factory=list)
     tiles: list = field(default_factory=list)  # tiles.Tile; one tile: not tiled
+    # Per stage: seconds and memory (``StageMeter.to_dict``); empty when loaded from a
+    # cache (the manifest's stats keep it).
+    profile: dict[str, Any] = field(default_factory=dict)
 
     @property
     def width(self) -> int:
@@ -101,9 +106,10 @@ class BakeResult:
         return self.ifb.height
 
     def stats(self) -> dict[str, Any]:
-        """Figures 5 and 10: channels per material, samples and entries."""
+        """Figures 5 and 10: channels per material, samples and entries; and, for a
+        fresh bake, ``profile``: time and memory per stage."""
         vs = self.visibility_stats
-        return {
+        out = {
             "resolution": [self.width, self.height],
             "subpixel_samples": vs["subpixel_samples"],
             "passes": vs["passes"],
@@ -131,6 +137,9 @@ class BakeResult:
                 "ops_dynamic": m.dynamic.op_count(),
             } for m in self.materials},
         }
+        if self.profile:
+            out["profile"] = self.profile
+        return out
 
 
 # --------------------------------------------------------------------------- scene setup
@@ -371,125 +380,159 @@ def check_resolution(ctx, scene: SceneSnapshot) -> None:
 def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
           shader_cache=None) -> BakeResult:
     timings: dict[str, float] = {}
+    meter = StageMeter()
     t0 = time.perf_counter()
-    progress("compile", 0.0)
-    names = used_materials(scene)
-    compiled, diagnostics = compile_scene_materials(scene, names, tuple(options.dynamic),
-                                                    shader_cache)
-    diagnostics = list(scene.diagnostics) + diagnostics + mesh_light_diagnostics(scene,
-                                                                                 compiled)
+    with meter.stage("compile"):
+        progress("compile", 0.0)
+        names = used_materials(scene)
+        compiled, diagnostics = compile_scene_materials(scene, names, tuple(options.dynamic),
+                                                        shader_cache)
+        diagnostics = list(scene.diagnostics) + diagnostics + mesh_light_diagnostics(scene,
+                                                                                     compiled)
     timings["compile_s"] = time.perf_counter() - t0
 
     # ---- visibility
     t1 = time.perf_counter()
-    progress("visibility", 0.1)
-    instances = tuple(i.name for i in scene.instances if i.visible_camera)
-    opaque = {n: material_is_opaque(compiled[n]) for n in names}
-    image_cache: dict[str, np.ndarray] = {}
-    opacity = None
-    if not all(opaque.values()):
-        tprog = {n: _transparency_program(compiled[n]) for n in names if not opaque[n]}
-        timings["opacity_s"] = 0.0  # part of visibility_s; only transparent scenes pay it
+    with meter.stage("visibility"):
+        progress("visibility", 0.1)
+        instances = tuple(i.name for i in scene.instances if i.visible_camera)
+        opaque = {n: material_is_opaque(compiled[n]) for n in names}
+        image_cache: dict[str, np.ndarray] = {}
+        opacity = None
+        if not all(opaque.values()):
+            tprog = {n: _transparency_program(compiled[n]) for n in names if not opaque[n]}
+            timings["opacity_s"] = 0.0  # part of visibility_s; only transparent scenes pay it
 
-        def opacity(inst_idx: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
-            t_op = time.perf_counter()
-            mat = sample_materials(scene, instances, inst_idx, tri, names)
-            out = np.ones((len(tri), 3))
-            for k in np.unique(mat):
-                name = names[k]
-                if opaque[name]:
-                    continue
-                sel = np.nonzero(mat == k)[0]
-                prog = tprog[name]
-                geom = geometry_inputs(scene, instances, inst_idx[sel], tri[sel], bary[sel],
-                                       _geom_names(prog))
-                env = Env(n=len(sel), geom=geom,
-                          images=load_images(scene, _images(prog), image_cache))
-                from ..backends.numpy_backend import evaluate, full
+            def opacity(inst_idx: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> np.ndarray:
+                t_op = time.perf_counter()
+                mat = sample_materials(scene, instances, inst_idx, tri, names)
+                out = np.ones((len(tri), 3))
+                for k in np.unique(mat):
+                    name = names[k]
+                    if opaque[name]:
+                        continue
+                    sel = np.nonzero(mat == k)[0]
+                    prog = tprog[name]
+                    geom = geometry_inputs(scene, instances, inst_idx[sel], tri[sel], bary[sel],
+                                           _geom_names(prog))
+                    env = Env(n=len(sel), geom=geom,
+                              images=load_images(scene, _images(prog), image_cache))
+                    from ..backends.numpy_backend import evaluate, full
 
-                t = full(np.asarray(evaluate(prog, env)["transparency"], np.float64),
-                         len(sel)).reshape(len(sel), -1)
-                out[sel] = 1.0 - np.clip(t, 0.0, 1.0)
-            timings["opacity_s"] += time.perf_counter() - t_op
-            return out
+                    t = full(np.asarray(evaluate(prog, env)["transparency"], np.float64),
+                             len(sel)).reshape(len(sel), -1)
+                    out[sel] = 1.0 - np.clip(t, 0.0, 1.0)
+                timings["opacity_s"] += time.perf_counter() - t_op
+                return out
 
-    vis: Visibility = run_hider(ctx, scene, HiderOptions(
-        spp=options.spp, shading_rate=options.shading_rate, max_layers=options.max_layers,
-        opacity_threshold=options.opacity_threshold, seed=options.seed), opacity=opacity)
+        vis: Visibility = run_hider(ctx, scene, HiderOptions(
+            spp=options.spp, shading_rate=options.shading_rate, max_layers=options.max_layers,
+            opacity_threshold=options.opacity_threshold, seed=options.seed), opacity=opacity,
+            meter=meter)
     timings["visibility_s"] = time.perf_counter() - t1
 
     # ---- IFB
     t2 = time.perf_counter()
-    progress("ifb", 0.5)
-    s_mat = sample_materials(scene, vis.instances, vis.sample_instance.astype(np.int64),
-                             vis.sample_triangle.astype(np.int64), names)
-    ifb = build_ifb(vis.width, vis.height, vis.entry_pixel, vis.entry_sample,
-                    vis.entry_weight, vis.background_weight, len(vis.sample_triangle),
-                    groups=s_mat, n_groups=len(names), min_weight=options.ifb_min_weight,
-                    stats=vis.stats)
-    order = ifb.order
-    s_inst = vis.sample_instance[order]
-    s_tri = vis.sample_triangle[order]
-    s_bary = vis.sample_bary[order]
+    with meter.stage("ifb"):
+        progress("ifb", 0.5)
+        s_mat = sample_materials(scene, vis.instances, vis.sample_instance.astype(np.int64),
+                                 vis.sample_triangle.astype(np.int64), names)
+        ifb = build_ifb(vis.width, vis.height, vis.entry_pixel, vis.entry_sample,
+                        vis.entry_weight, vis.background_weight, len(vis.sample_triangle),
+                        groups=s_mat, n_groups=len(names), min_weight=options.ifb_min_weight,
+                        stats=vis.stats)
+        # The IFB holds the entries now: free the hider's before the deep framebuffer.
+        vis = replace(vis, entry_pixel=vis.entry_pixel[:0].copy(),
+                      entry_sample=vis.entry_sample[:0].copy(),
+                      entry_weight=vis.entry_weight[:0].copy())
+        order = ifb.order
+        s_inst = vis.sample_instance[order]
+        s_tri = vis.sample_triangle[order]
+        s_bary = vis.sample_bary[order]
     timings["ifb_s"] = time.perf_counter() - t2
 
     # ---- deep framebuffer
     t3 = time.perf_counter()
-    progress("deep framebuffer", 0.6)
-    mats: list[MaterialBake] = []
-    for g, name in enumerate(names):
-        cm = compiled[name]
-        a, b = int(ifb.group_offsets[g]), int(ifb.group_offsets[g + 1])
-        geom = geometry_inputs(scene, vis.instances, s_inst[a:b], s_tri[a:b], s_bary[a:b],
-                               _geom_names(cm.static))
-        env = Env(n=b - a, geom=geom, images=load_images(scene, _images(cm.static),
-                                                         image_cache))
-        values = cm.bake(env) if b > a else {c.name: np.zeros(0) for c in cm.layout.channels}
-        from ..backends.numpy_backend import full as _full
-
-        vals = {c.name: _full(np.asarray(values[c.name]), b - a) if b > a
-                else np.zeros((0, c.size)) for c in cm.layout.channels}
-        comp = compress_channels(vals, list(cm.layout.names),
-                                 {c.name: c.size for c in cm.layout.channels})
-        if options.compress:
-            dyn, layout = rebind_channels(cm.dynamic, cm.layout, comp.constants,
-                                          comp.aliases)
-        else:
-            dyn, layout = cm.dynamic, cm.layout
-        packed = layout.pack({n: vals[n] for n in layout.names}, b - a)
-        bad = ~np.isfinite(packed)
-        if bad.any():
-            row, col = np.argwhere(bad)[0]
-            chan = next(c.name for c in layout.channels if c.offset <= col < c.offset + c.size)
-            raise BakeError(f"material '{name}': cached channel '{chan}' is not finite at "
-                            f"{int(bad.any(axis=1).sum())} shading samples (NaN or Inf in a "
-                            f"texture or an input); fix the input")
-        # Per-channel storage (compress.choose_storage): float16 only where it holds the
-        # channel; ``packed`` stays the float32 view, float16 channels rounded as stored.
-        storage = choose_storage(layout, packed, options.half_channels)
-        diagnostics += storage.diagnostics(name)
-        packed = apply_storage(layout, packed, storage)
-        mats.append(MaterialBake(
-            name=name, lowered=cm.lowered, static=cm.static,
-            dynamic_params=frozenset(cm.dynamic_params), dynamic=dyn, layout=layout,
-            compression=comp,
-            channels=packed, start=a, count=b - a, prefix=[int(x) for x in ifb.group_prefix[g]],
-            opaque=opaque[name], storage=storage))
+    with meter.stage("deep_framebuffer"):
+        progress("deep framebuffer", 0.6)
+        mats: list[MaterialBake] = []
+        for g, name in enumerate(names):
+            cm = compiled[name]
+            a, b = int(ifb.group_offsets[g]), int(ifb.group_offsets[g + 1])
+            vals = static_values(cm, scene, vis.instances, s_inst[a:b], s_tri[a:b],
+                                 s_bary[a:b], image_cache)
+            comp = compress_channels(vals, list(cm.layout.names),
+                                     {c.name: c.size for c in cm.layout.channels})
+            if options.compress:
+                dyn, layout = rebind_channels(cm.dynamic, cm.layout, comp.constants,
+                                              comp.aliases)
+            else:
+                dyn, layout = cm.dynamic, cm.layout
+            packed = layout.pack({n: vals[n] for n in layout.names}, b - a)
+            bad = ~np.isfinite(packed)
+            if bad.any():
+                row, col = np.argwhere(bad)[0]
+                chan = next(c.name for c in layout.channels if c.offset <= col < c.offset + c.size)
+                raise BakeError(f"material '{name}': cached channel '{chan}' is not finite at "
+                                f"{int(bad.any(axis=1).sum())} shading samples (NaN or Inf in a "
+                                f"texture or an input); fix the input")
+            # Per-channel storage (compress.choose_storage): float16 only where it holds the
+            # channel; ``packed`` stays the float32 view, float16 channels rounded as stored.
+            storage = choose_storage(layout, packed, options.half_channels)
+            diagnostics += storage.diagnostics(name)
+            packed = apply_storage(layout, packed, storage)
+            mats.append(MaterialBake(
+                name=name, lowered=cm.lowered, static=cm.static,
+                dynamic_params=frozenset(cm.dynamic_params), dynamic=dyn, layout=layout,
+                compression=comp, channels=packed, start=a, count=b - a,
+                prefix=[int(x) for x in ifb.group_prefix[g]], opaque=opaque[name],
+                storage=storage))
     timings["deep_framebuffer_s"] = time.perf_counter() - t3
 
-    background = world_background(scene, diagnostics)
-    from .tiles import plan_tiles
+    with meter.stage("tiles"):
+        background = world_background(scene, diagnostics)
+        from .tiles import plan_tiles
 
-    per_sample = np.zeros(len(s_tri), dtype=np.int64)
-    for m in mats:
-        per_sample[m.start:m.start + m.count] = m.channels.itemsize * m.layout.scalars
-    tiles = plan_tiles(ifb, per_sample, int(options.memory_budget_mb * 2 ** 20))
+        per_sample = np.zeros(len(s_tri), dtype=np.int64)
+        for m in mats:
+            per_sample[m.start:m.start + m.count] = m.channels.itemsize * m.layout.scalars
+        tiles = plan_tiles(ifb, per_sample, int(options.memory_budget_mb * 2 ** 20))
     timings["total_s"] = time.perf_counter() - t0
     progress("done", 1.0)
     return BakeResult(scene=scene, options=options, visibility_stats=vis.stats, ifb=ifb,
                       materials=mats, sample_instance=s_inst, sample_triangle=s_tri,
                       sample_bary=s_bary, instances=vis.instances, background=background,
-                      timings=timings, diagnostics=diagnostics, tiles=tiles)
+                      timings=timings, diagnostics=diagnostics, tiles=tiles,
+                      profile=meter.to_dict())
+
+
+#: Shading samples a static program evaluates at once: its intermediate arrays are the
+#: bake's largest transient memory (4.5 GB for the demo at 1920x1080 all at once).
+STATIC_CHUNK = 1 << 17
+
+
+def static_values(cm: CompiledMaterial, scene: SceneSnapshot, instances: tuple[str, ...],
+                  inst: np.ndarray, tri: np.ndarray, bary: np.ndarray,
+                  image_cache: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The values of a material's cached channels at its shading samples, ``(n, size)``
+    per channel, the static program evaluated ``STATIC_CHUNK`` samples at a time (it
+    works sample by sample, so the values are those of one evaluation over all)."""
+    from ..backends.numpy_backend import full
+
+    n = len(tri)
+    if not n:
+        return {c.name: np.zeros((0, c.size)) for c in cm.layout.channels}
+    names = _geom_names(cm.static)
+    images = load_images(scene, _images(cm.static), image_cache)
+    parts: dict[str, list[np.ndarray]] = {c.name: [] for c in cm.layout.channels}
+    for s0 in range(0, n, STATIC_CHUNK):
+        s1 = min(n, s0 + STATIC_CHUNK)
+        geom = geometry_inputs(scene, instances, inst[s0:s1], tri[s0:s1], bary[s0:s1], names)
+        values = cm.bake(Env(n=s1 - s0, geom=geom, images=images))
+        for c in cm.layout.channels:
+            parts[c.name].append(full(np.asarray(values[c.name]), s1 - s0))
+        del values, geom
+    return {k: v[0] if len(v) == 1 else np.concatenate(v) for k, v in parts.items()}
 
 
 def world_background(scene: SceneSnapshot, diagnostics: list[str]) -> tuple[float, float, float]:

@@ -15,7 +15,9 @@ divide one grid), so a floor quad reaching behind the camera is as dense on scre
 the camera as far from it; vertices that two levels share are one shading sample.  Every
 subpixel sample then contributes to the pixels its filter reaches; weights are
 normalised per pixel by the filter mass of all subpixel samples (hit or not), so the
-result is the same linear combination Cycles estimates with its filter.
+result is the same linear combination Cycles estimates with its filter.  Entries are
+coalesced as they are made: each layer's pixel by pixel (a pixel's few candidates sorted
+on their own), the layers' sorted runs merged, so the cost is linear in the entries.
 
 The outputs are plain arrays, ready for the indirect framebuffer: shading samples
 (instance, triangle, barycentrics of the micro-vertex) and entries
@@ -32,6 +34,7 @@ from typing import Callable
 import numpy as np
 
 from ..scene import SceneSnapshot
+from ..stats import StageMeter
 from .camera import projection_matrix
 from .filters import pixel_filter
 from .raster import PassSample, Rasterizer
@@ -108,8 +111,11 @@ def _hit_levels(scene: SceneSnapshot, rast: Rasterizer, inst_idx: np.ndarray,
     proj = projection_matrix(cam, scene.render)
     w, h = scene.render.width, scene.render.height
     need = np.ones(len(tri))
-    for k in np.unique(inst_idx):
-        sel = np.nonzero(inst_idx == k)[0]
+    # Hits grouped by instance in one stable sort (each group ascending, as nonzero gives).
+    order = np.argsort(inst_idx, kind="stable")
+    kinds, starts = np.unique(inst_idx[order], return_index=True)
+    for k, lo, hi in zip(kinds.tolist(), starts.tolist(), starts[1:].tolist() + [len(order)]):
+        sel = order[lo:hi]
         inst = rast._by_name[rast.layout.instances[k]]
         mesh = scene.meshes[inst.mesh]
         c = mesh.positions[mesh.triangles[tri[sel]]].astype(np.float64)  # (n, 3, 3)
@@ -165,50 +171,237 @@ def _microvertex_refs(bary: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.n
     return ij, wts
 
 
-class _Entries:
-    """Raw IFB entries keyed by shading-sample key, coalesced as they accumulate."""
+#: Coalesced entries gathered before they are merged into the run: at least this many,
+#: and at least half as many as the run holds, so each merge is paid for by new entries.
+FLUSH_ENTRIES = 4_000_000
+#: Candidate entries (pixel x filter tap x micro-vertex) built at once by _splat_layer.
+SPLAT_CANDIDATES = 1 << 21
 
-    def __init__(self, npix: int, coalesce: bool) -> None:
+
+class _Entries:
+    """IFB entries ``(pixel, shading-sample id, weight)`` summed per (pixel, id).
+
+    Each layer brings one run of entries sorted by ``pixel * id_span + id`` and already
+    coalesced (``_splat_layer``); pending runs are merged into the run of everything
+    before them by a stable sort, which on sorted runs is a linear merge (timsort), and
+    equal entries summed.  Pending runs grow with the run, so each entry is merged a
+    bounded number of times: the cost is linear in the entries.
+
+    ``keyed``: shading samples are sparse int64 keys (micro-vertices), which
+    :meth:`ids` numbers densely in the order they arrive through a sorted key table;
+    otherwise they are hit indices, already dense, and their own ids.  Weights have one
+    column while every weight added is grey and three once one is not (earlier grey
+    rows are repeated, which is exact).
+    """
+
+    def __init__(self, npix: int, keyed: bool, meter: StageMeter | None = None) -> None:
         self.npix = npix
-        self.coalesce_enabled = coalesce
-        self.pix: list[np.ndarray] = []
-        self.key: list[np.ndarray] = []
+        self.keyed = keyed
+        self.meter = meter or StageMeter()
+        # Ids take the low bits of an int64 below the pixel.
+        self.id_span = 1 << (62 - max(int(npix), 1).bit_length())
+        self.comb: list[np.ndarray] = []
         self.w: list[np.ndarray] = []
         self.pending = 0
         self.raw = 0
+        self.flushes = 0
+        self.n_ids = 0
+        # Sorted distinct keys and their dense ids (keyed only).
+        self._table_key = np.zeros(0, np.int64)
+        self._table_id = np.zeros(0, np.int64)
+        # The merged run: sorted distinct ``pixel * id_span + id`` and summed weights.
+        self._run = np.zeros(0, np.int64)
+        self._run_w = np.zeros((0, 1))
 
-    def add(self, pix: np.ndarray, key: np.ndarray, w: np.ndarray) -> None:
-        self.pix.append(pix)
-        self.key.append(key)
+    def ids(self, key: np.ndarray) -> np.ndarray:
+        """Dense ids of ``key`` (any shape), adding keys not seen before to the table."""
+        if not self.keyed:
+            self.n_ids = max(self.n_ids, int(key.max()) + 1 if key.size else 0)
+            self._check_span()
+            return key
+        flat = key.reshape(-1)
+        tk = self._table_key
+        pos = np.searchsorted(tk, flat)
+        known = pos < len(tk)
+        known[known] = tk[pos[known]] == flat[known]
+        if not known.all():
+            new = np.unique(flat[~known])
+            at = np.searchsorted(tk, new)
+            first = len(self._table_id)
+            self._table_key = np.insert(tk, at, new)
+            self._table_id = np.insert(self._table_id, at,
+                                       np.arange(first, first + len(new), dtype=np.int64))
+            # Every key moves up by the new keys before it; a new key lands at its
+            # place in the old table plus its rank among the new ones: one search in
+            # the (small) new keys instead of the whole table.
+            pos += np.searchsorted(new, flat)
+            self.n_ids = len(self._table_id)
+            self._check_span()
+        return self._table_id[pos].reshape(key.shape)
+
+    def _check_span(self) -> None:
+        if self.n_ids > self.id_span:
+            raise ValueError(f"{self.n_ids} shading samples at {self.npix} pixels: the "
+                             f"hider handles at most {self.id_span}")
+
+    def add(self, comb: np.ndarray, w: np.ndarray, raw: int) -> None:
+        """Queue one sorted, coalesced run (``_splat_layer``'s) made of ``raw`` entries;
+        ``w`` is (n, 1) for grey weights or (n, 3)."""
+        self.comb.append(comb)
         self.w.append(w)
-        self.pending += len(pix)
-        self.raw += len(pix)
-        if self.coalesce_enabled and self.pending > 4_000_000:
-            self.coalesce()
+        self.pending += len(comb)
+        self.raw += raw
+        if self.pending >= max(FLUSH_ENTRIES, len(self._run) // 2):
+            with self.meter.stage("coalesce"):
+                self._flush()
 
-    def coalesce(self) -> None:
-        """Sum entries that share (pixel, key)."""
-        if not self.pix:
+    def _flush(self) -> None:
+        """Merge the pending runs into the run, summing equal entries."""
+        if not self.comb:
             return
-        pix = np.concatenate(self.pix)
-        key = np.concatenate(self.key)
-        w = np.concatenate(self.w)
-        if self.coalesce_enabled and len(pix):
-            ukey, kid = np.unique(key, return_inverse=True)
-            comb = kid.astype(np.int64) * self.npix + pix
-            ucomb, inv = np.unique(comb, return_inverse=True)
-            w = np.stack([np.bincount(inv, weights=w[:, c], minlength=len(ucomb))
-                          for c in range(w.shape[1])], axis=1)
-            pix = ucomb % self.npix
-            key = ukey[ucomb // self.npix]
-        self.pix, self.key, self.w = [pix], [key], [w]
-        self.pending = 0
+        self.flushes += 1
+        runs, ws = [self._run] + self.comb, [self._run_w] + self.w
+        self.comb, self.w, self.pending = [], [], 0
+        cols = max(x.shape[1] for x in ws)
+        comb = np.concatenate(runs)
+        w = np.concatenate([_columns(x, cols) for x in ws])
+        del runs, ws
+        self._run = self._run_w = None  # type: ignore[assignment] - freed before the merge
+        # Sorted runs: the stable sort (timsort) merges them in linear time.
+        order = np.argsort(comb, kind="stable")
+        comb = comb[order]
+        w = w[order]
+        del order
+        self._run, self._run_w = _sum_equal(comb, w)
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        self.coalesce()
-        if not self.pix:
-            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
-        return self.pix[0], self.key[0], self.w[0]
+    def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The entries: pixel, shading sample (index into the sorted distinct keys that
+        some entry uses), weight ((E, 1) or (E, 3)); and those keys.  Called once: the
+        entries are handed over."""
+        self._flush()
+        run, self._run = self._run, np.zeros(0, np.int64)
+        pix, ids = np.divmod(run, self.id_span)
+        del run
+        # A hit in the guard band registers keys no pixel uses: those are no samples.
+        used = np.bincount(ids, minlength=self.n_ids) > 0
+        if self.keyed:  # ids are in arrival order, samples in key order
+            used_sorted = used[self._table_id]
+            keys = self._table_key[used_sorted]
+            by_key = self._table_id[used_sorted]
+        else:
+            by_key = np.flatnonzero(used)
+            keys = by_key
+        rank = np.zeros(self.n_ids, dtype=np.int64)
+        rank[by_key] = np.arange(len(by_key), dtype=np.int64)
+        return pix, rank[ids], self._run_w, keys
+
+
+def _sum_equal(comb: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distinct values of the sorted ``comb`` and the sums of their weights."""
+    if len(comb) < 2:
+        return comb, w
+    first = np.empty(len(comb), dtype=bool)
+    first[0] = True
+    np.not_equal(comb[1:], comb[:-1], out=first[1:])
+    starts = np.flatnonzero(first)
+    del first
+    if len(starts) == len(comb):
+        return comb, w
+    return comb[starts], np.add.reduceat(w, starts, axis=0)
+
+
+def _columns(w: np.ndarray, cols: int) -> np.ndarray:
+    """``w`` with ``cols`` columns (a grey column repeated)."""
+    return w if w.shape[1] == cols else np.repeat(w, cols, axis=1)
+
+
+def _splat_layer(flt, offs: np.ndarray, margin: int, sx: np.ndarray, sy: np.ndarray,
+                 w: int, h: int, ids: np.ndarray, iw: np.ndarray, lw: np.ndarray,
+                 id_span: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """One layer's entries, coalesced: for every pixel, each micro-vertex (or hit) its
+    filter reaches, with the summed weight ``lw * (f * iw)``.
+
+    The layer's hits lie on the raster grid, one per subpixel sample: ``ids``, ``iw``
+    (``(gh, gw, K)``: shading-sample ids, -1 where no hit, and interpolation weights)
+    and ``lw`` (``(gh, gw, C)`` transmittance; ``iw`` and ``lw`` 0 where no hit) per
+    grid cell, ``sx``/``sy`` the raster position of each column/row.  The hit of cell
+    ``(gy, gx)`` lies in ``[gx - margin, gx - margin + 1]`` (its jitter is in [0, 1)),
+    so pixel ``px`` sees, through tap ``ox``, the hit of column ``px - ox + margin``:
+    the same pixels and filter weights (``f = weight_1d(px + 0.5 - hx) *
+    weight_1d(py + 0.5 - hy)``, kept where positive) as splatting hit by hit from
+    ``floor(hx)``, gathered pixel by pixel so that each pixel's few candidates are
+    sorted on their own instead of all entries at once.  Returns ``pixel * id_span +
+    id`` sorted, the weights (n, C) and the number of raw (uncoalesced) entries.
+    """
+    pad = max(int(offs[-1]) - margin, 0)  # taps may reach one cell past the guard band
+    if pad:
+        ids = np.pad(ids, ((pad, pad), (pad, pad), (0, 0)), constant_values=-1)
+        iw = np.pad(iw, ((pad, pad), (pad, pad), (0, 0)))
+        lw = np.pad(lw, ((pad, pad), (pad, pad), (0, 0)))
+        sx, sy = np.pad(sx, pad, mode="edge"), np.pad(sy, pad, mode="edge")
+    base = margin + pad  # the cell of pixel 0's own hit
+    k, cols = ids.shape[2], lw.shape[2]
+    px, py = np.arange(w), np.arange(h)
+    fx = {int(o): flt.weight_1d(px + 0.5 - sx[px - o + base]) for o in offs}
+    fy = {int(o): flt.weight_1d(py + 0.5 - sy[py - o + base]) for o in offs}
+    taps = [(oy, ox) for oy in fy for ox in fx if (fy[oy] > 0).any() and (fx[ox] > 0).any()]
+    n_cand = len(taps) * k
+    hit = (ids >= 0).any(axis=2)
+    hit_rows, hit_cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
+    none = np.zeros(0, np.int64), np.zeros((0, cols)), 0
+    if not n_cand or not len(hit_rows):
+        return none
+    # Only the pixels some hit reaches (a deep transparency layer may cover a corner):
+    # cell g serves pixel g - base + o through tap o.
+    oy_lo, oy_hi = min(t[0] for t in taps), max(t[0] for t in taps)
+    ox_lo, ox_hi = min(t[1] for t in taps), max(t[1] for t in taps)
+    y_lo, y_hi = max(0, hit_rows[0] - base + oy_lo), min(h, hit_rows[-1] - base + oy_hi + 1)
+    x_lo, x_hi = max(0, hit_cols[0] - base + ox_lo), min(w, hit_cols[-1] - base + ox_hi + 1)
+    if y_lo >= y_hi or x_lo >= x_hi:
+        return none
+    bw = x_hi - x_lo
+    rows = max(1, SPLAT_CANDIDATES // (bw * n_cand))
+    out_comb, out_w, raw = [], [], 0
+    for y0 in range(y_lo, y_hi, rows):
+        y1 = min(y_hi, y0 + rows)
+        if not hit[y0 - oy_hi + base:y1 - oy_lo + base].any():
+            continue
+        cid = np.empty((y1 - y0, bw, len(taps), k), dtype=np.int64)
+        cw = np.empty((y1 - y0, bw, len(taps), k, cols))
+        for t, (oy, ox) in enumerate(taps):
+            gy = slice(y0 - oy + base, y1 - oy + base)
+            gx = slice(x_lo - ox + base, x_hi - ox + base)
+            f = fx[ox][None, x_lo:x_hi] * fy[oy][y0:y1, None]
+            np.multiply(lw[gy, gx][:, :, None, :], (f[..., None] * iw[gy, gx])[..., None],
+                        out=cw[:, :, t])
+            if (f > 0).all():  # the usual case: the tap reaches every pixel of the block
+                cid[:, :, t] = ids[gy, gx]
+            else:
+                out = ~(f > 0)
+                cid[:, :, t] = np.where(out[..., None], -1, ids[gy, gx])
+                cw[:, :, t][out] = 0.0
+        cid = cid.reshape(-1, n_cand)
+        # Per pixel: its candidates by id (none, -1, first, with weight 0).
+        order = np.argsort(cid, axis=1)
+        order += np.arange(0, order.size, n_cand)[:, None]
+        order = order.reshape(-1)
+        cid = cid.reshape(-1)[order]
+        cw = cw.reshape(-1, cols)[order]
+        del order
+        first = cid >= 0
+        raw += int(first.sum())
+        first[1:] &= cid[1:] != cid[:-1]
+        first[::n_cand] = cid[::n_cand] >= 0  # a pixel's first candidate starts a run
+        starts = np.flatnonzero(first)
+        if not len(starts):
+            continue
+        # A run's sum takes in the next pixel's leading "none"s: their weights are 0.
+        out_w.append(np.add.reduceat(cw, starts, axis=0))
+        p = starts // n_cand
+        out_comb.append(((y0 + p // bw) * w + x_lo + p % bw) * id_span + cid[starts])
+    if not out_comb:
+        return np.zeros(0, np.int64), np.zeros((0, cols)), raw
+    return np.concatenate(out_comb), np.concatenate(out_w), raw
 
 
 def _splat(flt, offs: np.ndarray, hx: np.ndarray, hy: np.ndarray, w: int, h: int):
@@ -228,11 +421,13 @@ def _splat(flt, offs: np.ndarray, hx: np.ndarray, hy: np.ndarray, w: int, h: int
 
 def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
               opacity: OpacityFn | None = None,
-              passes: list[PassSample] | None = None) -> Visibility:
+              passes: list[PassSample] | None = None,
+              meter: StageMeter | None = None) -> Visibility:
     """Compute visibility for a scene: shading samples, filter-weighted entries, alpha.
 
     ``opacity`` gives the static opacity of hits; ``None`` means an opaque scene, which
-    renders a single depth layer (no peeling).
+    renders a single depth layer (no peeling).  ``meter`` records the hider's stages
+    (raster, opacity, dice, splat, coalesce, samples) nested in its open stage.
     """
     from .sampling import pass_samples, plan_for
 
@@ -250,13 +445,15 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     # Pixel p gets sample s when |p + 0.5 - x_s| <= radius in x and y.
     reach = int(math.ceil(flt.radius + 0.5))
     offs = np.arange(-reach, reach + 1)
-    entries = _Entries(npix, coalesce=diced)
+    meter = meter or StageMeter()
+    entries = _Entries(npix, keyed=diced, meter=meter)
     background = np.zeros((npix, 3))
     # Rate 0: every hit is its own shading sample (descriptor kept per hit).
     hit_inst, hit_tri, hit_bary = [], [], []
     n_hits = 0
     norm = 0.0
     colored = False
+    grey = True  # every opacity so far exactly grey: entries keep one weight column
     layers_used = 0
     tri_ids: dict[int, int] = {}  # (instance, triangle) -> dense id in the keys
     finest: list[int] = []  # dense id -> finest level its hits used
@@ -270,7 +467,12 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
             fy = flt.weight_1d(offs + 0.5 - ps.jitter[1])
             norm += float(fx.sum() * fy.sum())
             trans = np.ones((gh, gw, 3))
-            for depth, lay in enumerate(rast.iter_layers(ps, layers=layers_wanted)):
+            layers = rast.iter_layers(ps, layers=layers_wanted)
+            for depth in range(layers_wanted):
+                with meter.stage("raster"):
+                    lay = next(layers, None)
+                if lay is None:
+                    break
                 layers_used = max(layers_used, depth + 1)
                 # A subpixel sample whose opacity reached the threshold is opaque: its
                 # transmittance was zeroed, so later layers add nothing there.
@@ -282,12 +484,14 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 tt = lay.triangle[yy, xx].astype(np.int64)
                 bb = lay.bary[yy, xx].astype(np.float64)
                 if opacity is not None:
-                    op = np.asarray(opacity(ii, tt, bb), dtype=np.float64)
+                    with meter.stage("opacity"):
+                        op = np.asarray(opacity(ii, tt, bb), dtype=np.float64)
                     op = np.clip(np.nan_to_num(op, nan=1.0), 0.0, 1.0)
                     if op.ndim == 1:
                         op = np.repeat(op[:, None], 3, axis=1)
                     if not colored and not np.allclose(op, op[:, :1]):
                         colored = True
+                    grey = grey and bool((op == op[:, :1]).all())
                 else:
                     op = np.ones((len(ii), 3))
                 # The sample's colour already carries its closure weights (a Principled
@@ -299,56 +503,69 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 trans[yy, xx] = t_here * (1.0 - op)
                 keep = lw.max(axis=1) > 0
                 ii, tt, bb, lw = ii[keep], tt[keep], bb[keep], lw[keep]
-                hx, hy = sx[xx[keep]], sy[yy[keep]]
+                yy, xx = yy[keep], xx[keep]
+                # Grey transmittance so far: one column holds it exactly.
+                lw = lw[:, :1] if grey else lw
                 if diced:
-                    n = _hit_levels(scene, rast, ii, tt, bb, options.shading_rate)
-                    ij, iw = _microvertex_refs(bb, n.astype(np.float64))
-                    dense = _dense_ids(ii, tt, tri_ids, finest, n)
-                    step = (DICE_GRID // n)[:, None]
-                    keys = _pack_key(dense[:, None], ij[..., 0].astype(np.int64) * step,
-                                     ij[..., 1].astype(np.int64) * step)
+                    with meter.stage("dice"):
+                        n = _hit_levels(scene, rast, ii, tt, bb, options.shading_rate)
+                        ij, iw = _microvertex_refs(bb, n.astype(np.float64))
+                        dense = _dense_ids(ii, tt, tri_ids, finest, n)
+                        step = (DICE_GRID // n)[:, None]
+                        ids = entries.ids(_pack_key(
+                            dense[:, None], ij[..., 0].astype(np.int64) * step,
+                            ij[..., 1].astype(np.int64) * step))
                 else:
-                    keys = (n_hits + np.arange(len(ii)))[:, None]
+                    ids = entries.ids((n_hits + np.arange(len(ii)))[:, None])
                     iw = np.ones((len(ii), 1))
                     hit_inst.append(ii), hit_tri.append(tt), hit_bary.append(bb)
                 n_hits += len(ii)
-                for sel, pid, f in _splat(flt, offs, hx, hy, w, h):
-                    for c in range(keys.shape[1]):
-                        entries.add(pid, keys[sel, c], lw[sel] * (f * iw[sel, c])[:, None])
+                with meter.stage("splat"):
+                    cell_ids = np.full((gh, gw, ids.shape[1]), -1, dtype=np.int64)
+                    cell_ids[yy, xx] = ids
+                    cell_iw = np.zeros((gh, gw, ids.shape[1]))
+                    cell_iw[yy, xx] = iw
+                    cell_lw = np.zeros((gh, gw, lw.shape[1]))
+                    cell_lw[yy, xx] = lw
+                    run = _splat_layer(flt, offs, margin, sx, sy, w, h, cell_ids, cell_iw,
+                                       cell_lw, entries.id_span)
+                    del cell_ids, cell_iw, cell_lw
+                entries.add(*run)
                 done = 1.0 - trans.mean(axis=2) >= options.opacity_threshold
                 trans[done] = 0.0
                 if opacity is None or done[lay.instance > 0].all():
                     break
             # What no surface covers sees the background.
-            yy, xx = np.nonzero(trans.max(axis=2) > 0)
-            bw = trans[yy, xx]
-            for sel, pid, f in _splat(flt, offs, sx[xx], sy[yy], w, h):
-                for c in range(3):
-                    background[:, c] += np.bincount(pid, weights=bw[sel, c] * f,
-                                                    minlength=npix)
-        pix, key, wgt = entries.arrays()
-        # Shading samples: the keys some entry uses, numbered densely.
-        ukey, smp = np.unique(key, return_inverse=True)
-        if diced:
-            s_dense, s_i, s_j = _unpack_key(ukey)
-            by_id = np.array(list(tri_ids), dtype=np.int64)  # ids are insertion order
-            s_inst, s_tri = by_id[s_dense] // (1 << 27), by_id[s_dense] % (1 << 27)
-            s_bary = np.stack([s_i, s_j], axis=1).astype(np.float64) / DICE_GRID
-            # What uniform dicing at each triangle's finest level would have made.
-            nt = np.asarray(finest, dtype=np.int64)
-            diced_count = int(np.sum((nt + 1) * (nt + 2) // 2))
-        else:
-            all_inst = np.concatenate(hit_inst) if hit_inst else np.zeros(0, np.int64)
-            all_tri = np.concatenate(hit_tri) if hit_tri else np.zeros(0, np.int64)
-            all_bary = np.concatenate(hit_bary) if hit_bary else np.zeros((0, 2))
-            s_inst, s_tri, s_bary = all_inst[ukey], all_tri[ukey], all_bary[ukey]
-            diced_count = n_hits
-        wgt = wgt / norm
-        background /= norm
+            with meter.stage("splat"):
+                yy, xx = np.nonzero(trans.max(axis=2) > 0)
+                bw = trans[yy, xx]
+                for sel, pid, f in _splat(flt, offs, sx[xx], sy[yy], w, h):
+                    for c in range(3):
+                        background[:, c] += np.bincount(pid, weights=bw[sel, c] * f,
+                                                        minlength=npix)
+        # Shading samples: the keys some entry uses, numbered densely in key order.
+        with meter.stage("coalesce"):
+            pix, smp, wgt, ukey = entries.result()
+        with meter.stage("samples"):
+            if diced:
+                s_dense, s_i, s_j = _unpack_key(ukey)
+                by_id = np.array(list(tri_ids), dtype=np.int64)  # ids are insertion order
+                s_inst, s_tri = by_id[s_dense] // (1 << 27), by_id[s_dense] % (1 << 27)
+                s_bary = np.stack([s_i, s_j], axis=1).astype(np.float64) / DICE_GRID
+                # What uniform dicing at each triangle's finest level would have made.
+                nt = np.asarray(finest, dtype=np.int64)
+                diced_count = int(np.sum((nt + 1) * (nt + 2) // 2))
+            else:
+                all_inst = np.concatenate(hit_inst) if hit_inst else np.zeros(0, np.int64)
+                all_tri = np.concatenate(hit_tri) if hit_tri else np.zeros(0, np.int64)
+                all_bary = np.concatenate(hit_bary) if hit_bary else np.zeros((0, 2))
+                s_inst, s_tri, s_bary = all_inst[ukey], all_tri[ukey], all_bary[ukey]
+                diced_count = n_hits
+            wgt = _columns(wgt, 3) / norm if colored else wgt[:, 0] / norm
+            background /= norm
     finally:
         rast.release()
     if not colored:
-        wgt = wgt[:, 0].copy()
         background = background[:, 0].copy()
     alpha = 1.0 - (background if background.ndim == 1 else background.mean(axis=1))
     return Visibility(
@@ -360,6 +577,7 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
         stats={"passes": len(passes), "subpixel_samples": len(passes) * npix,
                "hits": n_hits, "layers": layers_used, "diced_samples": diced_count,
                "shading_samples": int(len(ukey)), "raw_entries": int(entries.raw),
+               "coalesce_flushes": entries.flushes,
                "filter": [flt.type, flt.width], "colored_weights": colored,
                "uses_time": uses_time, "uses_lens": uses_lens})
 
