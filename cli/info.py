@@ -42,8 +42,31 @@ def cmd_info(args: argparse.Namespace) -> int:
         from lightspeed.compiler.stats import format_profile
 
         lines += format_profile(st["profile"])
-    emit(args, {"command": "info", "cache": args.cache, **m}, "\n".join(lines))
+    here = shadow_device_here()
+    lines.append(f"  relighting here: {here['note']}")
+    emit(args, {"command": "info", "cache": args.cache, **m, "here": here},
+         "\n".join(lines))
     return EXIT_OK
+
+
+def shadow_device_here() -> dict:
+    """Where a session on this machine would trace shadow rays (``--shadow-device auto``)
+    and why: ``{"shadow_device", "note", "gl_renderer"}``."""
+    from lightspeed.compiler.gl_context import GLError, create_context
+    from lightspeed.runtime.gl_device import (cpu_tracer_name, gl_renderer,
+                                              resolve_shadow_device)
+
+    try:
+        ctx = create_context()
+    except GLError as exc:
+        return {"shadow_device": "cpu", "gl_renderer": None,
+                "note": f"no OpenGL 4.3 context ({exc}): the numpy backend, shadow rays "
+                        f"through {cpu_tracer_name()}"}
+    try:
+        dev = resolve_shadow_device("auto", ctx)
+        return {"shadow_device": dev.device, "note": dev.note, "gl_renderer": gl_renderer(ctx)}
+    finally:
+        ctx.release()
 
 
 def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:

@@ -243,7 +243,8 @@ def load_bake(path: str, scene_hash: str | None = None,
                         ifb=ifb, materials=mats, sample_instance=a["sample_instance"],
                         sample_triangle=a["sample_triangle"], sample_bary=a["sample_bary"],
                         instances=tuple(m["instances"]), background=tuple(m["background"]),
-                        timings=dict(m["timings"]), diagnostics=list(m["diagnostics"]))
+                        timings=dict(m["timings"]), diagnostics=list(m["diagnostics"]),
+                        profile=dict(m.get("stats", {}).get("profile", {})))
     from .tiles import Tile
 
     tl = m.get("tiles", [])

@@ -8,6 +8,7 @@ import json
 import os
 
 from lightspeed.cli.info import cmd_info
+from lightspeed.compiler.bake.cache_io import load_bake
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from tests.support.synthetic import scene as _scene
@@ -38,6 +39,9 @@ def test_a_bake_profiles_its_stages_and_info_prints_them(gl_ctx, tmp_path, capsy
     assert "stages (time, peak-RSS growth" in out
     for line, name in zip(out.split("stages (")[1].splitlines()[1:], names):
         assert line.split()[0] == name.rsplit("/", 1)[-1]
+    # Where this machine would trace a session's shadow rays, and why (issue #13).
+    assert "relighting here: shadow rays on the " in out
+    assert load_bake(cache).profile == json.loads(json.dumps(prof))  # loaded back too
 
 
 def test_info_prints_a_cache_from_before_the_profile(gl_ctx, tmp_path, capsys) -> None:
