@@ -6,10 +6,11 @@
 light function), each with every light sample traced everywhere (``adaptive_shadows=
 False``, what a move cost before adaptive sampling) and adaptively (the default:
 ``compiler.bake.shadow_sampling``). For the first point light and the first area light:
-moved, and the area light resized, each edit followed by level 0 (as the refinement loop
-does) and a timed level 3. Prints the median times, the speed-up of each configuration
-over the GPU tracer with full sampling, the rays traced per shading sample, and how far
-each image is from that baseline's.
+moved, and the area light resized, each edit followed by levels 0-2 (as the refinement
+loop does) and a timed level 3. Prints the median times, the speed-up of each configuration
+over the GPU tracer with full sampling (level 3 alone, and from the edit to level 3),
+the rays level 3 traced per shading sample, and how far each image is from that
+baseline's.
 """
 
 from __future__ import annotations
@@ -48,9 +49,10 @@ CONFIGS = (("gpu_full", "gpu", False), ("cpu_full", "cpu", False),
 
 
 def time_device(cache: str, ctx, device: str, repeats: int, adaptive: bool = True
-                ) -> dict[str, tuple[float, np.ndarray, float]]:
-    """Median level-3 seconds, the last image and the rays per shading sample of the
-    last edit, per edit kind on ``device``."""
+                ) -> dict[str, tuple[float, np.ndarray, float, float]]:
+    """Per edit kind on ``device``: the median level-3 seconds, the last image, the rays
+    per shading sample of the last edit's level 3 and the median seconds from the edit
+    to level 3 (levels 0-2 rendered first, as the refinement loop does)."""
     s = Session(cache, backend="gl", ctx=ctx, shadow_device=device,
                 adaptive_shadows=adaptive)
     out = {}
@@ -60,19 +62,23 @@ def time_device(cache: str, ctx, device: str, repeats: int, adaptive: bool = Tru
             lt = s.light(light)
             loc0 = np.asarray(lt.matrix_world)[:3, 3].copy()
             size0 = lt.size
-            times, img = [], None
+            times, cumulative, img = [], [], None
             for k in range(repeats):
                 if what == "location":
                     s.set_light(light, location=tuple(loc0 + MOVE * (k + 1)))
                 else:
                     s.set_light(light, size=size0 * (1.1 + 0.05 * k))
-                s.render(0)
+                t_edit = time.perf_counter()
+                for level in range(3):  # the refinement loop's coarse levels first
+                    s.render(level)
                 rays0 = s.stats["shadow_rays"]
                 t0 = time.perf_counter()
                 img = s.render(3).image
-                times.append(time.perf_counter() - t0)
+                t1 = time.perf_counter()
+                times.append(t1 - t0)
+                cumulative.append(t1 - t_edit)
                 rays = (s.stats["shadow_rays"] - rays0) / max(s.n, 1)
-            out[kind] = (statistics.median(times), img, rays)
+            out[kind] = (statistics.median(times), img, rays, statistics.median(cumulative))
             if what == "location":
                 s.set_light(light, location=tuple(loc0))
             else:
@@ -103,18 +109,20 @@ def main() -> None:
     base = runs[base_name]
     report: dict = {}
     for kind in base:
-        tb, a, _ = base[kind]
+        tb, a, _, cb = base[kind]
         scale = max(float(np.abs(a[..., :3]).max()), 1e-12)
         for name, run in runs.items():
-            t, b, rays = run[kind]
+            t, b, rays, c = run[kind]
             diff = compare_images(b[..., :3], a[..., :3])
             report.setdefault(kind, {})[name] = {
-                "l3_ms": t * 1e3, "speedup": tb / t, "rays_per_sample": rays,
+                "l3_ms": t * 1e3, "speedup": tb / t, "edit_to_l3_ms": c * 1e3,
+                "speedup_edit_to_l3": cb / c, "rays_per_sample": rays,
                 "max_rel_difference": float(np.abs(a[..., :3] - b[..., :3]).max() / scale),
                 "mean_8bit_pct": diff["mean_8bit_pct"], "p99_8bit_pct": diff["p99_8bit_pct"]}
-            print(f"{kind} {name}: L3 {t * 1e3:.0f} ms, {tb / t:.2f}x {base_name}, "
-                  f"{rays:.2f} rays/sample, vs {base_name} mean {diff['mean_8bit_pct']:.2e} "
-                  f"p99 {diff['p99_8bit_pct']:.2e} (8-bit %)")
+            print(f"{kind} {name}: L3 {t * 1e3:.0f} ms ({tb / t:.2f}x {base_name}), edit to "
+                  f"L3 {c * 1e3:.0f} ms ({cb / c:.2f}x), {rays:.2f} rays/sample at L3, vs "
+                  f"{base_name} mean {diff['mean_8bit_pct']:.2e} p99 "
+                  f"{diff['p99_8bit_pct']:.2e} (8-bit %)")
     print(json.dumps(report, sort_keys=True))
 
 

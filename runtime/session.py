@@ -573,6 +573,13 @@ class Session:
             self._prefix_idx[level] = np.nonzero(self._prefix_mask[level])[0]
         return self._prefix_idx[level]
 
+    def _outside_index(self, level: int) -> np.ndarray:
+        """The shading samples a coarse level does not read (made once per level)."""
+        key = -1 - level
+        if key not in self._prefix_idx:
+            self._prefix_idx[key] = np.nonzero(~self._prefix_mask[level])[0]
+        return self._prefix_idx[key]
+
     def _points_at(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """The shading points at ``idx`` (a coarse level's are kept: every move asks)."""
         key = id(idx)
@@ -608,9 +615,26 @@ class Session:
             return self._trace(vis, None)
         if self._neighbours is None:
             self._neighbours = PixelNeighbours(self.bake.ifb, self.n)
-        res = adaptive_visibility(lambda idx, k: self._trace_part(vis, idx, k),
-                                  vis.instance, self._points["P"], self._points["Ng"],
-                                  self._neighbours, self.shadow_rule)
+        total = vis.instance.samples
+        first = self.shadow_rule.first(total)
+        # A coarse level that traced the same first samples (the refinement loop's 2x2
+        # and per-pixel levels): its rows are reused, the rest traced.
+        reuse = max((lv for lv, part in vis.partial.items()
+                     if part is not None and coarse_shadow_samples(lv, total) == first),
+                    default=None)
+
+        def trace(idx: np.ndarray | None, k: int) -> np.ndarray | None:
+            if idx is not None or k != first or reuse is None:
+                return self._trace_part(vis, idx, k)
+            done, rest = self._prefix_index(reuse), self._outside_index(reuse)
+            head = np.empty((self.n, k), np.float32)
+            head[done] = vis.partial[reuse][done, :k]
+            if len(rest):
+                head[rest] = self._trace_part(vis, rest, k)
+            return head
+
+        res = adaptive_visibility(trace, vis.instance, self._points["P"],
+                                  self._points["Ng"], self._neighbours, self.shadow_rule)
         self.stats["shadow_uncertain"] += res.uncertain
         self.stats["shadow_points"] += self.n
         return res.visibility

@@ -121,26 +121,28 @@ def adaptable(instance: Any, rule: AdaptiveRule = DEFAULT_RULE) -> bool:
 def horizon_straddles(instance: Any, P: np.ndarray, Ng: np.ndarray) -> np.ndarray:
     """Per point, whether part of the light lies on each side of the plane through ``P``
     normal to ``Ng`` (conservative: an ellipse is tested by its rectangle, a sphere by
-    its radius).  Unknown shapes straddle everywhere."""
-    P = np.asarray(P, np.float64)
-    Ng = np.asarray(Ng, np.float64)
+    its radius).  Unknown shapes straddle everywhere.  In float32 (a point within
+    rounding of the plane is near the horizon either way)."""
+    P = np.asarray(P, np.float32)
+    Ng = np.asarray(Ng, np.float32)
     p = instance.params
     kind = light_kind(instance)
     if kind == "AREA":
         c = np.asarray(p["location"], np.float64)
         u = np.asarray(p["axis_u"], np.float64) * (0.5 * float(p["size"]))
         v = np.asarray(p["axis_v"], np.float64) * (0.5 * float(p["size_y"]))
-        d = np.stack([(Ng @ (c + su * u + sv * v)) - np.einsum("ij,ij->i", P, Ng)
-                      for su in (-1, 1) for sv in (-1, 1)], 1)
+        corners = np.stack([c + su * u + sv * v for su in (-1, 1) for sv in (-1, 1)], 1)
+        d = Ng @ corners.astype(np.float32)  # (n, 4): Ng . corner
+        d -= np.einsum("ij,ij->i", P, Ng)[:, None]  # minus Ng . P
         return (d.max(axis=1) > 0) & (d.min(axis=1) < 0)
     if kind in ("POINT", "SPOT"):
-        c = np.asarray(p["location"], np.float64)
-        r = float(p.get("radius", 0.0))
-        norm = np.linalg.norm(Ng, axis=1)
-        return np.abs(np.einsum("ij,ij->i", c - P, Ng)) < r * np.maximum(norm, 1e-30)
+        c = np.asarray(p["location"], np.float32)
+        r = np.float32(p.get("radius", 0.0))
+        norm = np.sqrt(np.einsum("ij,ij->i", Ng, Ng))
+        return np.abs(Ng @ c - np.einsum("ij,ij->i", P, Ng)) < r * np.maximum(norm, 1e-30)
     if kind == "SUN":
-        axis = -np.asarray(p["direction"], np.float64)
-        norm = np.maximum(np.linalg.norm(Ng, axis=1), 1e-30)
+        axis = -np.asarray(p["direction"], np.float32)
+        norm = np.maximum(np.sqrt(np.einsum("ij,ij->i", Ng, Ng)), 1e-30)
         return np.abs(Ng @ axis) / norm < np.sin(0.5 * float(p.get("angle", 0.0)))
     return np.ones(len(P), bool)
 

@@ -53,3 +53,30 @@ def test_moved_area_light_coarse_levels(tmp_path, gl_ctx) -> None:
     assert np.abs(images["numpy"][3] - full).max() / scale <= 1e-6
     # The moved light's 4x4 level used its first samples only: not the full-sample L0.
     assert np.abs(images["numpy"][0] - before).max() / scale > 1e-4
+
+
+def test_full_level_reuses_the_coarse_trace_of_the_first_samples(tmp_path, gl_ctx) -> None:
+    """After the refinement loop's per-pixel level, the full level traces the first
+    light samples only where that level did not: the same rays, the same image as a
+    session that went straight to the full level, and fewer rays."""
+    sc = _scene()
+    sc.lights.append(Light("Panel", type="AREA", energy=80.0, size=1.5, matrix_world=np.array(
+        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    path = str(tmp_path / "c")
+    write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
+    out, rays = {}, {}
+    for way in ("refined", "direct"):
+        s = Session(path, backend="gl", ctx=gl_ctx)
+        try:
+            s.render(3)
+            s.set_light("Panel", location=(-0.7, 0.3, 2.0))
+            if way == "refined":
+                for lv in range(3):
+                    s.render(lv)
+            before = s.stats["shadow_rays"]
+            out[way] = s.render(3).image
+            rays[way] = s.stats["shadow_rays"] - before
+        finally:
+            s.release()
+    assert np.array_equal(out["refined"], out["direct"])
+    assert 0 < rays["refined"] < rays["direct"], rays
