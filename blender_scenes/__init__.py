@@ -25,6 +25,8 @@ SCENES: tuple[str, ...] = (
     "many_lights",
     "fine_geometry",
     "demo",
+    "detail_textures",
+    "small_lights",
 )
 
 

@@ -54,26 +54,17 @@ def cmd_reference(args: argparse.Namespace) -> int:
         except BakeError as exc:
             raise CommandError(str(exc)) from exc
         t1 = time.perf_counter()
-        device = "cpu"
-        if ctx is not None and args.tracer != "cpu":
-            from lightspeed.runtime.gl_device import resolve_shadow_device
-
-            chosen = resolve_shadow_device(args.tracer, ctx)
-            device = chosen.device
-            notes.append(chosen.note)
-        if device == "gpu":
+        if ctx is None:
+            tracer = CpuTracer.for_bake(result)
+        else:
             from lightspeed.runtime.shadow_rays import ShadowRayError
-            from lightspeed.runtime.tracers import GpuTracer
+            from lightspeed.runtime.tracers import tracer_for
 
             try:
-                tracer = GpuTracer.for_bake(ctx, result)
+                tracer, why = tracer_for(ctx, result, args.tracer)
             except ShadowRayError as exc:  # e.g. a BVH deeper than the shader's stack
-                if args.tracer == "gpu":
-                    raise CommandError(f"the GPU tracer cannot trace this scene: {exc}") \
-                        from exc
-                notes.append(f"GPU tracer unavailable ({exc})")
-        if tracer is None:
-            tracer = CpuTracer.for_bake(result)
+                raise CommandError(f"the GPU tracer cannot trace this scene: {exc}") from exc
+            notes += why
         stats: dict = {}
         world_samples = args.world_samples if args.world_samples is not None \
             else WORLD_SAMPLES

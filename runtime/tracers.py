@@ -22,7 +22,8 @@ from lightspeed.compiler.bake.shade import ShadowContext
 from lightspeed.compiler.reference import shadow_geometry
 from lightspeed.compiler.scene import Light
 
-from .shadow_rays import GpuShadowTracer
+from .gl_device import resolve_shadow_device
+from .shadow_rays import GpuShadowTracer, ShadowRayError
 
 
 class GpuTracer:
@@ -98,3 +99,28 @@ class GpuTracer:
 
     def __exit__(self, *exc: object) -> None:
         self.release()
+
+
+def tracer_for(ctx: Any, result: BakeResult, choice: str = "auto") -> tuple[Any, list[str]]:
+    """The reference's tracer that a session on ``ctx`` would trace with
+    (``gl_device.resolve_shadow_device``: the GLSL tracer on a hardware GPU, the CPU
+    tracer, Embree, on a software renderer; ``choice``: "auto", "cpu" or "gpu"), with
+    notes saying why.  ``ctx`` None: the CPU tracer.  With "auto", a scene the GPU tracer
+    cannot trace (a BVH deeper than its stack) goes to the CPU tracer; with "gpu" that
+    raises :class:`ShadowRayError`.  The caller releases the tracer."""
+    from lightspeed.compiler.reference import CpuTracer
+
+    notes: list[str] = []
+    device = "cpu"
+    if ctx is not None and choice != "cpu":
+        chosen = resolve_shadow_device(choice, ctx)
+        device = chosen.device
+        notes.append(chosen.note)
+    if device == "gpu":
+        try:
+            return GpuTracer.for_bake(ctx, result), notes
+        except ShadowRayError as exc:
+            if choice == "gpu":
+                raise
+            notes.append(f"GPU tracer unavailable ({exc})")
+    return CpuTracer.for_bake(result), notes

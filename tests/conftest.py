@@ -77,6 +77,15 @@ def repo_root() -> Path:
     return REPO_ROOT
 
 
+@pytest.fixture(scope="session")
+def bundled_scenes(tmp_path_factory: pytest.TempPathFactory):
+    """Every ``blender_scenes`` scene saved and exported once per session, on first use
+    (``tests.support.scenes``): several files bake each scene, each at its own settings."""
+    from tests.support.scenes import BundledScenes
+
+    return BundledScenes(tmp_path_factory.mktemp("bundled_scenes"))
+
+
 
 
 @pytest.fixture

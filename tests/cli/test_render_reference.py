@@ -69,12 +69,15 @@ def test_bad_sample_counts_are_refused(tmp_path: Path, capsys) -> None:
 
 
 @pytest.mark.parametrize("name", blender_scenes.SCENES)
-def test_render_equals_reference(name: str, tmp_path: Path, capsys, monkeypatch) -> None:
+def test_render_equals_reference(name: str, tmp_path: Path, capsys, monkeypatch,
+                                 bundled_scenes) -> None:
     # The .blend is exported once (a Blender child process per load costs seconds) and
     # the reference's bake reuses the materials the first bake compiled (the shader
-    # cache gives programs equal to a fresh compile): both halve the run time.
+    # cache gives programs equal to a fresh compile): both halve the run time.  The
+    # saved .blend is the session's (other files bake the same scenes); the export
+    # stays this test's own, through the command.
     monkeypatch.setenv("LIGHTSPEED_SHADER_CACHE", str(tmp_path / "shaders"))
-    blend = blender_scenes.save(name, str(tmp_path / f"{name}.blend"))
+    blend = str(bundled_scenes.blend(name))
     snap = str(tmp_path / f"{name}.lssnap")
     _run(capsys, "export", blend, "-o", snap)
     cache, out, ref = (str(tmp_path / f) for f in ("cache", "render.exr", "reference.exr"))

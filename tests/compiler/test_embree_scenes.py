@@ -1,6 +1,7 @@
 """Embree against the numpy BVH on every bundled scene, on the rays a session traces.
 
-Each ``blender_scenes`` scene is baked small; every light's shadow rays at every shading
+Each ``blender_scenes`` scene (saved and exported once per session: the
+``bundled_scenes`` fixture) is baked small; every light's shadow rays at every shading
 sample (``shade.trace_light``: the lifted origins, the rotated light samples, tmax just
 short of the light) are traced by both CPU tracers, and the disagreements checked must
 graze an edge or end on a surface (``tests/support/rays.grazing``, on at most 40 of
@@ -13,8 +14,6 @@ basic was at 99.1 %: samples on concave edges hit the adjacent face at t ~ 1e-12
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import bpy  # noqa: F401 - scenes are built in-process
 import numpy as np
 import pytest
@@ -23,7 +22,6 @@ import blender_scenes
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
-from lightspeed.compiler.blendfile import load_blend
 from tests.support.rays import grazing
 
 pytest.importorskip("embreex")  # CI has it (pyproject); a skip there is a failure
@@ -43,10 +41,9 @@ def _rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int, rows: np.
 
 
 @pytest.mark.parametrize("name", blender_scenes.SCENES)
-def test_embree_agrees_with_the_numpy_bvh(name: str, tmp_path: Path, gl_ctx) -> None:
-    blend = tmp_path / f"{name}.blend"
-    blender_scenes.save(name, str(blend))
-    result = bake(load_blend(str(blend)), BakeOptions(spp=1, resolution=RES), ctx=gl_ctx)
+def test_embree_agrees_with_the_numpy_bvh(name: str, gl_ctx, bundled_scenes) -> None:
+    result = bake(bundled_scenes.snapshot(name), BakeOptions(spp=1, resolution=RES),
+                  ctx=gl_ctx)
     pts = shade.shading_points(result)
     P, Ng = pts["P"].astype(np.float64), pts["Ng"].astype(np.float64)
     scene = result.scene

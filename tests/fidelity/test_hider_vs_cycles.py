@@ -10,6 +10,8 @@ heat map are written next to the test's tmp dir.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 
@@ -69,14 +71,18 @@ def test_hider_visibility_matches_cycles(name, tmp_path, gl_ctx) -> None:
     passes, cycles_spp, mean_tol, p99_tol = CASES[name]
     blend = tmp_path / f"{name}.blend"
     _emission_only(name, tmp_path / "assets", blend)
-    snap = load_blend(str(blend))
-    render_cycles(str(blend), str(tmp_path / "cycles.exr"), spp=cycles_spp)
+    with ThreadPoolExecutor(1) as pool:  # Cycles renders in a child process meanwhile
+        job = pool.submit(render_cycles, str(blend), str(tmp_path / "cycles.exr"),
+                          spp=cycles_spp)
+        snap = load_blend(str(blend))
+        vis = run_hider(gl_ctx, snap, HiderOptions(spp=passes))
+        ifb = build_ifb(vis.width, vis.height, vis.entry_pixel, vis.entry_sample,
+                        vis.entry_weight, vis.background_weight, len(vis.sample_triangle))
+        table = np.array([_emission_color(snap, n) for n in vis.instances])
+        img = resolve(ifb, table[vis.sample_instance][ifb.order],
+                      np.asarray(snap.world.color))
+        job.result()
     ref = read_image(str(tmp_path / "cycles.exr"))[..., :3]
-    vis = run_hider(gl_ctx, snap, HiderOptions(spp=passes))
-    ifb = build_ifb(vis.width, vis.height, vis.entry_pixel, vis.entry_sample,
-                    vis.entry_weight, vis.background_weight, len(vis.sample_triangle))
-    table = np.array([_emission_color(snap, n) for n in vis.instances])
-    img = resolve(ifb, table[vis.sample_instance][ifb.order], np.asarray(snap.world.color))
     m = compare_images(img, ref)
     if not (m["mean_8bit_pct"] <= mean_tol and m["p99_8bit_pct"] <= p99_tol):
         write_image(str(tmp_path / "hider.png"), srgb_encode(img))

@@ -9,6 +9,7 @@ light's ``strength / (pi A)`` radiance was measured.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
@@ -74,11 +75,13 @@ def _scene(kind: str, path, soft_falloff: bool = True) -> None:
 def test_light_matches_cycles_on_a_diffuse_plane(kind, soft, tmp_path, gl_ctx) -> None:
     blend = tmp_path / "light.blend"
     _scene(kind, blend, soft)
-    result = bake(load_blend(str(blend)), BakeOptions(spp=16, shading_rate=0.0),
-                  ctx=gl_ctx)
-    ref = render_reference(result, result.scene.lights, light_samples=256,
-                           world_samples=256)[..., :3]
-    render_cycles(str(blend), str(tmp_path / "c.exr"), spp=1024)
+    with ThreadPoolExecutor(1) as pool:  # Cycles renders in a child process meanwhile
+        job = pool.submit(render_cycles, str(blend), str(tmp_path / "c.exr"), spp=1024)
+        result = bake(load_blend(str(blend)), BakeOptions(spp=16, shading_rate=0.0),
+                      ctx=gl_ctx)
+        ref = render_reference(result, result.scene.lights, light_samples=256,
+                               world_samples=256)[..., :3]
+        job.result()
     cyc = read_image(str(tmp_path / "c.exr"))[..., :3]
     lit = cyc > 0.02 * cyc.max()
     rel = np.abs(ref - cyc)[lit] / cyc[lit]

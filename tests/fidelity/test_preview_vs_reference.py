@@ -1,7 +1,8 @@
 """Preview equals the in-house reference on every test scene (issue #5, DESIGN.md 5).
 
-Each ``blender_scenes`` scene is built, read back through ``load_blend``, baked and
-relit through a GL ``Session``; the full level must equal the reference (the
+Each ``blender_scenes`` scene is built, read back through ``load_blend`` (once per
+session, shared with the other files that bake it: the ``bundled_scenes`` fixture),
+baked and relit through a GL ``Session``; the full level must equal the reference (the
 unspecialized lowered shaders over the same shading samples, the same light samples
 and the same shadow rays) to ``max_abs <= 1e-4`` of the image maximum, before and after
 an edit that recolours and moves the scene's first light.  This is what proves that
@@ -21,7 +22,6 @@ import blender_scenes
 from lightspeed.cli.demo import demo_reference
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
-from lightspeed.compiler.blendfile import load_blend
 from lightspeed.compiler.imageio import write_image
 from lightspeed.compiler.metrics import heatmap, srgb_encode
 from lightspeed.runtime.session import Session
@@ -52,10 +52,9 @@ def _check(preview: np.ndarray, ref: np.ndarray, where: Path, what: str) -> None
 
 
 @pytest.mark.parametrize("name", sorted(blender_scenes.SCENES))
-def test_preview_equals_reference(name: str, tmp_path: Path, gl_ctx) -> None:
-    blend = tmp_path / f"{name}.blend"
-    blender_scenes.save(name, str(blend))
-    result = bake(load_blend(str(blend)), BakeOptions(spp=4, resolution=RES),
+def test_preview_equals_reference(name: str, tmp_path: Path, gl_ctx,
+                                  bundled_scenes) -> None:
+    result = bake(bundled_scenes.snapshot(name), BakeOptions(spp=4, resolution=RES),
                   ctx=gl_ctx)
     write_bake(result, str(tmp_path / "cache"))
     s = Session(str(tmp_path / "cache"), backend="gl", ctx=gl_ctx,

@@ -4,17 +4,16 @@ For each scene of ``blender_scenes``: build and save it, render it with Cycles (
 lighting, matched settings: ``compiler.cycles.render_cycles``) in a child process while
 the scene is exported, baked and shaded here with the full reference
 (``compiler.reference.render_reference``), then compare
-the two images with the DESIGN.md metrics.  Bounds are per scene, about 1.3x what was
-measured when they were set (the measured values are in the comments of ``CASES``); on
-failure the reference, the Cycles image and the heat map (10 % = white) are written
-into the test's tmp directory.
+the two images with the DESIGN.md metrics.  The saved scene and its export are the
+session's (the ``bundled_scenes`` fixture): other files bake the same scenes.  Bounds
+are per scene, about 1.3x what was measured when they were set (the measured values
+are in the comments of ``CASES``); on failure the reference, the Cycles image and the
+heat map (10 % = white) are written into the test's tmp directory.
 
-Shadow rays are traced by the GPU twin of the numpy tracer (``runtime.tracers.GpuTracer``:
-the same rays, the same float32 arithmetic, bit-equal results,
-``tests/runtime/test_shadow_rays.py``), about ten times faster on llvmpipe, except for
-scenes with transparent shadows, which only the numpy tracer evaluates:
-``render_reference`` falls back to it there, as the runtime does
-(``runtime/gl_backend.py``).
+Shadow rays are traced where a session on this GL device would trace them
+(``runtime.tracers.tracer_for``): on llvmpipe by Embree on the CPU (the GLSL tracer took
+about half of each scene's time here), on a hardware GPU by the GLSL tracer; Embree and
+the GLSL tracer agree on >= 99.9 % of rays (``tests/compiler/test_embree_scenes.py``).
 
 What the figures still contain (why some bounds are above the 0.5 % / 3 % bar):
 
@@ -56,7 +55,8 @@ from lightspeed.compiler.cycles import render_cycles
 from lightspeed.compiler.imageio import read_image, write_image
 from lightspeed.compiler.metrics import compare_images, heatmap, srgb_encode
 from lightspeed.compiler.reference import render_reference
-from lightspeed.runtime.tracers import GpuTracer
+from lightspeed.runtime.tracers import tracer_for
+from tests.support.scenes import BundledScenes
 
 pytestmark = [pytest.mark.blender, pytest.mark.cycles]
 
@@ -73,12 +73,13 @@ class Case:
     mean_pct: float  # bound on mean_8bit_pct
     p99_pct: float  # bound on p99_8bit_pct
     shading_rate: float = 0.0
+    known: str = ""  # a known miss at the bounds: strict xfail, the figures and why
 
 
 # Measured when set (mean / p99 8-bit %; the bounds are about 1.3x, p99 rounded up to
 # whole 1/255 steps): basic 0.372 / 3.14, textured 0.456 / 3.14, transparency 0.914 /
 # 10.2, motion_dof 0.384 / 3.14, many_lights 0.581 / 5.88, fine_geometry 0.785 / 3.92,
-# demo 0.508 / 5.49.
+# demo 0.508 / 5.49, detail_textures 0.730 / 2.75, small_lights 1.63 / 43.1.
 CASES: dict[str, Case] = {
     "basic": Case((64, 36), 32, 64, 64, 2048, 0.5, 4.1),
     "textured": Case((64, 36), 32, 64, 64, 2048, 0.6, 4.1),
@@ -87,28 +88,45 @@ CASES: dict[str, Case] = {
     "many_lights": Case((64, 36), 16, 8, 64, 2048, 0.76, 7.7),
     "fine_geometry": Case((64, 36), 32, 16, 64, 2048, 1.05, 5.1),
     "demo": Case((64, 36), 32, 64, 64, 2048, 0.66, 7.2),
+    "detail_textures": Case((64, 36), 32, 64, 64, 2048, 0.95, 3.6),
+    # At the bar, not loosened to pass: a known miss.
+    "small_lights": Case((64, 36), 32, 16, 64, 2048, 0.5, 3.0, known=(
+        "measured 1.63 / 43.1: highlights of 2-5 cm lights in roughness 0.05-0.2 are "
+        "subpixel at 64x36 (32 hider samples catch one or miss it), and Cycles at 2048 "
+        "spp is not converged there (two 1024-spp seeds differ by 8.2 % p99 at 160x90)")),
 }
 
 
-def measure(name: str, case: Case, workdir: Path, ctx) -> dict:
-    """Reference and Cycles images of scene ``name``, their metrics and timings."""
-    blend = workdir / f"{name}.blend"
-    blender_scenes.save(name, str(blend))
+def _cases() -> list:
+    return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=CASES[n].known))
+            if n in CASES and CASES[n].known else n for n in blender_scenes.SCENES]
+
+
+def measure(name: str, case: Case, workdir: Path, ctx, scenes: BundledScenes) -> dict:
+    """Reference and Cycles images of scene ``name``, their metrics and timings.
+
+    The .blend and its snapshot are the session's (``scenes``), saved and exported once
+    for every file that bakes the bundled scenes; ``export`` times the snapshot's copy.
+    """
+    blend = scenes.blend(name)
     cycles_exr = workdir / "cycles.exr"
     t0 = time.perf_counter()
     with ThreadPoolExecutor(1) as pool:  # Cycles runs in a child process meanwhile
         job = pool.submit(render_cycles, str(blend), str(cycles_exr), spp=case.cycles_spp,
                           res=case.res)
-        snap = load_blend(str(blend))
+        snap = scenes.snapshot(name)
         t1 = time.perf_counter()
         result = bake(snap, BakeOptions(spp=case.spp, shading_rate=case.shading_rate,
                                         resolution=case.res), ctx=ctx)
         t2 = time.perf_counter()
         stats: dict = {}
-        with GpuTracer.for_bake(ctx, result) as tracer:
+        tracer, _ = tracer_for(ctx, result)
+        try:
             ref = render_reference(result, result.scene.lights, tracer,
                                    light_samples=case.light_samples,
                                    world_samples=case.world_samples, stats=stats)[..., :3]
+        finally:
+            tracer.release()
         t4 = time.perf_counter()
         t3 = t4 - stats["shading_s"]
         report = job.result()
@@ -133,10 +151,11 @@ def test_every_scene_has_a_case() -> None:
     assert sorted(CASES) == sorted(blender_scenes.SCENES)
 
 
-@pytest.mark.parametrize("name", blender_scenes.SCENES)
-def test_reference_matches_cycles(name: str, tmp_path: Path, gl_ctx) -> None:
+@pytest.mark.parametrize("name", _cases())
+def test_reference_matches_cycles(name: str, tmp_path: Path, gl_ctx,
+                                  bundled_scenes: BundledScenes) -> None:
     case = CASES[name]
-    out = measure(name, case, tmp_path, gl_ctx)
+    out = measure(name, case, tmp_path, gl_ctx, bundled_scenes)
     m = out["metrics"]
     print(name, {k: round(v, 3) for k, v in m.items() if isinstance(v, float)},
           {k: round(v, 1) for k, v in out["times"].items()}, f"samples {out['samples']}")

@@ -93,7 +93,8 @@ def _fingerprint(scene: bpy.types.Scene) -> str:
 
 def test_registry_lists_every_module() -> None:
     assert blender_scenes.SCENES == ("basic", "textured", "transparency", "motion_dof",
-                                     "many_lights", "fine_geometry", "demo")
+                                     "many_lights", "fine_geometry", "demo",
+                                     "detail_textures", "small_lights")
     for name in blender_scenes.SCENES:
         assert (REPO / "blender_scenes" / f"{name}.py").is_file()
     with pytest.raises(ValueError):
@@ -107,7 +108,7 @@ def test_package_imports_without_bpy() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "7"
+    assert out.stdout.strip() == "9"
 
 
 def test_script_args() -> None:
@@ -163,7 +164,8 @@ def test_common_settings(name: str, tmp_path: Path) -> None:
         assert render.resolution_percentage == 100
 
     bg = scene.world.node_tree.nodes["Background"]
-    assert tuple(bg.inputs["Color"].default_value)[:3] == pytest.approx((0.02,) * 3)
+    grey = 0.0 if name == "small_lights" else 0.02  # its glossy lobes see only lights
+    assert tuple(bg.inputs["Color"].default_value)[:3] == pytest.approx((grey,) * 3)
     assert bg.inputs["Strength"].default_value == pytest.approx(1.0)
 
     # Stable, meaningful names: nothing Blender had to de-duplicate.
@@ -393,6 +395,61 @@ def test_demo(tmp_path: Path) -> None:
     floor = scene.objects["Floor"].active_material
     assert {"ShaderNodeTexChecker", "ShaderNodeTexNoise"} <= _node_ids(floor)
     assert math.isclose(scene.render.resolution_percentage, 50)
+
+
+def test_detail_textures(tmp_path: Path) -> None:
+    scene = _build("detail_textures", tmp_path)
+    assert {o.name: o.data.type for o in _lights(scene)} == {
+        "Key": "POINT", "Spot": "SPOT", "Area": "AREA", "Sun": "SUN"}
+    assert scene.world is not None
+    ids = set().union(*(_node_ids(m) for m in bpy.data.materials))
+    assert {"ShaderNodeTexChecker", "ShaderNodeTexImage", "ShaderNodeTexNoise",
+            "ShaderNodeTexWhiteNoise", "ShaderNodeMath"} <= ids  # bricks from Math nodes
+    wall = scene.objects["BrickWall"].active_material.node_tree.nodes
+    assert {wall["Row"].operation, wall["Head Joint"].operation} == {"FLOOR", "LESS_THAN"}
+    pixels = bpy.data.images["Pixels"]
+    assert pixels.packed_file is not None and tuple(pixels.size) == (8, 8)
+    interps = {}
+    for obj in ("ClosestBox", "LinearBox"):
+        mat = scene.objects[obj].active_material
+        tex = mat.node_tree.nodes["Pixels Texture"]
+        assert tex.image == pixels
+        interps[obj] = tex.interpolation
+    assert interps == {"ClosestBox": "Closest", "LinearBox": "Linear"}
+    # Noise drives roughness on the floor and on the metal sphere.
+    for obj in ("Floor", "MetalSphere"):
+        bsdf = scene.objects[obj].active_material.node_tree.nodes["Principled BSDF"]
+        assert bsdf.inputs["Roughness"].is_linked, obj
+    coat = scene.objects["CoatSphere"].active_material.node_tree.nodes["Principled BSDF"]
+    assert coat.inputs["Coat Weight"].default_value == 1.0
+    metal = scene.objects["MetalSphere"].active_material.node_tree.nodes["Principled BSDF"]
+    assert metal.inputs["Metallic"].default_value == 1.0
+
+
+def test_small_lights(tmp_path: Path) -> None:
+    scene = _build("small_lights", tmp_path)
+    lights = _lights(scene)
+    kinds = [o.data.type for o in lights]
+    assert kinds.count("POINT") == 10 and kinds.count("SPOT") == 4
+    assert kinds.count("SUN") == 1 and kinds.count("AREA") == 1
+    disk = scene.objects["Disk"].data
+    assert disk.shape == "DISK" and disk.size <= 0.5
+    assert all(o.data.shadow_soft_size <= 0.05 + 1e-6 for o in lights
+               if o.data.type in ("POINT", "SPOT"))
+    for obj in scene.objects:
+        if obj.type == "MESH":
+            bsdf = obj.active_material.node_tree.nodes["Principled BSDF"]
+            rough = bsdf.inputs["Roughness"].default_value
+            if bsdf.inputs["Coat Weight"].default_value > 0:
+                rough = bsdf.inputs["Coat Roughness"].default_value
+            assert 0.05 - 1e-6 <= rough <= 0.2 + 1e-6, (obj.name, rough)
+    linked = [o for o in lights if o.light_linking.receiver_collection]
+    assert [o.name for o in linked] == ["Point00"]
+    receivers = linked[0].light_linking.receiver_collection
+    assert sorted(o.name for o in receivers.objects) == ["Chrome", "Copper", "Gold"]
+    assert {e.light_linking.link_state for e in receivers.collection_objects} == {"INCLUDE"}
+    bg = scene.world.node_tree.nodes["Background"]
+    assert tuple(bg.inputs["Color"].default_value)[:3] == pytest.approx((0.0,) * 3)
 
 
 @pytest.mark.cycles
