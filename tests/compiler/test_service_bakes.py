@@ -131,7 +131,11 @@ def test_bake_with_the_shader_cache_equals_the_bake_without(gl_ctx, tmp_path) ->
     assert cache.hits == len(hit.materials) and cache.misses == 0
     for other in (miss, hit):
         assert other.diagnostics == plain.diagnostics
-        assert other.stats() == plain.stats()
+        # Everything baked is equal; the stage profile is measured (seconds, memory).
+        assert {k: v for k, v in other.stats().items() if k != "profile"} == \
+            {k: v for k, v in plain.stats().items() if k != "profile"}
+        assert [st["name"] for st in other.stats()["profile"]["stages"]] == \
+            [st["name"] for st in plain.stats()["profile"]["stages"]]
         np.testing.assert_array_equal(other.ifb.weight, plain.ifb.weight)
         np.testing.assert_array_equal(other.sample_bary, plain.sample_bary)
         for mp, mo in zip(plain.materials, other.materials):
