@@ -20,8 +20,9 @@ from lightspeed.compiler.bake.shadow_sampling import (DEFAULT_RULE, FULL_RULE, A
 from lightspeed.compiler.lights import light_instance
 from lightspeed.compiler.metrics import compare_images, srgb_encode
 from lightspeed.compiler.reference import CpuTracer, render_reference
-from lightspeed.compiler.scene import (Camera, Instance, Light, Mesh, RenderSettings,
+from lightspeed.compiler.scene import (Camera, Instance, Light, RenderSettings,
                                        SceneSnapshot)
+from tests.support.stresslib import box_mesh
 from tests.support.synthetic import grid, principled
 
 
@@ -125,19 +126,12 @@ def test_adaptive_visibility_fills_only_agreeing_samples() -> None:
 # ----------------------------------------------------------------------- break-it scenes
 
 
-def _box(name: str, lo, hi) -> Mesh:
-    lo, hi = np.asarray(lo, np.float32), np.asarray(hi, np.float32)
-    c = np.array([[x, y, z] for z in (0, 1) for y in (0, 1) for x in (0, 1)], np.float32)
-    pos = lo + c * (hi - lo)
-    quads = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2),
-             (1, 3, 7, 5)]
-    tris = np.array([t for a, b, c_, d in quads for t in ((a, b, c_), (a, c_, d))], np.int32)
-    e1 = pos[tris[:, 1]] - pos[tris[:, 0]]
-    e2 = pos[tris[:, 2]] - pos[tris[:, 0]]
-    n = np.cross(e1, e2)
-    n /= np.linalg.norm(n, axis=1, keepdims=True)
-    return Mesh(name, pos, tris, np.repeat(n[:, None], 3, 1).astype(np.float32),
-                np.zeros(len(tris), np.int32))
+def _box_matrix(lo, hi) -> np.ndarray:
+    """The transform that puts ``stresslib.box_mesh``'s -1..1 cube at ``lo``..``hi``."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    m = np.diag([*((hi - lo) / 2), 1.0])
+    m[:3, 3] = (hi + lo) / 2
+    return m
 
 
 def _casters() -> dict[str, list[tuple[float, float, float, float, float, float]]]:
@@ -152,14 +146,13 @@ def _casters() -> dict[str, list[tuple[float, float, float, float, float, float]
 def _scene(which: str) -> SceneSnapshot:
     cam = Camera(matrix_world=np.array([[1, 0, 0, 0], [0, 0.8, -0.6, -3.2],
                                         [0, 0.6, 0.8, 3.6], [0, 0, 0, 1.0]]))
-    meshes = {"floor": grid(24, 0.0, 2.0)}
+    meshes = {"floor": grid(24, 0.0, 2.0), "box": box_mesh()}
     mats = {"Floor": principled("Floor", (0.7, 0.7, 0.7), 0.6),
             "Caster": principled("Caster", (0.3, 0.4, 0.8), 0.4)}
     insts = [Instance("Floor", "Floor", "floor", 1, materials=["Floor"])]
     for k, (x0, y0, z0, x1, y1, z1) in enumerate(_casters()[which]):
-        name = f"c{k}"
-        meshes[name] = _box(name, (x0, y0, z0), (x1, y1, z1))
-        insts.append(Instance(name, name, name, 2 + k, materials=["Caster"]))
+        insts.append(Instance(f"c{k}", f"c{k}", "box", 2 + k, materials=["Caster"],
+                              matrix_world=_box_matrix((x0, y0, z0), (x1, y1, z1))))
     return SceneSnapshot(render=RenderSettings(resolution_x=160, resolution_y=90),
                          camera=cam, meshes=meshes, materials=mats, instances=insts,
                          lights=[_area(size=2.0, z=2.0)])

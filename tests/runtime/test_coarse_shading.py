@@ -11,10 +11,9 @@ import numpy as np
 
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
-from lightspeed.compiler.scene import Light
-from lightspeed.runtime.session import (COARSE_SHADING_SAMPLES, Session,
-                                        coarse_shading_samples)
-from tests.support.synthetic import scene as _scene
+from lightspeed.runtime.session import Session
+from lightspeed.runtime.visibility import COARSE_SHADING_SAMPLES, coarse_shading_samples
+from tests.support.synthetic import scene_with_panel
 
 
 def test_coarse_shading_samples() -> None:
@@ -25,9 +24,7 @@ def test_coarse_shading_samples() -> None:
 
 
 def test_moved_area_light_coarse_levels(tmp_path, gl_ctx) -> None:
-    sc = _scene()
-    sc.lights.append(Light("Panel", type="AREA", energy=80.0, size=1.5, matrix_world=np.array(
-        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    sc = scene_with_panel()
     path = str(tmp_path / "c")
     write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
     images = {}
@@ -59,9 +56,7 @@ def test_full_level_reuses_the_coarse_trace_of_the_first_samples(tmp_path, gl_ct
     """After the refinement loop's per-pixel level, the full level traces the first
     light samples only where that level did not: the same rays, the same image as a
     session that went straight to the full level, and fewer rays."""
-    sc = _scene()
-    sc.lights.append(Light("Panel", type="AREA", energy=80.0, size=1.5, matrix_world=np.array(
-        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    sc = scene_with_panel()
     path = str(tmp_path / "c")
     write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
     out, rays = {}, {}

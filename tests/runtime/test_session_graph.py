@@ -11,7 +11,7 @@ from lightspeed.compiler.scene import Link, LinkSet, Material, Node, NodeTree, S
 from lightspeed.runtime import session as session_mod
 from lightspeed.runtime.session import Session
 
-from tests.support.synthetic import scene as _scene
+from tests.support.synthetic import scene as _scene, scene_with_panel
 
 ROUGH = "Box.Principled BSDF.Roughness"
 
@@ -178,12 +178,9 @@ def test_a_cache_with_an_old_graph_is_refused(cache, tmp_path) -> None:
 
 
 def test_coarse_levels_trace_a_prefix_of_the_light_samples(tmp_path, gl_ctx) -> None:
-    from lightspeed.compiler.scene import Light
-    from lightspeed.runtime.session import coarse_shadow_samples
+    from lightspeed.runtime.visibility import coarse_shadow_samples
 
-    sc = _scene()
-    sc.lights.append(Light("Panel", type="AREA", energy=80.0, size=1.5, matrix_world=np.array(
-        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    sc = scene_with_panel()
     path = str(tmp_path / "c")
     write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
     for backend in ("numpy", "gl"):
@@ -312,7 +309,7 @@ def test_a_light_removed_and_added_again_is_a_new_light(cache, backend, backend_
 
 
 def test_factor_terms_make_every_factor_vector_from_at_most_two_bases() -> None:
-    from lightspeed.runtime.session import factor_terms, next_basis
+    from lightspeed.runtime.contributions import factor_terms, next_basis
 
     rng = np.random.default_rng(7)
     values = [0.0, 0.25, 1.0, 2.5, -0.5]

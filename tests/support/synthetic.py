@@ -69,3 +69,12 @@ def scene(alpha: float = 1.0, image: Image | None = None) -> SceneSnapshot:
                 Light("Sun", type="SUN", energy=2.0, angle=math.radians(3),
                       matrix_world=np.array([[1, 0, 0, 0], [0, 0.9, -0.43, 0],
                                              [0, 0.43, 0.9, 0], [0, 0, 0, 1.0]]))])
+
+
+def scene_with_panel(energy: float = 80.0) -> SceneSnapshot:
+    """:func:`scene` with a 1.5 m square area light "Panel" above it (16 light samples by
+    default: what coarse levels and adaptive shadow sampling work on)."""
+    sc = scene()
+    sc.lights.append(Light("Panel", type="AREA", energy=energy, size=1.5, matrix_world=np.array(
+        [[1, 0, 0, -1], [0, 1, 0, 0.5], [0, 0, 1, 2.2], [0, 0, 0, 1.0]])))
+    return sc
