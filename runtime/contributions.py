@@ -1,4 +1,5 @@
-"""A session's per-level contributions, current exactly while the graph says they are.
+"""A session's per-level contributions, current exactly while the graph says they are,
+and how a light's factor edits recombine them (:func:`factor_terms`, :func:`next_basis`).
 
 Per refinement level a relighting session keeps what it computed for the *unfrozen*
 light (the one being edited; the light cache holds the others) and the images it
@@ -26,6 +27,7 @@ materials whose light-cache slice is stale are the graph's reasons for the
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable, Hashable
 
@@ -193,3 +195,53 @@ class LevelContributions:
             out.update(int(desc.node(s).attr("index")) for s in desc.successors(reason)
                        if desc.node(s).kind == "shade")
         return out
+
+
+def factor_terms(f: Factors, bases: list[Factors], tol: float = 1e-9
+                 ) -> list[tuple[Factors, float]] | None:
+    """How factors ``f`` combine from contributions shaded at factors ``bases``.
+
+    A light's contribution at factors ``(d, s)`` is ``d D + s S``, so the one shaded at
+    ``b`` is ``b . (D, S)``; returns ``[(basis, coefficient)]`` with
+    ``sum coefficient * basis == f`` (``[]`` for zero factors: no contribution), or None
+    when ``bases`` do not span ``f`` (shade :func:`next_basis` first).  One basis
+    parallel to ``f`` (a factor edit that scales both, or a scene where one component
+    is zero) is a plain rescale; otherwise the best-conditioned independent pair.
+    """
+    if f[0] == 0.0 and f[1] == 0.0:
+        return []
+    nf = math.hypot(*f)
+    for b in bases:
+        nb_ = math.hypot(*b)
+        if abs(b[0] * f[1] - b[1] * f[0]) <= tol * nb_ * nf:
+            return [(b, (b[0] * f[0] + b[1] * f[1]) / (b[0] * b[0] + b[1] * b[1]))]
+    best = None
+    for i, b1 in enumerate(bases):
+        for b2 in bases[i + 1:]:
+            det = b1[0] * b2[1] - b1[1] * b2[0]
+            q = abs(det) / (math.hypot(*b1) * math.hypot(*b2))
+            if q > tol and (best is None or q > best[0]):
+                best = (q, b1, b2, det)
+    if best is None:
+        return None
+    _, b1, b2, det = best
+    terms = [(b1, (f[0] * b2[1] - f[1] * b2[0]) / det),
+             (b2, (b1[0] * f[1] - b1[1] * f[0]) / det)]
+    return [(b, a) for b, a in terms if a != 0.0]
+
+
+def next_basis(f: Factors, bases: list[Factors]) -> Factors:
+    """The factors to shade next so that :func:`factor_terms` can make ``f``.
+
+    The first is ``f`` itself (one pass, as an edit that reshades anyway costs); the
+    second is the unit vector of the factor that changed (``f = b + (f - b)_k e_k``),
+    or, when both changed, the one better conditioned against the first.
+    """
+    if not bases:
+        return f
+    b = bases[0]
+    if f[0] == b[0]:
+        return (0.0, 1.0)
+    if f[1] == b[1]:
+        return (1.0, 0.0)
+    return (0.0, 1.0) if abs(b[0]) >= abs(b[1]) else (1.0, 0.0)

@@ -64,11 +64,13 @@ from lightspeed.compiler.bake.shadow_sampling import (DEFAULT_RULE, FULL_RULE, P
 from lightspeed.compiler.lights import emitted_color, light_instance
 from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 
-from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT, Factors,
-                            LevelContributions, Scaled, UnitContribution)
+from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT,
+                            LevelContributions, Scaled, UnitContribution, factor_terms,
+                            next_basis)
 from .gl_device import SHADOW_DEVICES, cpu_tracer_name
 from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
 from .light_cache import LightCache
+from .visibility import LevelVisibility, coarse_shading_samples, coarse_shadow_samples
 
 BACKENDS = ("auto", "gl", "numpy")
 SHADOW_MODES = ("rays", "maps")
@@ -182,117 +184,6 @@ def apply_light_props(light: Light, props: dict[str, Any]) -> bool:
     return moved
 
 
-def coarse_shadow_samples(level: int, samples: int) -> int:
-    """Light samples a coarse level traces: a quarter per level below the full one.
-
-    Sample ``j``'s numbers do not depend on the count (``fract(0.5 + j R2)``), so the
-    first ``k`` samples are a progressive subset of the light's shape and the final level
-    converges to the reference (paper 5.2: shadows may be coarser at the first level).
-    """
-    if level >= LEVELS - 1:
-        return samples
-    return max(1, samples >> (2 * (LEVELS - 1 - level)))
-
-
-#: Light samples a moved or reshaped light is shaded with at a coarse level (at most):
-#: its 4x4 level's shading then costs a quarter of a 16-sample area light's, and a
-#: coarse block already averages over many shading samples.
-COARSE_SHADING_SAMPLES = 4
-
-
-def coarse_shading_samples(level: int, samples: int) -> int:
-    """Light samples the unfrozen light is shaded with at ``level`` before its full
-    visibility exists: at least the traced ones (:func:`coarse_shadow_samples`), at most
-    :data:`COARSE_SHADING_SAMPLES` more; every sample at the full level."""
-    if level >= LEVELS - 1:
-        return samples
-    return min(samples, max(coarse_shadow_samples(level, samples), COARSE_SHADING_SAMPLES))
-
-
-def factor_terms(f: Factors, bases: list[Factors], tol: float = 1e-9
-                 ) -> list[tuple[Factors, float]] | None:
-    """How factors ``f`` combine from contributions shaded at factors ``bases``.
-
-    A light's contribution at factors ``(d, s)`` is ``d D + s S``, so the one shaded at
-    ``b`` is ``b . (D, S)``; returns ``[(basis, coefficient)]`` with
-    ``sum coefficient * basis == f`` (``[]`` for zero factors: no contribution), or None
-    when ``bases`` do not span ``f`` (shade :func:`next_basis` first).  One basis
-    parallel to ``f`` (a factor edit that scales both, or a scene where one component
-    is zero) is a plain rescale; otherwise the best-conditioned independent pair.
-    """
-    if f[0] == 0.0 and f[1] == 0.0:
-        return []
-    nf = math.hypot(*f)
-    for b in bases:
-        nb_ = math.hypot(*b)
-        if abs(b[0] * f[1] - b[1] * f[0]) <= tol * nb_ * nf:
-            return [(b, (b[0] * f[0] + b[1] * f[1]) / (b[0] * b[0] + b[1] * b[1]))]
-    best = None
-    for i, b1 in enumerate(bases):
-        for b2 in bases[i + 1:]:
-            det = b1[0] * b2[1] - b1[1] * b2[0]
-            q = abs(det) / (math.hypot(*b1) * math.hypot(*b2))
-            if q > tol and (best is None or q > best[0]):
-                best = (q, b1, b2, det)
-    if best is None:
-        return None
-    _, b1, b2, det = best
-    terms = [(b1, (f[0] * b2[1] - f[1] * b2[0]) / det),
-             (b2, (b1[0] * f[1] - b1[1] * f[0]) / det)]
-    return [(b, a) for b, a in terms if a != 0.0]
-
-
-def next_basis(f: Factors, bases: list[Factors]) -> Factors:
-    """The factors to shade next so that :func:`factor_terms` can make ``f``.
-
-    The first is ``f`` itself (one pass, as an edit that reshades anyway costs); the
-    second is the unit vector of the factor that changed (``f = b + (f - b)_k e_k``),
-    or, when both changed, the one better conditioned against the first.
-    """
-    if not bases:
-        return f
-    b = bases[0]
-    if f[0] == b[0]:
-        return (0.0, 1.0)
-    if f[1] == b[1]:
-        return (1.0, 0.0)
-    return (0.0, 1.0) if abs(b[0]) >= abs(b[1]) else (1.0, 0.0)
-
-
-class _Visibility:
-    """One light shape's shadow visibility, traced level by level as it is needed.
-
-    A coarse level traces only the samples its prefix uses, and only the first
-    :func:`coarse_shadow_samples` light samples (the other columns get their mean): a
-    moved light shows its 4x4 level without waiting for every shadow ray.  The full
-    level traces every ray once and then serves every level.  Arrays are never changed
-    after they are handed out (the GL backend keeps GPU copies keyed by array).
-    """
-
-    def __init__(self, light: Light, instance: nb.LightInstance,
-                 receive: np.ndarray | None) -> None:
-        self.light = light
-        self.instance = instance
-        self.receive = receive
-        self.full: np.ndarray | None = None
-        self.partial: dict[int, np.ndarray | None] = {}
-        self.done_full = False
-
-    def get(self, session: "Session", level: int) -> np.ndarray | None:
-        if self.done_full:
-            return self.full
-        if level >= LEVELS - 1:
-            self.full = session._trace_full(self)
-            self.done_full = True
-            self.partial.clear()
-            return self.full
-        if level not in self.partial:
-            idx = session._prefix_index(level)
-            k = coarse_shadow_samples(level, self.instance.samples)
-            self.partial[level] = session._trace(self, idx, k)
-        return self.partial[level]
-
-
 class Session:
     """Relights a bake cache; see the module docstring."""
 
@@ -353,7 +244,7 @@ class Session:
         self._points = bshade.shading_points(self.bake)
         self._shadow_ctx = None
         # Shape key (contributions.shape_key) -> that shape's shadow visibility.
-        self._vis: dict[tuple[str, int], _Visibility] = {}
+        self._vis: dict[tuple[str, int], LevelVisibility] = {}
         # (light, config key) -> the light instance and visibility that configuration
         # had: the light cache reshades old configurations to subtract them (paper 5.3).
         self._configs: dict[tuple[str, int], tuple[nb.LightInstance, Any]] = {}
@@ -602,10 +493,10 @@ class Session:
         if key not in self._vis:
             recv = bshade.receiver_mask(self.scene, st.light, self.bake.instances,
                                         self.bake.sample_instance)
-            self._vis[key] = _Visibility(copy.deepcopy(st.light), st.instance, recv)
+            self._vis[key] = LevelVisibility(copy.deepcopy(st.light), st.instance, recv)
         return self._vis[key].get(self, level)
 
-    def _trace_full(self, vis: "_Visibility") -> np.ndarray | None:
+    def _trace_full(self, vis: LevelVisibility) -> np.ndarray | None:
         """The full level's visibility of one light: every sample, by the adaptive rule
         (``shadow_sampling.adaptive_visibility``: every light sample only where the
         shadow is uncertain), which the reference applies too."""
@@ -639,7 +530,7 @@ class Session:
         self.stats["shadow_points"] += self.n
         return res.visibility
 
-    def _trace(self, vis: "_Visibility", idx: np.ndarray | None,
+    def _trace(self, vis: LevelVisibility, idx: np.ndarray | None,
                light_samples: int | None = None) -> np.ndarray | None:
         """Trace one light's shadow rays at the samples ``idx`` (None: all), over its
         first ``light_samples`` samples (None: all; the other columns get their mean)."""
@@ -659,7 +550,7 @@ class Session:
         full[idx] = part
         return full
 
-    def _trace_part(self, vis: "_Visibility", idx: np.ndarray | None,
+    def _trace_part(self, vis: LevelVisibility, idx: np.ndarray | None,
                     light_samples: int | None = None) -> np.ndarray | None:
         """Visibility ``(len(idx), light_samples)`` of one light's first
         ``light_samples`` samples (None: all) at the shading samples ``idx`` (None: all),
