@@ -143,12 +143,12 @@ def demo_reference(bake_result: Any, session: Any, ctx: Any, shadows: str = "aut
                          f"{', '.join(REFERENCE_SHADOWS)}")
     if shadows == "auto":
         shadows = "gl" if getattr(session, "shadow_device", "cpu") == "gpu" else "cpu"
-    if shadows == "gl" and ctx is not None:
-        from lightspeed.runtime.tracers import GpuTracer
-
-        tracer = GpuTracer.for_bake(ctx, bake_result)
-    else:
+    if ctx is None:
         tracer = CpuTracer.for_bake(bake_result)
+    else:
+        from lightspeed.runtime.tracers import tracer_for
+
+        tracer, _ = tracer_for(ctx, bake_result, "gpu" if shadows == "gl" else "cpu")
     try:
         return render_reference(
             bake_result, [session.light(n) for n in session.lights if n != WORLD_LIGHT],
