@@ -12,8 +12,19 @@ from __future__ import annotations
 import sys
 from typing import Any
 
-#: The OpenGL version every GL path needs (compute shaders, std430 storage buffers).
+#: The OpenGL version the runtime's GL paths need (compute shaders, std430 storage
+#: buffers).
 REQUIRED_VERSION = 430
+
+#: The OpenGL version the baker's rasteriser needs: vertex and fragment shaders, integer
+#: targets and ``gl_PrimitiveID`` only, so it runs where the runtime cannot (macOS stops
+#: at 4.1, where relighting falls back to the numpy backend).
+RASTER_VERSION = 410
+
+
+def glsl_version(require: int) -> str:
+    """The ``#version`` line of shaders written for OpenGL ``require`` (410, 430)."""
+    return f"#version {require} core"
 
 
 class GLError(RuntimeError):
@@ -28,9 +39,10 @@ def context_backend(platform: str = sys.platform) -> str | None:
 
 
 def create_context(require: int = REQUIRED_VERSION) -> Any:
-    """A standalone moderngl context of at least OpenGL ``require`` (430: 4.3), through
-    EGL on Linux (:func:`context_backend`); :class:`GLError` saying why when none can be
-    made (macOS stops at OpenGL 4.1)."""
+    """A standalone moderngl context of at least OpenGL ``require`` (430: 4.3, the
+    runtime; :data:`RASTER_VERSION` for the baker), through EGL on Linux
+    (:func:`context_backend`); :class:`GLError` saying why when none can be made (macOS
+    stops at OpenGL 4.1)."""
     import moderngl
 
     backend = context_backend()

@@ -143,8 +143,8 @@ def run_bench(args: argparse.Namespace, progress: Progress) -> dict[str, Any]:
     try:
         ctx = create_context()
     except GLError as exc:
-        raise CommandError(f"{exc}: the bake needs OpenGL 4.3 (Mesa llvmpipe through EGL "
-                           f"works)") from exc
+        raise CommandError(f"{exc}: the bench relights with GL, which needs OpenGL 4.3 "
+                           f"(Mesa llvmpipe through EGL works)") from exc
     gl_renderer = ctx.info.get("GL_RENDERER")
     metric = args.metric
     levels = st["levels"]

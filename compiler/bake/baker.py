@@ -337,7 +337,7 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
     ``shader_cache.ShaderCache`` (default: the one ``$LIGHTSPEED_SHADER_CACHE`` names,
     else none)."""
     from ..service.shader_cache import from_env
-    from ..gl_context import create_context
+    from ..gl_context import RASTER_VERSION, create_context
 
     if shader_cache is None:
         shader_cache = from_env()
@@ -348,7 +348,7 @@ def bake(scene: SceneSnapshot, options: BakeOptions | None = None, ctx=None,
     scene.validate()
     own_ctx = ctx is None
     if own_ctx:
-        ctx = create_context()
+        ctx = create_context(require=RASTER_VERSION)
     try:
         check_resolution(ctx, scene)
         return _bake(scene, options, ctx, progress or (lambda what, frac: None),

@@ -7,7 +7,8 @@ Transparency is handled by depth peeling: layer ``k`` keeps the nearest fragment
 layer ``k - 1``, so the caller can composite layers front to back until the opacity
 threshold is reached.  Scenes without transparent materials render one layer only.
 
-The context comes from :func:`lightspeed.compiler.gl_context.create_context`.  GL
+The context comes from :func:`lightspeed.compiler.gl_context.create_context`; OpenGL
+4.1 is enough (:data:`~lightspeed.compiler.gl_context.RASTER_VERSION`), so macOS bakes.  GL
 objects are owned by :class:`Rasterizer` and released by :meth:`Rasterizer.release`,
 never by a finaliser.  The description of what is uploaded (:class:`GeometryLayout`) is
 plain data, kept apart from the GL objects.
@@ -20,13 +21,13 @@ from typing import Iterator
 
 import numpy as np
 
-from ..gl_context import GLError
+from ..gl_context import RASTER_VERSION, GLError, glsl_version
 from ..scene import SceneSnapshot
 from .camera import projection_matrix
 from .motion import interpolate
 
-_VERT = """
-#version 430
+# GLSL 4.10 core: the baker must run on OpenGL 4.1 (macOS), see gl_context.
+_VERT = glsl_version(RASTER_VERSION) + """
 uniform mat4 u_mvp;
 in vec3 in_pos;
 in vec2 in_bary;
@@ -41,8 +42,7 @@ void main() {
 }
 """
 
-_FRAG = """
-#version 430
+_FRAG = glsl_version(RASTER_VERSION) + """
 uniform uint u_instance;
 uniform int u_peel;
 uniform sampler2D u_prev_depth;
@@ -101,7 +101,7 @@ _WIDTH_LIMITS = (("GL_MAX_TEXTURE_SIZE", None), ("GL_MAX_VIEWPORT_DIMS", 0),
                  ("GL_MAX_FRAMEBUFFER_WIDTH", None))
 _HEIGHT_LIMITS = (("GL_MAX_TEXTURE_SIZE", None), ("GL_MAX_VIEWPORT_DIMS", 1),
                   ("GL_MAX_FRAMEBUFFER_HEIGHT", None))
-_GL_MIN_TEXTURE_SIZE = 1024  # what every GL 4.3 device guarantees
+_GL_MIN_TEXTURE_SIZE = 1024  # what every GL 4.1 device guarantees
 
 
 def target_size_limits(ctx) -> tuple[tuple[int, str], tuple[int, str]]:

@@ -68,10 +68,10 @@ def preload() -> Any:
     from .. import blendfile
     from . import shader_cache  # noqa: F401
     from ..frontends import blender_nodes  # noqa: F401
-    from ..gl_context import create_context
+    from ..gl_context import RASTER_VERSION, create_context
 
     try:
-        return create_context()
+        return create_context(require=RASTER_VERSION)
     except Exception:  # noqa: BLE001 - the bake reports it with its own message
         return None
 

@@ -112,3 +112,54 @@ def test_the_context_factory_says_why_no_context_was_made(monkeypatch) -> None:
 
 def test_the_shared_context_is_at_least_gl_4_3(gl_ctx) -> None:
     assert gl_ctx.version_code >= 430
+
+
+_BAKE_ON_GL_4_1 = """
+import sys
+import numpy as np
+from lightspeed.compiler import gl_context
+from lightspeed.compiler.bake.baker import bake
+from tests.support import synthetic
+
+try:
+    gl_context.create_context()
+except gl_context.GLError as exc:
+    print("no 4.3:", exc)
+else:
+    sys.exit("a 4.3 context was made although Mesa was capped at 4.1")
+r = bake(synthetic.scene())  # the baker makes its own context: 4.1 must be enough
+ctx = gl_context.create_context(require=gl_context.RASTER_VERSION)
+print("version", ctx.version_code)
+ctx.release()
+np.savez(sys.argv[1], offsets=r.ifb.offsets, sample=r.ifb.sample, weight=r.ifb.weight,
+         triangle=r.sample_triangle, bary=r.sample_bary)
+"""
+
+
+def test_the_baker_runs_on_opengl_4_1(gl_ctx, tmp_path) -> None:
+    """macOS stops at OpenGL 4.1: the baker's rasteriser needs no more, so a Mesa capped
+    at 4.1 (no compute shaders, no 4.3 context) bakes the same indirect framebuffer."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from lightspeed.compiler.bake.baker import bake
+    from lightspeed.compiler.gl_context import RASTER_VERSION, REQUIRED_VERSION
+    from tests.support import synthetic
+
+    assert RASTER_VERSION == 410 < REQUIRED_VERSION
+    out = tmp_path / "ifb.npz"
+    env = dict(os.environ, MESA_GL_VERSION_OVERRIDE="4.1", MESA_GLSL_VERSION_OVERRIDE="410")
+    root = Path(__file__).resolve().parents[2]
+    proc = subprocess.run([sys.executable, "-c", _BAKE_ON_GL_4_1, str(out)], cwd=root,
+                          env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "no 4.3:" in proc.stdout and "version 410" in proc.stdout
+    got = np.load(out)
+    ref = bake(synthetic.scene(), ctx=gl_ctx)
+    assert np.array_equal(got["offsets"], ref.ifb.offsets)
+    assert np.array_equal(got["sample"], ref.ifb.sample)
+    assert np.array_equal(got["weight"], ref.ifb.weight)
+    assert np.array_equal(got["triangle"], ref.sample_triangle)
+    assert np.array_equal(got["bary"], ref.sample_bary)
