@@ -67,7 +67,7 @@ from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
 from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT,
                             LevelContributions, Scaled, UnitContribution, factor_terms,
                             next_basis)
-from .gl_device import SHADOW_DEVICES, cpu_tracer_name
+from .gl_device import SHADOW_DEVICES, cpu_tracer_is_fast, cpu_tracer_name
 from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
 from .light_cache import LightCache
 from .visibility import LevelVisibility, coarse_shading_samples, coarse_shadow_samples
@@ -304,7 +304,10 @@ class Session:
             resolved = self._gl.set_shadow_device(choice)
             device, line = resolved.device, resolved.note
         else:
-            device, line = "cpu", f"shadow rays on the CPU ({cpu_tracer_name()})"
+            tracer = cpu_tracer_name()
+            device, line = "cpu", f"shadow rays on the CPU ({tracer})"
+            if not cpu_tracer_is_fast(tracer):  # e.g. macOS arm64: no embreex wheel
+                line += " without Embree (embreex does not import here), much slower"
             if choice == "gpu":  # the GL backend could not start
                 line += ": no GL context for the GPU tracer"
         self._note(line)

@@ -614,9 +614,15 @@ def this_platform() -> str | None:
 
 
 _VERIFY = r"""
-import os, sys
+import importlib.abc, os, sys
 sys.path.append(sys.argv[1])  # site-packages without its .pth files: no editable install
-zip_path, home = sys.argv[2], sys.argv[3]
+zip_path, home, hidden = sys.argv[2], sys.argv[3], set(filter(None, sys.argv[4].split(",")))
+class Hide(importlib.abc.MetaPathFinder):  # a platform without these wheels
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in hidden:
+            raise ImportError(f"No module named {name!r} (hidden by the verification)")
+        return None
+sys.meta_path.insert(0, Hide())
 import bpy
 res = bpy.ops.extensions.package_install_files(filepath=zip_path, repo="user_default",
                                                enable_on_install=True)
@@ -651,6 +657,8 @@ px = list(img.pixels)
 lit = max(max(px[i:i + 3]) for i in range(0, len(px), 4))
 print("IMAGE", img.size[0], img.size[1], "max", round(lit, 4))
 assert tuple(img.size) == (48, 27) and lit > 0.05, "the F12 image is empty"
+for m in hidden:
+    print("HIDDEN", m, "imported" if m in sys.modules else "not imported")
 module = mods[0]
 bpy.ops.preferences.addon_disable(module=module)
 gone = not hasattr(bpy.types.Scene, "lightspeed") and not engine_registered()
@@ -660,18 +668,34 @@ print("VERIFY OK")
 """
 
 
-def verify(zip_path: str, timeout: float = 600) -> list[str]:
+#: What ``verify(hide=...)`` can take away, to play a platform that lacks it: a Python
+#: distribution (its import fails) or ``"gl43"`` (Mesa capped at OpenGL 4.1, as macOS).
+HIDEABLE = ("embreex", "gl43")
+
+
+def verify(zip_path: str, timeout: float = 600, hide: tuple[str, ...] = ()) -> list[str]:
     """Install the zip through bpy in a throw-away user folder, render one F12 frame with
-    the LIGHTSPEED engine, unregister; returns the child's report lines."""
+    the LIGHTSPEED engine, unregister; returns the child's report lines.  ``hide``
+    (names from :data:`HIDEABLE`) plays a platform without those parts: their wheels
+    cannot be imported, or the OpenGL device stops at 4.1."""
+    unknown = [h for h in hide if h not in HIDEABLE]
+    if unknown:
+        raise BuildError(f"verify: cannot hide {', '.join(unknown)} (known: "
+                         f"{', '.join(HIDEABLE)})")
     site_packages = sysconfig.get_paths()["purelib"]
     with tempfile.TemporaryDirectory(prefix="lightspeed-ext-") as home:
         env = dict(os.environ, BLENDER_USER_RESOURCES=home, HOME=home,
                    XDG_CACHE_HOME=os.path.join(home, "cache"))
         env.pop("PYTHONPATH", None)  # not the project checkout: only the zip's wheels
+        if "gl43" in hide:  # Mesa reports 4.1 core and refuses GLSL 4.30, as macOS does
+            env.update(MESA_GL_VERSION_OVERRIDE="4.1", MESA_GLSL_VERSION_OVERRIDE="410")
+        modules = ",".join(h for h in hide if h != "gl43")
         proc = subprocess.run([sys.executable, "-S", "-c", _VERIFY, site_packages,
-                               os.path.abspath(zip_path), home], capture_output=True,
-                              text=True, env=env, cwd=home, timeout=timeout)
-        keys = ("INSTALL", "MODULES", "FROM", "ENGINE", "RENDER", "IMAGE", "UNREGISTERED", "VERIFY")
+                               os.path.abspath(zip_path), home, modules],
+                              capture_output=True, text=True, env=env, cwd=home,
+                              timeout=timeout)
+        keys = ("INSTALL", "MODULES", "FROM", "ENGINE", "RENDER", "IMAGE", "HIDDEN",
+                "UNREGISTERED", "VERIFY", "Info: Lightspeed")
         report = [ln for ln in proc.stdout.splitlines() if ln.startswith(keys)]
         if proc.returncode != 0 or "VERIFY OK" not in proc.stdout:
             tail = " | ".join((proc.stdout + proc.stderr).strip().splitlines()[-8:])

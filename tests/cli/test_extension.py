@@ -320,3 +320,22 @@ def test_linux_zip_installs_renders_unregisters(tmp_path):
     report = "\n".join(be.verify(path))
     assert "ENGINE True" in report and "UNREGISTERED True" in report, report
     assert "VERIFY OK" in report, report
+
+
+@pytest.mark.blender
+@pytest.mark.gl
+def test_zip_on_a_platform_without_embree_and_gl_4_3(tmp_path):
+    """macOS plays here: no embreex wheel (its import fails) and Mesa capped at OpenGL
+    4.1. The zip still registers, bakes (the rasteriser needs 4.1 only), relights F12
+    with the numpy backend and the numpy BVH, says both in its notes, and unregisters."""
+    wheel = be.build_project_wheel(str(tmp_path / "project"))
+    path = be.assemble_zip(be.PlatformWheels("linux-x64", [wheel], []),
+                           str(tmp_path / "out"), be.project_version())
+    report = "\n".join(be.verify(path, hide=("embreex", "gl43")))
+    assert "ENGINE True" in report and "VERIFY OK" in report, report
+    assert "HIDDEN embreex not imported" in report, report
+    assert "no OpenGL 4.3 context" in report and "relighting on the CPU with numpy" in report
+    assert "numpy BVH) without Embree" in report, report
+    assert "UNREGISTERED True" in report, report
+    with pytest.raises(be.BuildError, match="cannot hide OpenImageIO"):
+        be.verify(path, hide=("OpenImageIO",))
