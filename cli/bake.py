@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
-from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
+from .common import (EXIT_OK, CommandError, add_camera_argument, bake_options, bake_progress,
+                     emit)
 
 
 def cmd_bake(args: argparse.Namespace) -> int:
@@ -16,7 +18,7 @@ def cmd_bake(args: argparse.Namespace) -> int:
     from lightspeed.compiler.blendfile import load_scene
 
     t0 = time.perf_counter()
-    scene = load_scene(args.scene)
+    scene = _load(args.scene, args.camera, load_scene)
     t1 = time.perf_counter()
     try:
         result = bake(scene, bake_options(args), progress=bake_progress(args))
@@ -39,9 +41,32 @@ def cmd_bake(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _load(path: str, camera: str | None, load_scene):
+    """The scene at ``path``.  A USD stage is seen through ``camera`` (a prim path) when
+    given, as ``lightspeed cycles --camera`` renders it, and refused without a camera,
+    as Cycles refuses Blender's import of it (a default view would bake something the
+    artist never framed)."""
+    is_usd = os.path.splitext(path)[1].lower() in (".usd", ".usda", ".usdc", ".usdz")
+    if camera is not None and not is_usd:
+        raise CommandError(f"{path}: --camera applies to USD stages only")
+    if not is_usd:
+        return load_scene(path)
+    if not os.path.exists(path):
+        raise CommandError(f"{os.path.abspath(path)}: no such file")
+    from lightspeed.compiler.usd import read_usd
+    from lightspeed.compiler.usd.foreign import stage_camera
+
+    if stage_camera(path, camera) is None:  # a --camera that is no camera raises here
+        raise CommandError(f"{path}: the USD stage has no camera, so there is no view to "
+                           f"bake; add a UsdGeom.Camera prim to the stage (its first "
+                           f"camera, or the RenderSettings' camera, is used)")
+    return read_usd(path, camera=camera)
+
+
 def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentParser]) -> None:
     """Register ``lightspeed bake`` (``parents`` carries the bake-options flags)."""
     s = sub.add_parser("bake", parents=parents, help="compile and bake a scene's caches")
     s.add_argument("scene")
     s.add_argument("-o", "--output", required=True, help="cache directory")
+    add_camera_argument(s)
     s.set_defaults(func=cmd_bake)

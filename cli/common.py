@@ -42,6 +42,14 @@ def parse_res(text: str | tuple[int, int] | None) -> tuple[int, int] | None:
         raise CommandError(f"--res {text!r}: expected WxH, e.g. 960x540") from exc
 
 
+def add_camera_argument(parser: argparse.ArgumentParser) -> None:
+    """``--camera PRIM``, the scene camera of a USD stage (the one definition of the
+    option, shared by every command that reads a stage through its camera)."""
+    parser.add_argument("--camera", metavar="PRIM",
+                        help="USD stages: the camera's prim path (default: the "
+                             "RenderSettings' camera, else the stage's first camera)")
+
+
 def parse_set(text: str) -> tuple[str, str, object]:
     """``"Light.prop=value"`` or ``"Material.Node.Input=value"`` -> (owner, prop, value)."""
     if "=" not in text:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import EXIT_OK, CommandError, emit, parse_res
+from .common import EXIT_OK, CommandError, add_camera_argument, emit, parse_res
 
 
 def cmd_cycles(args: argparse.Namespace) -> int:
@@ -29,7 +29,5 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
     s.add_argument("--spp", type=int, default=64)
     s.add_argument("--res", help="WxH (default: the scene's)")
     s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--camera", metavar="PRIM",
-                   help="USD stages: the camera's prim path (default: the stage's first "
-                        "render camera)")
+    add_camera_argument(s)
     s.set_defaults(func=cmd_cycles)

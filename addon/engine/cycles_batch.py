@@ -193,6 +193,9 @@ def main(argv: list[str] | None = None) -> int:
             bpy.ops.wm.read_factory_settings(use_empty=True)
             black_world(bpy.context.scene)
             bpy.ops.wm.usd_import(filepath=args.scene)
+            # The import sets the frame range to the stage's time codes but leaves the
+            # current frame at 1: render the first frame of the stage, as read_usd reads it.
+            bpy.context.scene.frame_set(bpy.context.scene.frame_start)
         else:
             bpy.ops.wm.open_mainfile(filepath=args.scene, load_ui=False, use_scripts=False)
     except RuntimeError as exc:

@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping
 
 from .. import ir, nodelib
+from ..default_nodes import default_material
 from ..ir import CLOSURE, COLOR, FLOAT, VEC3, Program
 from ..ir import Node as IRNode
 from ..scene import Light, Link, Node, NodeTree, SceneSnapshot, Socket
@@ -276,9 +277,11 @@ def fold_constants(node: IRNode) -> IRNode:
 
 
 def default_surface(name: str) -> Program:
-    """Cycles' surface for objects without a material: diffuse 0.8 grey."""
-    return ir.surface_program(name, ir.bsdf_diffuse(color=ir.const((0.8, 0.8, 0.8), COLOR),
-                                                    N=ir.geom("N")))
+    """Blender's surface for objects without a material (no slot or an empty one): a
+    Principled BSDF at its node defaults, as Cycles renders them from Blender (not Cycles'
+    own 0.8 grey diffuse; see :mod:`..default_nodes`)."""
+    snapshot = SceneSnapshot(name=name, materials={name: default_material(name)})
+    return lower_material(snapshot, name)[0]
 
 
 def find_output(tree: NodeTree, idname: str) -> Node | None:
@@ -701,8 +704,8 @@ def lower_material(snapshot: SceneSnapshot, material_name: str,
     mat = snapshot.materials.get(material_name)
     if mat is None:
         return default_surface(material_name), [Diagnostic(
-            material_name, "", "material not in the scene: Cycles' default diffuse 0.8 "
-                               "grey is used")]
+            material_name, "", "material not in the scene: Blender's default surface "
+                               "(Principled BSDF at its defaults) is used")]
     if mat.node_tree is None:
         col = ir.const(tuple(float(c) for c in mat.diffuse_color[:3]), COLOR)
         return ir.surface_program(material_name, ir.bsdf_diffuse(color=col, N=ir.geom("N"))), []

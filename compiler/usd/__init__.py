@@ -71,9 +71,12 @@ spots only where a cone angle is authored; enableColorTemperature on at any temp
 implicit prims tessellated as Blender does, without material bindings.  metersPerUnit and
 upAxis (USD's fallbacks 0.01 and Y when unauthored) go into the world matrices (Y up
 turns +90 degrees about X); camera lengths are tenths of a scene unit; polygons are fan
-triangulated, left-handed faces flipped; missing normals are flat; time-sampled
-transforms become motion samples over the camera's shutter (Blender's default 0.5
-centred shutter when none is authored, with motion blur off).
+triangulated (a left-handed face's corners reversed first, as Blender does); missing
+normals are Blender's smooth vertex normals; subdivision schemes are not applied (the
+control cage); materials bind by the ``full`` purpose, else ``preview``; point
+instancers and instanceable prims become instances; the stage is read at its start time
+code with motion blur off and no shutter read (as Blender's import), time-sampled
+transforms giving motion samples over Blender's default 0.5 centred shutter.
 
 Modules: :mod:`.write` (the writer), :mod:`.read` (``read_usd``: our own stages, exactly),
 :mod:`.foreign` (other tools' stages from the standard schemas: a second frontend beside

@@ -16,8 +16,12 @@ import numpy as np
 from pxr import Ar, Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 
 from ..blackbody import blackbody_rgb
-from ..scene import (Attribute, Camera, Image, Instance, Light, Link, LinkSet, Material, Mesh,
-                     Node, NodeTree, SceneSnapshot, SnapshotError, Socket, World)
+from ..default_nodes import link as _link
+from ..default_nodes import material_output_node as _material_output
+from ..default_nodes import principled_node as _principled
+from ..default_nodes import socket as _sock
+from ..scene import (Attribute, Camera, Image, Instance, Light, LinkSet, Material, Mesh,
+                     Node, NodeTree, SceneSnapshot, SnapshotError, World)
 from .common import (MM_PER_TENTH_METRE, NS, SUN_ANGLE_SCALE, SUN_INTENSITY_SCALE, as_float,
                      as_rgb, check_geometry, from_gf)
 from .implicit import IMPLICIT_TYPES, ImplicitError, tessellate, vertex_normals
@@ -87,61 +91,6 @@ def _unique_key(name: str, used: set[str] | dict[str, Any]) -> str:
     return n
 
 
-def _sock(ident: str, typ: str, default: Any = None, enabled: bool = True) -> Socket:
-    return Socket(identifier=ident, name=ident, type=typ, default=default, enabled=enabled)
-
-
-# Blender 5.0.1's Principled BSDF inputs with their defaults, in Blender's order.
-_PRINCIPLED_INPUTS = (
-    ("Base Color", "RGBA", (0.8, 0.8, 0.8, 1.0), True),
-    ("Metallic", "VALUE", 0.0, True),
-    ("Roughness", "VALUE", 0.5, True),
-    ("IOR", "VALUE", 1.5, True),
-    ("Alpha", "VALUE", 1.0, True),
-    ("Normal", "VECTOR", (0.0, 0.0, 0.0), True),
-    ("Weight", "VALUE", 0.0, False),
-    ("Diffuse Roughness", "VALUE", 0.0, True),
-    ("Subsurface Weight", "VALUE", 0.0, True),
-    ("Subsurface Radius", "VECTOR", (1.0, 0.2, 0.1), True),
-    ("Subsurface Scale", "VALUE", 0.05, True),
-    ("Subsurface IOR", "VALUE", 1.4, False),
-    ("Subsurface Anisotropy", "VALUE", 0.0, True),
-    ("Specular IOR Level", "VALUE", 0.5, True),
-    ("Specular Tint", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
-    ("Anisotropic", "VALUE", 0.0, True),
-    ("Anisotropic Rotation", "VALUE", 0.0, True),
-    ("Tangent", "VECTOR", (0.0, 0.0, 0.0), True),
-    ("Transmission Weight", "VALUE", 0.0, True),
-    ("Coat Weight", "VALUE", 0.0, True),
-    ("Coat Roughness", "VALUE", 0.03, True),
-    ("Coat IOR", "VALUE", 1.5, True),
-    ("Coat Tint", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
-    ("Coat Normal", "VECTOR", (0.0, 0.0, 0.0), True),
-    ("Sheen Weight", "VALUE", 0.0, True),
-    ("Sheen Roughness", "VALUE", 0.5, True),
-    ("Sheen Tint", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
-    ("Emission Color", "RGBA", (1.0, 1.0, 1.0, 1.0), True),
-    ("Emission Strength", "VALUE", 0.0, True),
-    ("Thin Film Thickness", "VALUE", 0.0, True),
-    ("Thin Film IOR", "VALUE", 1.33, True),
-)
-
-
-def _principled(name: str = "Principled BSDF") -> Node:
-    return Node(name=name, type="ShaderNodeBsdfPrincipled",
-                inputs=[_sock(*row) for row in _PRINCIPLED_INPUTS],
-                outputs=[_sock("BSDF", "SHADER")],
-                settings={"distribution": "MULTI_GGX", "subsurface_method": "RANDOM_WALK"})
-
-
-def _material_output(name: str = "Material Output") -> Node:
-    return Node(name=name, type="ShaderNodeOutputMaterial",
-                inputs=[_sock("Surface", "SHADER"), _sock("Volume", "SHADER"),
-                        _sock("Displacement", "VECTOR", (0.0, 0.0, 0.0)),
-                        _sock("Thickness", "VALUE", 0.0)],
-                settings={"is_active_output": True, "target": "ALL"})
-
-
 def _image_node(name: str, image: str, extension: str) -> Node:
     return Node(name=name, type="ShaderNodeTexImage", image=image,
                 inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
@@ -157,10 +106,47 @@ def _uv_node(name: str, uv_map: str) -> Node:
                 settings={"from_instancer": False, "uv_map": uv_map})
 
 
-def _link(tree: NodeTree, a: str, a_sock: str, b: str, b_sock: str) -> None:
-    tree.links.append(Link(a, a_sock, b, b_sock))
-    tree.node(a).output(a_sock).linked = True
-    tree.node(b).input(b_sock).linked = True
+def _vector_math_node(name: str, operation: str, b: tuple[float, ...],
+                      c: tuple[float, ...]) -> Node:
+    return Node(name=name, type="ShaderNodeVectorMath",
+                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0)),
+                        _sock("Vector_001", "VECTOR", tuple(b)),
+                        _sock("Vector_002", "VECTOR", tuple(c)),
+                        _sock("Scale", "VALUE", 1.0)],
+                outputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0)),
+                         _sock("Value", "VALUE", 0.0)],
+                settings={"operation": operation})
+
+
+def _separate_color_node(name: str) -> Node:
+    return Node(name=name, type="ShaderNodeSeparateColor",
+                inputs=[_sock("Color", "RGBA", (0.8, 0.8, 0.8, 1.0))],
+                outputs=[_sock("Red", "VALUE", 0.0), _sock("Green", "VALUE", 0.0),
+                         _sock("Blue", "VALUE", 0.0)],
+                settings={"mode": "RGB"})
+
+
+def _mapping_node(name: str, location: tuple[float, ...], rotation: tuple[float, ...],
+                  scale: tuple[float, ...]) -> Node:
+    return Node(name=name, type="ShaderNodeMapping",
+                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0)),
+                        _sock("Location", "VECTOR", tuple(location)),
+                        _sock("Rotation", "VECTOR", tuple(rotation)),
+                        _sock("Scale", "VECTOR", tuple(scale))],
+                outputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
+                settings={"vector_type": "POINT"})
+
+
+def _bound(prim: Usd.Prim) -> UsdShade.Material | None:
+    """The material Blender's importer binds to ``prim``: the ``full`` purpose binding
+    (USD falls back to ``allPurpose``), else the ``preview`` one (measured with bpy
+    5.0.1); collection-based bindings count as USD resolves them."""
+    api = UsdShade.MaterialBindingAPI(prim)
+    for purpose in (UsdShade.Tokens.full, UsdShade.Tokens.preview):
+        mat, _ = api.ComputeBoundMaterial(purpose)
+        if mat:
+            return mat
+    return None
 
 
 def _set_input(node: Node, key: str, value: Any) -> None:
@@ -206,6 +192,8 @@ class ForeignReader:
         self.mesh_keys: dict[Any, tuple[str, bool, int]] = {}
         self.material_keys: dict[str, str] = {}
         self.image_keys: dict[str, str] = {}
+        # (node tree, UV shader prim path) -> its UV Map or Mapping node
+        self.st_nodes: dict[tuple[int, str], str] = {}
         self.instance_paths: list[tuple[str, str]] = []
 
     # ---- helpers
@@ -261,7 +249,7 @@ class ForeignReader:
         invisible prims and guide or proxy purposes are pruned, unsupported prims noted
         in the diagnostics."""
         found: dict[str, list[Usd.Prim]] = {k: [] for k in (
-            "meshes", "cameras", "lights", "domes", "settings")}
+            "meshes", "cameras", "lights", "domes", "settings", "instancers")}
         pred = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
         it = iter(Usd.PrimRange.Stage(self.stage, pred))
         for prim in it:
@@ -284,6 +272,10 @@ class ForeignReader:
                                      f"lights are not supported")
             elif t in IMPLICIT_TYPES:
                 found["meshes"].append(prim)
+            elif prim.IsA(UsdGeom.PointInstancer):
+                # Its prototypes render only through its instances, as in Blender.
+                found["instancers"].append(prim)
+                it.PruneChildren()
             elif prim.IsA(UsdGeom.Camera):
                 found["cameras"].append(prim)
             elif prim.IsA(UsdLux.DomeLight) or t == "DomeLight_1":
@@ -315,6 +307,8 @@ class ForeignReader:
         self.read_render(rs, cameras)
         for prim in meshes:
             self.read_instance(prim)
+        for prim in found["instancers"]:
+            self.read_point_instancer(prim)
         for prim in lights:
             lt = self.read_light(prim)
             if lt is not None:
@@ -425,15 +419,12 @@ class ForeignReader:
             cam.dof.focus_distance = float(uc.GetFocusDistanceAttr().Get(self.time)) * self.mpu
         so, sc_ = uc.GetShutterOpenAttr(), uc.GetShutterCloseAttr()
         if so.HasAuthoredValue() or sc_.HasAuthoredValue():
-            lo, hi = float(so.Get(self.time)), float(sc_.Get(self.time))
-            if hi > lo:
-                r.use_motion_blur = True
-                cam.shutter = hi - lo
-                cam.shutter_position = "START" if lo == 0 else ("END" if hi == 0 else "CENTER")
-                if cam.shutter_position == "CENTER" and not math.isclose(lo, -hi):
-                    self.diag.append(f"camera <{prim.GetPath()}>: shutter [{lo}, {hi}] is "
-                                     f"not centred, start or end; read as centred")
-                self.shutter = cam.shutter_interval(True)
+            # Blender's import reads no shutter and leaves motion blur off (measured with
+            # bpy 5.0.1): the stage renders at one time; the motion samples below span
+            # Blender's default shutter, for when motion blur is turned on.
+            self.diag.append(f"camera <{prim.GetPath()}>: shutter [{so.Get(self.time)}, "
+                             f"{sc_.Get(self.time)}] ignored (Blender's import leaves motion "
+                             f"blur off, shutter 0.5 frames)")
         cam.motion_times, cam.motion_matrices = self.motion(prim, unscale=True)
         cam.matrix_world = self.world_matrix(prim) @ self.unscale
         return cam
@@ -457,22 +448,27 @@ class ForeignReader:
                                   stack[0].layer.identifier, str(stack[0].path)))
         return ("specs", prim.GetTypeName(), tuple(sorted(parts)))
 
-    def read_instance(self, prim: Usd.Prim) -> None:
+    def read_instance(self, prim: Usd.Prim, placed: tuple[Usd.Prim, np.ndarray] | None = None,
+                      name: str | None = None) -> None:
+        """One snapshot instance of the mesh or implicit prim ``prim`` (its mesh read once
+        per geometry).  ``placed`` = (point instancer, matrix): an instance of a point
+        instancer's prototype, ``matrix`` its stage-space transform relative to the
+        instancer (instance transform times the prim's place in its prototype)."""
         key = self.geometry_key(prim)
         known = self.mesh_keys.get(key)
         if known is None:
             mesh, subsets, uncovered = self.read_mesh(prim)
-            name = _unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
-                               self.snap.meshes)
-            self.snap.meshes[name] = mesh
-            known = self.mesh_keys[key] = (name, uncovered, len(subsets))
-        name, uncovered, n_subsets = known
+            mesh_name = _unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
+                                    self.snap.meshes)
+            self.snap.meshes[mesh_name] = mesh
+            known = self.mesh_keys[key] = (mesh_name, uncovered, len(subsets))
+        name_of_mesh, uncovered, n_subsets = known
         binding = UsdShade.MaterialBindingAPI(prim)
         materials = []
         if prim.GetTypeName() in IMPLICIT_TYPES:
             # Blender 5.0.1's importer binds no material to the meshes it makes of
             # implicit prims (they render with Blender's default surface): nor does this.
-            if binding.ComputeBoundMaterial()[0]:
+            if _bound(prim):
                 self.diag.append(f"{prim.GetTypeName().lower()} <{prim.GetPath()}>: material "
                                  f"binding ignored (Blender's USD import binds none to "
                                  f"implicit prims)")
@@ -487,13 +483,83 @@ class ForeignReader:
             materials = []
         obj = self.blender_name(prim, "object_name") or prim.GetName()
         used = {i.name for i in self.snap.instances}
-        inst_name = obj if obj not in used else _unique_key(str(prim.GetPath()), used)
-        times, mats = self.motion(prim)
+        if placed is None:
+            inst_name = obj if obj not in used else _unique_key(str(prim.GetPath()), used)
+            times, mats = self.motion(prim)
+            world = self.world_matrix(prim)
+        else:
+            instancer, rel = placed
+            inst_name = _unique_key(name or str(prim.GetPath()), used)
+            times, mats = self.motion(instancer)
+            mats = mats @ rel
+            world = self.world_matrix(instancer) @ rel
         self.snap.instances.append(Instance(
-            name=inst_name, object_name=obj, mesh=name, object_id=len(self.snap.instances) + 1,
-            matrix_world=self.world_matrix(prim), motion_times=times, motion_matrices=mats,
-            materials=materials, is_instance=prim.IsInstanceProxy()))
+            name=inst_name, object_name=obj, mesh=name_of_mesh,
+            object_id=len(self.snap.instances) + 1,
+            matrix_world=world, motion_times=times, motion_matrices=mats,
+            materials=materials, is_instance=placed is not None or prim.IsInstanceProxy()))
         self.instance_paths.append((str(prim.GetPath()), obj))
+
+    def read_point_instancer(self, prim: Usd.Prim) -> None:
+        """Every instance of a PointInstancer, as Blender's importer renders them: each
+        mesh or implicit prim under the instance's prototype placed by the instance's
+        transform (scale, orientation, position, the prototype root's own transform
+        included) under the instancer's; invisible and inactive ids are left out."""
+        pi = UsdGeom.PointInstancer(prim)
+        where = f"point instancer <{prim.GetPath()}>"
+        protos = pi.GetPrototypesRel().GetForwardedTargets()
+        idx = np.array(pi.GetProtoIndicesAttr().Get(self.time) or [], dtype=np.int64)
+        if idx.size and (idx.min() < 0 or idx.max() >= len(protos)):
+            raise self.err(prim, f"protoIndices reach {int(idx.max())} but there are "
+                                 f"{len(protos)} prototypes")
+        xfs = pi.ComputeInstanceTransformsAtTime(self.time, self.time)
+        if len(xfs) != len(idx):
+            raise self.err(prim, f"{len(idx)} protoIndices but {len(xfs)} instance "
+                                 f"transforms (positions, orientations, scales disagree)")
+        mask = pi.ComputeMaskAtTime(self.time)
+        for a in (pi.GetPositionsAttr(), pi.GetOrientationsAttr(), pi.GetScalesAttr(),
+                  pi.GetProtoIndicesAttr()):
+            if a.ValueMightBeTimeVarying():
+                self.diag.append(f"{where}: animated {a.GetName()} read at frame "
+                                 f"{self.frame:g} (no motion blur of instances)")
+        # The meshes of each prototype, and each one's place in its prototype (the root's
+        # own transform is part of the instance transform).
+        cache = UsdGeom.XformCache(self.time)
+        parts: list[list[tuple[Usd.Prim, np.ndarray]]] = []
+        for target in protos:
+            root = self.stage.GetPrimAtPath(target)
+            found = []
+            if root:
+                root_inv = np.linalg.inv(from_gf(cache.GetLocalToWorldTransform(root)))
+                pred = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
+                it = iter(Usd.PrimRange(root, pred))
+                for p in it:
+                    # Visibility and purpose from the prototype root down only: tools
+                    # often hide the prototypes' container, and Blender still renders
+                    # their instances (measured with bpy 5.0.1).
+                    img = UsdGeom.Imageable(p) if p.IsA(UsdGeom.Imageable) else None
+                    if img and (img.GetVisibilityAttr().Get(self.time) ==
+                                UsdGeom.Tokens.invisible or img.GetPurposeAttr().Get()
+                                in (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)):
+                        it.PruneChildren()
+                        continue
+                    if p.IsA(UsdGeom.Mesh) or p.GetTypeName() in IMPLICIT_TYPES:
+                        # Its place in the root's frame (the root's own transform is in
+                        # the instance transform).
+                        found.append((p, root_inv @ from_gf(cache.GetLocalToWorldTransform(p))))
+                    elif p != root and p.GetTypeName() not in _CONTAINER_TYPES:
+                        self.diag.append(f"{where}: prototype prim <{p.GetPath()}> of type "
+                                         f"'{p.GetTypeName()}' skipped")
+                        it.PruneChildren()
+            else:
+                self.diag.append(f"{where}: prototype <{target}> not found")
+            parts.append(found)
+        for i, (proto, xf) in enumerate(zip(idx, xfs)):
+            if mask and not mask[i]:
+                continue
+            inst = from_gf(xf)
+            for p, rel in parts[int(proto)]:
+                self.read_instance(p, (prim, inst @ rel), f"{prim.GetName()}.{i}.{p.GetName()}")
 
     def read_mesh(self, prim: Usd.Prim) -> tuple[Mesh, list[np.ndarray], bool]:
         t = self.time
@@ -538,7 +604,10 @@ class ForeignReader:
         corners = np.stack([s, s + j + 1, s + j + 2], axis=1) if len(j) else \
             np.zeros((0, 3), np.int64)
         if um is not None and um.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
-            corners = corners[:, [0, 2, 1]]  # Blender's front faces wind counter-clockwise
+            # Blender reverses each face's corners (its front faces wind counter-clockwise)
+            # and fans from the reversed first corner: corner k -> counts - 1 - k.
+            n_of = counts[face_of_tri][:, None]
+            corners = s[:, None] + (n_of - 1 - (corners - s[:, None]))
         tris = idx[corners].astype(np.int32) if len(corners) else np.zeros((0, 3), np.int32)
         n_tri = len(tris)
 
@@ -582,6 +651,14 @@ class ForeignReader:
         elif um.GetNormalsAttr().HasAuthoredValue():
             normals = spread(um.GetNormalsAttr().Get(t), um.GetNormalsInterpolation(), 1,
                              "normals")
+        else:
+            # No normals authored: Blender's import shades the mesh smooth with its vertex
+            # normals, whatever the subdivision scheme (measured with bpy 5.0.1).  A
+            # left-handed mesh's faces are flipped, and so are its normals.
+            vn = vertex_normals(points, counts, idx)
+            if um.GetOrientationAttr().Get(t) == UsdGeom.Tokens.leftHanded:
+                vn = -vn
+            normals = vn[tris] if len(tris) else None
         if normals is None or normals.shape[2] != 3:
             normals = _flat_normals(points, tris)
         mesh = Mesh(name=self.blender_name(prim, "data_name") or prim.GetName(),
@@ -646,7 +723,7 @@ class ForeignReader:
     # ---- materials
 
     def bound_material(self, prim: Usd.Prim) -> str:
-        mat, _ = UsdShade.MaterialBindingAPI(prim).ComputeBoundMaterial()
+        mat = _bound(prim)
         if not mat:
             return ""
         p = str(mat.GetPath())
@@ -668,7 +745,7 @@ class ForeignReader:
             self.snap.materials[name] = out
             return name
         p = tree.node("Principled BSDF")
-        textures: dict[str, str] = {}
+        textures: dict[str, tuple[str, tuple[str, str]]] = {}
 
         def source(inp_name: str, fallback: Any) -> tuple[Any, UsdShade.Shader | None, str]:
             """Value of a preview input, or the UsdUVTexture and output feeding it."""
@@ -689,44 +766,68 @@ class ForeignReader:
             v = inp.Get(self.time)
             return (fallback if v is None else v), None, ""
 
-        def texture(tex: UsdShade.Shader, color: bool) -> str:
+        def texture(tex: UsdShade.Shader, color: bool) -> tuple[str, tuple[str, str]]:
+            """The Image Texture node of ``tex`` and its rgb output (node, socket)."""
             key = str(tex.GetPath())
-            if key not in textures:
+            if key not in textures:  # its first use decides its colour space
                 textures[key] = self.read_texture(prim, tree, tex, color)
             return textures[key]
+
+        separators: dict[str, str] = {}
+
+        def feed(tex: UsdShade.Shader, out_name: str, color: bool, target: str) -> None:
+            """Link texture output ``out_name`` into the Principled input ``target`` as
+            Blender's importer does: r, g, b through one Separate Color per texture; a
+            from the image's Alpha, or from the scale/bias node's vector when there is
+            one (Blender reads it as a value, the mean of its components)."""
+            node, rgb = texture(tex, color)
+            if out_name in ("r", "g", "b"):
+                sep = separators.get(node)
+                if sep is None:
+                    sep = separators[node] = _unique_key("Separate Color",
+                                                         {n.name for n in tree.nodes})
+                    tree.nodes.append(_separate_color_node(sep))
+                    _link(tree, *rgb, sep, "Color")
+                _link(tree, sep, {"r": "Red", "g": "Green", "b": "Blue"}[out_name],
+                      "Principled BSDF", target)
+            elif out_name == "a":
+                _link(tree, *(rgb if rgb[0] != node else (node, "Alpha")), "Principled BSDF",
+                      target)
+            else:
+                _link(tree, *rgb, "Principled BSDF", target)
 
         diffuse, tex, _ = source("diffuseColor", (0.18, 0.18, 0.18))
         rgb = as_rgb(diffuse, (0.18, 0.18, 0.18))
         _set_input(p, "Base Color", rgb + (1.0,))
         if tex is not None:
-            _link(tree, texture(tex, True), "Color", "Principled BSDF", "Base Color")
-        for usd, blender, fb in (("roughness", "Roughness", 0.5), ("metallic", "Metallic", 0.0),
-                                 ("ior", "IOR", 1.5), ("clearcoat", "Coat Weight", 0.0),
-                                 ("clearcoatRoughness", "Coat Roughness", 0.01)):
-            v, tex_, _ = source(usd, fb)
-            _set_input(p, blender, as_float(v, fb))
-            if tex_ is not None:
-                self.diag.append(f"material <{prim.GetPath()}>: texture on {usd} ignored; "
-                                 f"using {fb}")
-        opacity, tex, out_name = source("opacity", 1.0)
-        _set_input(p, "Alpha", as_float(opacity, 1.0))
-        if tex is not None:
-            if out_name == "a":
-                _link(tree, texture(tex, False), "Alpha", "Principled BSDF", "Alpha")
-            else:
-                self.diag.append(f"material <{prim.GetPath()}>: opacity from texture output "
-                                 f"'{out_name}' ignored")
+            _link(tree, *texture(tex, True)[1], "Principled BSDF", "Base Color")
+        # The colour inputs first: a texture's first use decides its colour space, and
+        # Blender's importer reads the colour inputs before the others.
         emissive, tex, _ = source("emissiveColor", (0.0, 0.0, 0.0))
         e = as_rgb(emissive, (0.0, 0.0, 0.0))
         if tex is not None:
-            _link(tree, texture(tex, True), "Color", "Principled BSDF", "Emission Color")
+            _link(tree, *texture(tex, True)[1], "Principled BSDF", "Emission Color")
             _set_input(p, "Emission Strength", 1.0)
         elif any(c != 0.0 for c in e):
             _set_input(p, "Emission Color", e + (1.0,))
             _set_input(p, "Emission Strength", 1.0)
+        for usd, blender, fb in (("roughness", "Roughness", 0.5), ("metallic", "Metallic", 0.0),
+                                 ("ior", "IOR", 1.5), ("clearcoat", "Coat Weight", 0.0),
+                                 ("clearcoatRoughness", "Coat Roughness", 0.01)):
+            v, tex_, out_name = source(usd, fb)
+            _set_input(p, blender, as_float(v, fb))
+            if tex_ is not None:
+                feed(tex_, out_name, False, blender)
+        opacity, tex, out_name = source("opacity", 1.0)
+        _set_input(p, "Alpha", as_float(opacity, 1.0))
+        if tex is not None:
+            feed(tex, out_name, False, "Alpha")
         _, tex, _ = source("normal", None)
         if tex is not None:
-            self.diag.append(f"material <{prim.GetPath()}>: normal map ignored")
+            # Blender builds a tangent-space Normal Map node here; its tangents (MikkTSpace
+            # of the UV map) are not computed for foreign meshes yet.
+            self.diag.append(f"material <{prim.GetPath()}>: normal map <{tex.GetPath()}> "
+                             f"ignored (tangents of USD meshes are not computed)")
         if int(as_float(source("useSpecularWorkflow", 0)[0], 0)):
             self.diag.append(f"material <{prim.GetPath()}>: specular workflow read as "
                              f"metallic/roughness")
@@ -737,25 +838,32 @@ class ForeignReader:
         return name
 
     def read_texture(self, mat_prim: Usd.Prim, tree: NodeTree, tex: UsdShade.Shader,
-                     color: bool) -> str:
-        """Add an Image Texture node (and a UV Map node when needed) for a UsdUVTexture."""
+                     color: bool) -> tuple[str, tuple[str, str]]:
+        """Add the nodes Blender's importer makes of a UsdUVTexture: an Image Texture
+        (wrapS as its extension, sourceColorSpace as the image's colour space), a Vector
+        Math multiply-add after it when scale or bias is authored, and before it a UV Map
+        and a Mapping node for a UsdTransform2d.  Returns the Image Texture node's name
+        and the (node, socket) its rgb comes out of."""
         where = f"material <{mat_prim.GetPath()}>"
         f = tex.GetInput("file")
         asset = f.Get(self.time) if f else None
         raw = asset.path if asset is not None else ""
         resolved = asset.resolvedPath if asset is not None else ""
-        wrap = str(tex.GetInput("wrapS").Get(self.time) or "useMetadata") \
-            if tex.GetInput("wrapS") else "useMetadata"
-        cs = str(tex.GetInput("sourceColorSpace").Get(self.time) or "auto") \
-            if tex.GetInput("sourceColorSpace") else "auto"
-        for extra in ("scale", "bias"):
-            inp = tex.GetInput(extra)
-            if inp and inp.Get(self.time) is not None and tuple(inp.Get(self.time)) != (
-                    (1.0,) * 4 if extra == "scale" else (0.0,) * 4):
-                self.diag.append(f"{where}: texture <{tex.GetPath()}> {extra} ignored")
+
+        def token(name: str, fallback: str) -> str:
+            inp = tex.GetInput(name)
+            return str(inp.Get(self.time) or fallback) if inp else fallback
+
+        # Blender's importer reads wrapS alone (measured with bpy 5.0.1).
+        wrap, cs = token("wrapS", "useMetadata"), token("sourceColorSpace", "auto")
+        if token("wrapT", wrap) != wrap:
+            self.diag.append(f"{where}: texture <{tex.GetPath()}> wrapT '{token('wrapT', '')}'"
+                             f" read as wrapS '{wrap}' (as Blender's import)")
         file_key = resolved or raw
         img_key = self.image_keys.get(file_key)
-        if img_key is None:
+        if img_key is not None:
+            self.image_use(img_key, tex, color)
+        else:
             name = _unique_key(os.path.basename(raw.rstrip("]").split("[")[-1]) or
                                tex.GetPrim().GetName(), self.snap.images)
             img = Image(name=name,
@@ -775,16 +883,45 @@ class ForeignReader:
             img.file_format = os.path.splitext(raw.rstrip("]"))[1].lstrip(".").upper()
             self.snap.images[name] = img
             img_key = self.image_keys[file_key] = name
-        node_name = _unique_key("Image Texture", {n.name for n in tree.nodes})
+        names = {n.name for n in tree.nodes}
+        node_name = _unique_key("Image Texture", names)
         tree.nodes.append(_image_node(node_name, img_key, _WRAP_TO_EXTENSION.get(wrap, "REPEAT")))
+        rgb = (node_name, "Color")
+        scale, bias = (self.vec4(tex, k, fb) for k, fb in (("scale", 1.0), ("bias", 0.0)))
+        if scale != (1.0,) * 4 or bias != (0.0,) * 4:
+            # Blender: Color * scale.rgb + bias.rgb in a Vector Math node; alpha untouched.
+            vm = _unique_key("Vector Math", {n.name for n in tree.nodes})
+            tree.nodes.append(_vector_math_node(vm, "MULTIPLY_ADD", scale[:3], bias[:3]))
+            _link(tree, node_name, "Color", vm, "Vector")
+            rgb = (vm, "Vector")
+            if scale[3] != 1.0 or bias[3] != 0.0:
+                self.diag.append(f"{where}: texture <{tex.GetPath()}> alpha scale/bias "
+                                 f"ignored (as Blender's import)")
         st = tex.GetInput("st")
         for a in (st.GetValueProducingAttributes() if st else []):
             src = UsdShade.Shader(a.GetPrim())
             if UsdShade.Utils.GetType(a.GetName()) != UsdShade.AttributeType.Output or not src:
                 continue
             sid = src.GetIdAttr().Get()
+            into = (node_name, "Vector")
+            if sid == "UsdTransform2d" and (id(tree), str(src.GetPath())) in self.st_nodes:
+                # Blender makes one node per UV shader of a material, shared by its users.
+                _link(tree, self.st_nodes[id(tree), str(src.GetPath())], "Vector",
+                      node_name, "Vector")
+                continue
             if sid == "UsdTransform2d":
-                self.diag.append(f"{where}: UV transform <{src.GetPath()}> ignored")
+                # Blender: a Mapping node (Point): in * scale, rotated, + translation.
+                mp = _unique_key("Mapping", {n.name for n in tree.nodes})
+                self.st_nodes[id(tree), str(src.GetPath())] = mp
+                sc = self.vec4(src, "scale", 1.0)
+                tr = self.vec4(src, "translation", 0.0)
+                rot = src.GetInput("rotation")
+                angle = float(rot.Get(self.time) or 0.0) if rot else 0.0
+                tree.nodes.append(_mapping_node(mp, (tr[0], tr[1], 0.0),
+                                                (0.0, 0.0, math.radians(angle)),
+                                                (sc[0], sc[1], 1.0)))
+                _link(tree, mp, "Vector", node_name, "Vector")
+                into = (mp, "Vector")
                 inner = src.GetInput("in")
                 prods = inner.GetValueProducingAttributes() if inner else []
                 src = UsdShade.Shader(prods[0].GetPrim()) if prods else None
@@ -792,11 +929,29 @@ class ForeignReader:
             if sid and str(sid).startswith("UsdPrimvarReader"):
                 vn = src.GetInput("varname")
                 varname = str(vn.Get(self.time) or "st") if vn else "st"
-                if varname != "st":
+                # Blender adds a UV Map node for every primvar reader, st included.
+                uv_name = self.st_nodes.get((id(tree), str(src.GetPath())))
+                if uv_name is None:
                     uv_name = _unique_key("UV Map", {n.name for n in tree.nodes})
+                    self.st_nodes[id(tree), str(src.GetPath())] = uv_name
                     tree.nodes.append(_uv_node(uv_name, varname))
-                    _link(tree, uv_name, "UV", node_name, "Vector")
-        return node_name
+                _link(tree, uv_name, "UV", *into)
+        return node_name, rgb
+
+    def image_use(self, image: str, tex: UsdShade.Shader, color: bool) -> None:
+        """Another use of an image already read: Blender's import keeps one image per
+        file, which any raw or non-colour ``auto`` use makes Non-Color for every use."""
+        inp = tex.GetInput("sourceColorSpace")
+        cs = str(inp.Get(self.time) or "auto") if inp else "auto"
+        if cs == "raw" or (cs == "auto" and not color):
+            self.snap.images[image].colorspace = "Non-Color"
+
+    def vec4(self, shader: UsdShade.Shader, name: str, fallback: float) -> tuple[float, ...]:
+        """A shader input as four floats (missing components: ``fallback``)."""
+        inp = shader.GetInput(name)
+        v = inp.Get(self.time) if inp else None
+        vals = [float(x) for x in v] if v is not None else []
+        return tuple(vals[:4] + [fallback] * (4 - len(vals[:4])))
 
     # ---- lights and world
 

@@ -87,3 +87,46 @@ def test_stage_without_a_camera_is_refused(tmp_path) -> None:
     assert str(stage) in proc.stderr and "no camera" in proc.stderr
     assert "add a UsdGeom.Camera" in proc.stderr
     assert not (tmp_path / "c.exr").exists()
+
+
+def test_bake_takes_the_same_camera_option(tmp_path) -> None:
+    """``lightspeed bake --camera PRIM`` bakes the stage through the camera that
+    ``lightspeed cycles --camera PRIM`` renders (one option, one choice of camera); a
+    prim that is not a camera is refused by name and no cache is written."""
+    from lightspeed.compiler.usd.foreign import stage_camera
+
+    stage = tmp_path / "stage.usda"
+    _stage(str(stage), cameras=1)
+    st = Usd.Stage.Open(str(stage))
+    side = UsdGeom.Camera.Define(st, "/World/Side")
+    side.CreateFocalLengthAttr(3.5)
+    side.CreateHorizontalApertureAttr(3.6)
+    side.CreateVerticalApertureAttr(2.025)
+    side.AddTranslateOp().Set(Gf.Vec3d(500.0, 60.0, 0.0))
+    side.AddRotateYOp().Set(90.0)  # looks along -X, at the sphere
+    st.GetRootLayer().Save()
+    cache = tmp_path / "cache"
+    proc = _run("-m", "lightspeed.cli", "bake", str(stage), "-o", str(cache), "--res", "32x18",
+                "--camera", "/World/Side", "--json")
+    assert proc.returncode == 0, proc.stderr
+    manifest = json.loads((cache / "manifest.json").read_text())
+    want = stage_camera(str(stage), "/World/Side").matrix_world
+    assert np.allclose(np.array(manifest["camera"]["matrix_world"]), want, atol=1e-6)
+    assert not np.allclose(stage_camera(str(stage)).matrix_world, want, atol=1e-3)
+    bad = tmp_path / "bad"
+    proc = _run("-m", "lightspeed.cli", "bake", str(stage), "-o", str(bad), "--res", "32x18",
+                "--camera", "/World/Ball")
+    assert proc.returncode == 1
+    assert "/World/Ball is not a camera" in proc.stderr and "/World/Side" in proc.stderr
+    assert not bad.exists()
+
+
+def test_bake_refuses_a_stage_without_a_camera(tmp_path) -> None:
+    stage = tmp_path / "nocam.usda"
+    _stage(str(stage), cameras=0)
+    cache = tmp_path / "cache"
+    proc = _run("-m", "lightspeed.cli", "bake", str(stage), "-o", str(cache), "--res", "32x18")
+    assert proc.returncode == 1
+    assert str(stage) in proc.stderr and "no camera" in proc.stderr
+    assert "add a UsdGeom.Camera" in proc.stderr
+    assert not cache.exists()

@@ -1,29 +1,29 @@
-"""A stage as another tool writes it (usd-core only: UsdPreviewSurface materials, a
-UsdGeom.Sphere and a UsdGeom.Cube, a RectLight, a DistantLight, a camera; Y up in
-centimetres, and Z up in metres), baked by the CLI and compared with `lightspeed cycles`
-of Blender's import (issue 17).
+"""Stages as other tools write them (usd-core only: UsdPreviewSurface materials, implicit
+prims, every UsdLux light type, textured preview surfaces; Y up in centimetres, and Z up
+in metres), baked by the CLI and compared with `lightspeed cycles` of Blender's import
+(issue 17), at the issue's bar (mean 0.5 %, p99 3 % 8-bit, level 3 against Cycles at 256
+spp, direct light).
 
-Before issue 17 the two differed by 44 % mean 8-bit (implicit prims skipped, light units
-read by the UsdLux spec rather than as Blender's importer builds them).  Measured since,
-at 96x54, level 3 against Cycles at 256 spp, both variants alike: mean 0.31 %, p99
-3.14 % (8 of 255 levels; against 1024 spp: 0.30 % / 3.14 %).  The p99 comes from the
-sphere's pole, which faces the camera (about 13 % darker than Cycles there, the same
-with the sphere authored as an explicit Mesh, so not from the USD reading), and from
-silhouette and shadow edges.  The lights stage (sphere, spot, disk and dome lights):
-mean 0.69 %, p99 5.9 %, the image's mean brightness 0.6 % above Cycles'; its error is on
-edges against the bright dome and the spot's rim.
+Before issue 17 the issue's stage differed by 44 % mean 8-bit (implicit prims skipped,
+light units read by the UsdLux spec rather than as Blender's importer builds them), then
+by 0.31 % / 3.14 % p99: Blender renders the material-less meshes it makes of implicit
+prims with a Principled BSDF at its defaults, not Cycles' grey diffuse (the sphere's
+highlight was missing).  Figures at 96x54 are in ``KNOWN_MISSES`` and the report below.
 """
 
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
-from lightspeed.compiler.imageio import read_image
+from lightspeed.compiler.imageio import read_image, write_image
+from lightspeed.compiler.metrics import heatmap, srgb_encode
 
 pytestmark = pytest.mark.blender  # Blender runs in the Cycles child
 
@@ -135,9 +135,264 @@ def lights_stage(path: str, variant: str = "yup-cm") -> None:
     st.GetRootLayer().Save()
 
 
+def _image(path: str, kind: str) -> None:
+    """A 16x16 8-bit PNG: a two-colour checker of 4-pixel cells, or a red-to-blue ramp."""
+    import OpenImageIO as oiio
+
+    y, x = np.mgrid[0:16, 0:16]
+    if kind == "checker":
+        on = ((x // 4 + y // 4) % 2 == 0)[..., None]
+        img = np.where(on, (0.9, 0.8, 0.3), (0.15, 0.3, 0.6))
+    else:
+        t = (x / 15.0)[..., None]
+        img = (1 - t) * np.array([0.8, 0.1, 0.1]) + t * np.array([0.1, 0.2, 0.9])
+    buf = oiio.ImageBuf(np.ascontiguousarray(img, dtype=np.float32))
+    buf.set_write_format(oiio.UINT8)
+    buf.write(path)
+
+
+def _textured(st: Usd.Stage, path: str, image: str, wrap: str, space: str,
+              transform: tuple | None = None, scale: tuple | None = None,
+              bias: tuple | None = None) -> UsdShade.Material:
+    """A UsdPreviewSurface whose diffuseColor is a UsdUVTexture of ``image``."""
+    mat = UsdShade.Material.Define(st, path)
+    surf = UsdShade.Shader.Define(st, path + "/Surface")
+    surf.CreateIdAttr("UsdPreviewSurface")
+    surf.CreateInput("roughness", Sdf.ValueTypeNames.Float).Set(0.7)
+    reader = UsdShade.Shader.Define(st, path + "/St")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+    st_out = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    if transform is not None:
+        xf = UsdShade.Shader.Define(st, path + "/Place")
+        xf.CreateIdAttr("UsdTransform2d")
+        xf.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
+        xf.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*transform[0]))
+        xf.CreateInput("rotation", Sdf.ValueTypeNames.Float).Set(transform[1])
+        xf.CreateInput("translation", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(*transform[2]))
+        st_out = xf.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    tex = UsdShade.Shader.Define(st, path + "/Tex")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(image)
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
+    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set(wrap)
+    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set(wrap)
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(space)
+    if scale is not None:
+        tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale))
+    if bias is not None:
+        tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias))
+    rgb = tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3)
+    surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(rgb)
+    mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+    return mat
+
+
+def _quad(st: Usd.Stage, path: str, corners: list, uv: list) -> UsdGeom.Mesh:
+    mesh = UsdGeom.Mesh.Define(st, path)
+    mesh.CreatePointsAttr([Gf.Vec3f(*c) for c in corners])
+    mesh.CreateFaceVertexCountsAttr([4])
+    mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    pv = UsdGeom.PrimvarsAPI(mesh).CreatePrimvar("st", Sdf.ValueTypeNames.TexCoord2fArray,
+                                                 UsdGeom.Tokens.faceVarying)
+    pv.Set([Gf.Vec2f(*t) for t in uv])
+    return mesh
+
+
+def textured_stage(path: str, variant: str = "zup-m") -> None:
+    """Textured preview surfaces, Z up in metres: a ground whose checker is placed by a
+    UsdTransform2d (scale, rotation, translation) and tinted by the texture's scale and
+    bias (sRGB, repeat), its roughness the red channel of a ramp, and a standing panel
+    whose ramp is read raw and mirrored past its 0..1 st; a rect light and a sun."""
+    d = os.path.dirname(os.path.abspath(path))
+    _image(os.path.join(d, "checker.png"), "checker")
+    _image(os.path.join(d, "ramp.png"), "ramp")
+    st = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(st, 1.0)
+    world = UsdGeom.Xform.Define(st, "/World")
+    st.SetDefaultPrim(world.GetPrim())
+    ground = _quad(st, "/World/Ground", [(-4, -4, 0), (4, -4, 0), (4, 4, 0), (-4, 4, 0)],
+                   [(0, 0), (1, 0), (1, 1), (0, 1)])
+    panel = _quad(st, "/World/Panel", [(-1.2, 0.5, 0.1), (1.2, 0.5, 0.1), (1.2, 0.5, 1.6),
+                                       (-1.2, 0.5, 1.6)],
+                  [(-0.5, 0), (1.5, 0), (1.5, 1), (-0.5, 1)])
+    floor = _textured(st, "/World/Looks/Floor", "checker.png", "repeat", "sRGB",
+                      transform=((3.0, 3.0), 20.0, (0.1, 0.3)),
+                      scale=(0.8, 0.9, 1.0, 1.0), bias=(0.05, 0.0, 0.02, 0.0))
+    # the floor's roughness from the ramp's red channel (a Separate Color in Blender)
+    rough = UsdShade.Shader.Define(st, "/World/Looks/Floor/Rough")
+    rough.CreateIdAttr("UsdUVTexture")
+    rough.CreateInput("file", Sdf.ValueTypeNames.Asset).Set("ramp.png")
+    rough.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(
+        UsdShade.Shader(st.GetPrimAtPath("/World/Looks/Floor/St")).GetOutput("result"))
+    UsdShade.Shader(st.GetPrimAtPath("/World/Looks/Floor/Surface")).GetInput(
+        "roughness").ConnectToSource(rough.CreateOutput("r", Sdf.ValueTypeNames.Float))
+    ramp = _textured(st, "/World/Looks/Ramp", "ramp.png", "mirror", "raw")
+    for prim, mat in ((ground, floor), (panel, ramp)):
+        UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(mat)
+    key = UsdLux.RectLight.Define(st, "/World/Key")
+    key.CreateIntensityAttr(8.0)
+    key.CreateWidthAttr(2.0)
+    key.CreateHeightAttr(1.5)
+    key.AddTranslateOp().Set(Gf.Vec3d(-1.0, -2.5, 3.0))
+    key.AddRotateXYZOp().Set(Gf.Vec3d(40, 0, -20))
+    sun = UsdLux.DistantLight.Define(st, "/World/Sun")
+    sun.CreateIntensityAttr(1.0)
+    sun.AddRotateXYZOp().Set(Gf.Vec3d(30, 20, 0))
+    cam = UsdGeom.Camera.Define(st, "/World/Cam")
+    cam.CreateFocalLengthAttr(0.35)
+    cam.CreateHorizontalApertureAttr(0.36)
+    cam.CreateVerticalApertureAttr(0.2025)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000))
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, -5.0, 1.6))
+    cam.AddRotateXOp().Set(78)
+    st.GetRootLayer().Save()
+
+
+def _box_mesh(st: Usd.Stage, path: str, size: tuple[float, float, float],
+              hard: bool = False) -> UsdGeom.Mesh:
+    """An explicit box mesh centred on its origin: without normals (Blender shades it
+    smooth), or ``hard`` with face-varying face normals authored."""
+    sx, sy, sz = (0.5 * v for v in size)
+    mesh = UsdGeom.Mesh.Define(st, path)
+    mesh.CreatePointsAttr([Gf.Vec3f(x, y, z) for z in (-sz, sz) for y in (-sy, sy)
+                           for x in (-sx, sx)])
+    mesh.CreateFaceVertexCountsAttr([4] * 6)
+    mesh.CreateFaceVertexIndicesAttr([0, 2, 3, 1, 4, 5, 7, 6, 0, 1, 5, 4, 2, 6, 7, 3,
+                                      0, 4, 6, 2, 1, 3, 7, 5])
+    mesh.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    if hard:
+        axes = [(0, 0, -1), (0, 0, 1), (0, -1, 0), (0, 1, 0), (-1, 0, 0), (1, 0, 0)]
+        mesh.CreateNormalsAttr([Gf.Vec3f(*n) for n in axes for _ in range(4)])
+        mesh.SetNormalsInterpolation(UsdGeom.Tokens.faceVarying)
+    return mesh
+
+
+def scenegraph_stage(path: str, variant: str = "yup-cm") -> None:
+    """Material binding purposes and a collection binding, purposes and visibility,
+    scenegraph instances and a point instancer, Y up in centimetres: a crate bound
+    ``full`` red and ``preview`` green (Blender takes full), a panel bound ``preview``
+    only, a block bound through a collection on /World; a proxy, a guide and an
+    invisible wall in front of the camera (none of them rendered); two instanceable
+    references to one post; a point instancer scattering a sphere and a box with
+    orientations and scales, its prototypes under an invisible scope."""
+    st = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(st, 0.01)
+    world = UsdGeom.Xform.Define(st, "/World")
+    st.SetDefaultPrim(world.GetPrim())
+    red = _material(st, "/World/Looks/Red", (0.7, 0.15, 0.1), 0.5)
+    green = _material(st, "/World/Looks/Green", (0.15, 0.6, 0.2), 0.5)
+    grey = _material(st, "/World/Looks/Grey", (0.5, 0.5, 0.5), 0.6)
+    yellow = _material(st, "/World/Looks/Yellow", (0.8, 0.7, 0.1), 0.4)
+    ground = UsdGeom.Mesh.Define(st, "/World/Ground")
+    ground.CreatePointsAttr([(-400, 0, -400), (400, 0, -400), (400, 0, 400), (-400, 0, 400)])
+    ground.CreateFaceVertexCountsAttr([4])
+    ground.CreateFaceVertexIndicesAttr([0, 3, 2, 1])
+    UsdShade.MaterialBindingAPI.Apply(ground.GetPrim()).Bind(grey)
+    crate = _box_mesh(st, "/World/Crate", (60, 60, 60), hard=True)
+    crate.AddTranslateOp().Set(Gf.Vec3d(-110, 30, -40))
+    crate.AddRotateYOp().Set(25)
+    api = UsdShade.MaterialBindingAPI.Apply(crate.GetPrim())
+    api.Bind(red, materialPurpose=UsdShade.Tokens.full)
+    api.Bind(green, materialPurpose=UsdShade.Tokens.preview)
+    panel = _box_mesh(st, "/World/Panel", (80, 50, 5), hard=True)
+    panel.AddTranslateOp().Set(Gf.Vec3d(0, 25, -120))
+    UsdShade.MaterialBindingAPI.Apply(panel.GetPrim()).Bind(
+        green, materialPurpose=UsdShade.Tokens.preview)
+    block = _box_mesh(st, "/World/Block", (40, 30, 40), hard=True)
+    block.AddTranslateOp().Set(Gf.Vec3d(110, 15, -60))
+    targets = Usd.CollectionAPI.Apply(world.GetPrim(), "yellowThings")
+    targets.CreateIncludesRel().AddTarget(block.GetPath())
+    UsdShade.MaterialBindingAPI.Apply(world.GetPrim()).Bind(targets, yellow, "yellowThings")
+    for name, purpose in (("Proxy", UsdGeom.Tokens.proxy), ("Guide", UsdGeom.Tokens.guide),
+                          ("Hidden", None)):
+        wall = _box_mesh(st, f"/World/{name}", (600, 300, 2))
+        wall.AddTranslateOp().Set(Gf.Vec3d(0, 100, 300))
+        if purpose:
+            wall.CreatePurposeAttr(purpose)
+        else:
+            wall.CreateVisibilityAttr(UsdGeom.Tokens.invisible)
+    st.CreateClassPrim("/Protos")
+    UsdGeom.Xform.Define(st, "/Protos/Post")
+    pole = _box_mesh(st, "/Protos/Post/Pole", (10, 80, 10), hard=True)
+    pole.AddTranslateOp().Set(Gf.Vec3d(0, 40, 0))
+    UsdGeom.Sphere.Define(st, "/Protos/Post/Knob").CreateRadiusAttr(12)
+    UsdGeom.Xformable(st.GetPrimAtPath("/Protos/Post/Knob")).AddTranslateOp().Set(
+        Gf.Vec3d(0, 95, 0))
+    for name, x in (("PostA", -40.0), ("PostB", 40.0)):
+        p = UsdGeom.Xform.Define(st, f"/World/{name}")
+        p.GetPrim().GetReferences().AddInternalReference("/Protos/Post")
+        p.GetPrim().SetInstanceable(True)
+        p.AddTranslateOp().Set(Gf.Vec3d(x, 0, 60))
+    pi = UsdGeom.PointInstancer.Define(st, "/World/Scatter")
+    pi.AddTranslateOp().Set(Gf.Vec3d(0, 0, 120))
+    # The prototypes under a hidden scope, as Houdini writes them: still instanced.
+    UsdGeom.Scope.Define(st, "/World/Scatter/Protos").CreateVisibilityAttr(
+        UsdGeom.Tokens.invisible)
+    UsdGeom.Sphere.Define(st, "/World/Scatter/Protos/Ball").CreateRadiusAttr(15)
+    cube = _box_mesh(st, "/World/Scatter/Protos/Cube", (20, 20, 20), hard=True)
+    UsdShade.MaterialBindingAPI.Apply(cube.GetPrim()).Bind(red)
+    pi.CreatePrototypesRel().SetTargets([Sdf.Path("/World/Scatter/Protos/Ball"),
+                                         Sdf.Path("/World/Scatter/Protos/Cube")])
+    pi.CreateProtoIndicesAttr([0, 1, 0, 1, 1])
+    pi.CreatePositionsAttr([(-150, 15, 0), (-80, 10, 20), (80, 15, 0), (150, 10, 20),
+                            (0, 30, -20)])
+    pi.CreateOrientationsAttr([Gf.Quath(1, 0, 0, 0), Gf.Quath(0.9239, 0, 0.3827, 0),
+                               Gf.Quath(1, 0, 0, 0), Gf.Quath(0.9659, 0.2588, 0, 0),
+                               Gf.Quath(0.7071, 0, 0.7071, 0)])
+    pi.CreateScalesAttr([(1, 1, 1), (1, 1, 1), (1.5, 1, 1), (1, 2, 1), (0.8, 0.8, 0.8)])
+    key = UsdLux.RectLight.Define(st, "/World/Key")
+    key.CreateIntensityAttr(15.0)
+    key.CreateWidthAttr(150.0)
+    key.CreateHeightAttr(100.0)
+    key.AddTranslateOp().Set(Gf.Vec3d(-150, 300, 200))
+    key.AddRotateXYZOp().Set(Gf.Vec3d(-50, -30, 0))
+    sun = UsdLux.DistantLight.Define(st, "/World/Sun")
+    sun.CreateIntensityAttr(1.5)
+    sun.AddRotateXYZOp().Set(Gf.Vec3d(-60, 40, 0))
+    cam = UsdGeom.Camera.Define(st, "/World/Cam")
+    cam.CreateFocalLengthAttr(3.5)
+    cam.CreateHorizontalApertureAttr(3.6)
+    cam.CreateVerticalApertureAttr(2.025)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(1, 100000))
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, 180, 480))
+    cam.AddRotateXOp().Set(-18)
+    st.GetRootLayer().Save()
+
+
+def motion_stage(path: str, variant: str = "zup-m") -> None:
+    """The issue's stage in metres, Z up, with time samples: the sphere and the box move
+    (translate samples at time codes 9, 10, 11, the box's rotation too), the stage's
+    range starts at 10 and the camera authors a shutter.  Blender's import renders the
+    stage's first frame without motion blur (it reads no shutter): so must the reader."""
+    foreign_stage(path, variant)
+    st = Usd.Stage.Open(path)
+    st.SetStartTimeCode(10)
+    st.SetEndTimeCode(12)
+    ball = UsdGeom.Xformable(st.GetPrimAtPath("/World/Ball"))
+    move = ball.GetOrderedXformOps()[0]
+    move.GetAttr().Clear()
+    for t, x in ((9, -1.2), (10, -0.6), (11, 0.2)):
+        move.Set(Gf.Vec3d(x, 0.5, 0.0), t)
+    box = UsdGeom.Xformable(st.GetPrimAtPath("/World/Box"))
+    turn = box.GetOrderedXformOps()[1]
+    turn.GetAttr().Clear()
+    for t, a in ((9, 0.0), (10, 30.0), (11, 60.0)):
+        turn.Set(a, t)
+    cam = UsdGeom.Camera(st.GetPrimAtPath("/World/Cam"))
+    cam.CreateShutterOpenAttr(-0.25)
+    cam.CreateShutterCloseAttr(0.25)
+    st.GetRootLayer().Save()
+
+
 #: The stages of the set: builder and variant.
 STAGES = {"issue-yup-cm": (foreign_stage, "yup-cm"), "issue-zup-m": (foreign_stage, "zup-m"),
-          "lights-yup-cm": (lights_stage, "yup-cm")}
+          "lights-yup-cm": (lights_stage, "yup-cm"), "textures-zup-m": (textured_stage, "zup-m"),
+          "scenegraph-yup-cm": (scenegraph_stage, "yup-cm"),
+          "motion-zup-m": (motion_stage, "zup-m")}
 
 
 def _cli(*args: str) -> dict:
@@ -147,7 +402,24 @@ def _cli(*args: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-@pytest.fixture(scope="module", params=sorted(STAGES))
+#: Stages whose figures miss the bar, with the measured figures (strict xfails).
+KNOWN_MISSES = {
+    "lights-yup-cm": "mean 0.63 %, p99 5.1-5.5 % at 96x54 against 256 spp: silhouette and "
+                     "shadow edges of the cube against the spot and the bright dome",
+    "scenegraph-yup-cm": "mean 0.23 %, p99 3.14 % at 96x54 against 256 spp: the contact "
+                         "shadows of the point-instanced low-poly spheres (the in-house "
+                         "reference with full shadow sampling gives the same values there: "
+                         "not the USD reading; likely the shadow-terminator lift, which "
+                         "the baker applies for every light direction)",
+}
+
+
+def _stage_params(with_misses: bool) -> list:
+    return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=KNOWN_MISSES[n]))
+            if with_misses and n in KNOWN_MISSES else n for n in sorted(STAGES)]
+
+
+@pytest.fixture(scope="module")
 def figures(request, tmp_path_factory) -> dict:
     d = tmp_path_factory.mktemp("foreign")
     stage = str(d / "stage.usda")
@@ -160,24 +432,38 @@ def figures(request, tmp_path_factory) -> dict:
     report = _cli("compare", str(d / "ls.exr"), str(d / "cy.exr"))
     ours, theirs = (read_image(str(d / n))[..., :3] for n in ("ls.exr", "cy.exr"))
     report["brightness_ratio"] = float(ours.mean() / theirs.mean())
+    report["dir"] = str(d)
     print(f"foreign stage {request.param}, level 3 vs Cycles 256 spp at {RES}: mean "
           f"{report['mean_8bit_pct']:.3f} %, p99 {report['p99_8bit_pct']:.3f} %, "
           f"brightness ratio {report['brightness_ratio']:.4f}")
     return report
 
 
+def _write_failure_images(d: str) -> None:
+    """New, reference and diff images beside the caches of a stage that failed."""
+    ours, theirs = (read_image(os.path.join(d, n)) for n in ("ls.exr", "cy.exr"))
+    write_image(os.path.join(d, "lightspeed.png"), srgb_encode(ours))
+    write_image(os.path.join(d, "cycles.png"), srgb_encode(theirs))
+    write_image(os.path.join(d, "heat.png"), heatmap(ours, theirs, 10.0))
+
+
+@pytest.mark.parametrize("figures", _stage_params(False), indirect=True)
 def test_foreign_stage_light_units_match_cycles(figures) -> None:
     """The light-unit error is gone (before issue 17: 44 % mean on the issue's stage):
     the image's mean brightness within 2 % of Cycles' and the mean 8-bit error within
-    twice its bar (the rest is edges, see the module docstring)."""
-    assert figures["finite"]
-    assert abs(figures["brightness_ratio"] - 1.0) <= 0.02
-    assert figures["mean_8bit_pct"] <= 2 * MEAN_BAR
+    twice its bar on every stage."""
+    ok = (figures["finite"] and abs(figures["brightness_ratio"] - 1.0) <= 0.02
+          and figures["mean_8bit_pct"] <= 2 * MEAN_BAR)
+    if not ok:
+        _write_failure_images(figures["dir"])
+    assert ok, (f"brightness ratio {figures['brightness_ratio']:.4f}, mean "
+                f"{figures['mean_8bit_pct']:.3f} %, images in {figures['dir']}")
 
 
-@pytest.mark.xfail(strict=True, reason="p99 above the 3 % bar on every stage (issue stages "
-                                       "3.14 %: the sphere's pole facing the camera and "
-                                       "silhouette/shadow edges; lights stage 5.9 %, mean "
-                                       "0.69 %: edges against the bright dome)")
+@pytest.mark.parametrize("figures", _stage_params(True), indirect=True)
 def test_foreign_stage_meets_the_cycles_bar(figures) -> None:
-    assert figures["mean_8bit_pct"] <= MEAN_BAR and figures["p99_8bit_pct"] <= P99_BAR
+    ok = figures["mean_8bit_pct"] <= MEAN_BAR and figures["p99_8bit_pct"] <= P99_BAR
+    if not ok:
+        _write_failure_images(figures["dir"])
+    assert ok, (f"mean {figures['mean_8bit_pct']:.3f} %, p99 {figures['p99_8bit_pct']:.3f} % "
+                f"(bar {MEAN_BAR} / {P99_BAR}), images in {figures['dir']}")

@@ -131,7 +131,9 @@ def test_unlinked_surface_is_black_and_missing_material_is_default():
     out, _ = emitted(snap)
     assert np.all(out == 0.0)
     prog, diags = bn.lower_material(snap, "Nope", set())
-    assert prog.output("surface").op == "bsdf_diffuse"
+    # Blender's default surface: a Principled BSDF at its defaults (specular over
+    # diffuse), not Cycles' own grey diffuse (issue 17: measured with Cycles 5.0.1).
+    assert prog.output("surface").op == "closure_add"
     assert any("not in the scene" in str(d) for d in diags)
 
 

@@ -358,14 +358,22 @@ def test_standard_only_read_of_our_file(rich, tmp_path):
     write_usd(rich, path)
     std = read_usd(path, standard_only=True)
     # the packed image's original file is not on this machine: said, not fatal
-    assert std.diagnostics == ["material </root/Materials/Textured>: texture file "
+    assert std.diagnostics == ["camera </root/Camera>: shutter [-0.3, 0.3] ignored "
+                               "(Blender's import leaves motion blur off, shutter 0.5 "
+                               "frames)",
+                               "material </root/Materials/Textured>: texture file "
                                "/textures/checker.png not found"]
     assert len(std.meshes) == 2  # the shared prototype is read once
     a, b = std.instance("Quad"), std.instance("Quad Copy")
     assert a.mesh == b.mesh == "Quad"
     assert a.materials == ["Textured", "Plain"]
-    np.testing.assert_array_equal(a.motion_times, [-0.3, 0.0, 0.3])
-    np.testing.assert_allclose(a.motion_matrices, rich.instances[0].motion_matrices, atol=1e-12)
+    # motion samples over Blender's default shutter (the camera's 0.6 is not read)
+    np.testing.assert_array_equal(a.motion_times, [-0.25, 0.0, 0.25])
+    want = rich.instances[0].motion_matrices
+    np.testing.assert_allclose(a.motion_matrices[1], want[1], atol=1e-12)
+    np.testing.assert_allclose(a.motion_matrices[[0, 2], :3, 3],
+                               want[1, :3, 3] + (want[[0, 2], :3, 3] - want[1, :3, 3]) * 5 / 6,
+                               atol=1e-9)
     quad = std.meshes["Quad"]
     np.testing.assert_array_equal(quad.positions, rich.meshes["Quad"].positions)
     np.testing.assert_array_equal(quad.triangles, rich.meshes["Quad"].triangles)
@@ -402,7 +410,9 @@ def test_standard_only_read_of_our_file(rich, tmp_path):
     assert (w1, h1) == pytest.approx((w0, h0), rel=1e-5)
     assert cam.shift_x * w1 == pytest.approx(0.05 * w0, rel=1e-5)
     assert cam.dof.use and cam.dof.fstop == pytest.approx(1.8)
-    assert std.render.use_motion_blur and cam.shutter == pytest.approx(0.6)
+    # Blender's import reads no shutter and leaves motion blur off (issue 17)
+    assert not std.render.use_motion_blur and cam.shutter == pytest.approx(0.5)
+    assert any("shutter" in d and "ignored" in d for d in std.diagnostics)
     tree = std.materials["Textured"].node_tree
     p = tree.node("Principled BSDF")
     tex = tree.node(tree.links_to("Principled BSDF", "Base Color")[0].from_node)
@@ -644,10 +654,11 @@ def test_foreign_stage_reads_into_blender_conventions(tmp_path):
     np.testing.assert_allclose(quad_inst.matrix_world[:3, 3], [0, 0, 1])
     pent = s.meshes[s.instance("Pent").mesh]
     assert pent.triangle_count == 3
-    # left-handed: each fan triangle's winding reversed to Blender's counter-clockwise
-    np.testing.assert_array_equal(pent.triangles, [[0, 2, 1], [0, 3, 2], [0, 4, 3]])
+    # left-handed: the face's corners reversed (Blender's counter-clockwise front) and
+    # fanned from the reversed first corner, as Blender triangulates it (issue 17)
+    np.testing.assert_array_equal(pent.triangles, [[4, 3, 2], [4, 2, 1], [4, 1, 0]])
     np.testing.assert_allclose(pent.corner_normals[:, :, 2], -1.0, atol=1e-6)
-    np.testing.assert_allclose(pent.uv_maps["st"][0], [[0, 0], [0, 0], [1, 1]])
+    np.testing.assert_allclose(pent.uv_maps["st"][0], [[0, 0], [1, 1], [0, 0]])
 
     red = s.materials[quad_inst.materials[0]]
     p = red.node_tree.node("Principled BSDF")
@@ -754,7 +765,8 @@ def test_time_samples_become_motion(tmp_path):
     cam.CreateShutterCloseAttr(0.25)
     stage.GetRootLayer().Save()
     s = read_usd(path)
-    assert s.render.frame == 10 and s.render.use_motion_blur
+    # Motion blur stays off as in Blender's import; the samples span Blender's shutter.
+    assert s.render.frame == 10 and not s.render.use_motion_blur
     assert s.camera.shutter == 0.5 and s.camera.shutter_position == "CENTER"
     inst = s.instance("Tri")
     np.testing.assert_array_equal(inst.motion_times, [-0.25, 0.0, 0.25])
