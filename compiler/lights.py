@@ -164,26 +164,80 @@ def spot_light() -> Program:
                             **_factors())
 
 
+#: Share of the bilinear warp's density kept uniform: the warp follows the corners'
+#: ``cos / t^2``, which is 0 at corners behind the shading point's view of the light,
+#: and a little uniform density keeps radiance/pdf bounded there.
+BILINEAR_FLOOR = 0.02
+
+
+def sample_linear(a: Node, b: Node, u: Node) -> Node:
+    """``x`` in [0, 1] with density proportional to ``a (1 - x) + b x`` (``a, b >= 0``,
+    not both 0) for a uniform ``u``: the inverse CDF in the form without cancellation,
+    ``u (a + b) / (a + sqrt(lerp(a^2, b^2, u)))``."""
+    root = ir.sqrt(a * a + (b * b - a * a) * u)
+    return ir.clamp(u * (a + b) / ir.maximum(a + root, 1e-30), 0.0, 1.0)  # 0/0 at a = u = 0
+
+
+def bilinear_warp(w: tuple[Node, Node, Node, Node], u: Node) -> tuple[Node, Node, Node]:
+    """``(x, y, pdf)`` in the unit square sampled with density proportional to the
+    bilinear interpolation of the corner weights ``w = (w00, w10, w01, w11)`` (corner
+    ``ij`` at ``x = i, y = j``): ``x`` from the marginal, then ``y`` given ``x``
+    (Hart, Pharr, Mueller et al. 2020, "Practical product sampling by fitting and
+    composing warps").  ``pdf`` is the density at the sample (1 for equal weights)."""
+    w00, w10, w01, w11 = w
+    x = sample_linear(w00 + w01, w10 + w11, ir.component(u, 0))
+    c0 = w00 + (w10 - w00) * x
+    c1 = w01 + (w11 - w01) * x
+    y = sample_linear(c0, c1, ir.component(u, 1))
+    density = c0 + (c1 - c0) * y
+    return x, y, density * 4.0 / (w00 + w10 + w01 + w11)
+
+
 @lru_cache(maxsize=None)
 def area_light() -> Program:
-    """Blender's area light (rectangle, or ellipse when ``ellipse`` > 0.5), one-sided."""
+    """Blender's area light (rectangle, or ellipse when ``ellipse`` > 0.5), one-sided.
+
+    Rectangles are sampled by area through a bilinear warp whose corner weights are
+    what each corner would give, ``cos / t^2`` (plus :data:`BILINEAR_FLOOR` of the
+    largest): near a big light radiance/pdf then varies several times less than under
+    uniform sampling, at the cost of a few multiplies, and with no step whose float32
+    rounding differs between backends more than plain arithmetic does (solid-angle
+    sampling, Cycles' choice, loses that at small or grazing lights).  Ellipses are
+    sampled uniformly (the concentric disk map)."""
     P, u = ir.geom("P"), ir.light_sample()
     size = _p("size", FLOAT, 0.25)
     size_y = _p("size_y", FLOAT, 0.25)
     ellipse = ir.gt(_p("ellipse", FLOAT, 0.0), 0.5)
+    location = _p("location", VEC3, (0.0, 0.0, 0.0))
+    axis_u, axis_v = _p("axis_u", VEC3, (1.0, 0.0, 0.0)), _p("axis_v", VEC3, (0.0, 1.0, 0.0))
+    direction = _p("direction", VEC3, (0.0, 0.0, -1.0))
+    half_u, half_v = axis_u * (0.5 * size), axis_v * (0.5 * size_y)
+
+    def corner_weight(c: Node) -> Node:
+        d = P - c
+        t2 = ir.maximum(ir.dot(d, d), 1e-30)
+        return ir.maximum(ir.dot(d, direction), 0.0) / (t2 * ir.sqrt(t2))
+
+    raw = tuple(corner_weight(location + su * half_u + sv * half_v)
+                for su, sv in ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)))
+    top = ir.maximum(ir.maximum(raw[0], raw[1]), ir.maximum(raw[2], raw[3]))
+    lit = ir.gt(top, 0.0)
+    w = tuple(ir.select(lit, r / ir.select(lit, top, ir.const(1.0)), ir.const(1.0))
+              + BILINEAR_FLOOR for r in raw)
+    wx, wy, pdf = bilinear_warp(w, u)  # type: ignore[arg-type]
     dx, dy = concentric_disk(u)
-    lx = ir.select(ellipse, dx * (0.5 * size), (ir.component(u, 0) - 0.5) * size)
-    ly = ir.select(ellipse, dy * (0.5 * size_y), (ir.component(u, 1) - 0.5) * size_y)
-    point = (_p("location", VEC3, (0.0, 0.0, 0.0)) + _p("axis_u", VEC3, (1.0, 0.0, 0.0)) * lx
-             + _p("axis_v", VEC3, (0.0, 1.0, 0.0)) * ly)
-    to_light = _safe_offset(point - P, -_p("direction", VEC3, (0.0, 0.0, -1.0)))
+    lx = ir.select(ellipse, dx * (0.5 * size), (wx - 0.5) * size)
+    ly = ir.select(ellipse, dy * (0.5 * size_y), (wy - 0.5) * size_y)
+    point = location + axis_u * lx + axis_v * ly
+    to_light = _safe_offset(point - P, -direction)
     t2 = ir.dot(to_light, to_light)
     t = ir.sqrt(t2)
     L = to_light / t
-    cos_l = ir.maximum(-ir.dot(L, _p("direction", VEC3, (0.0, 0.0, -1.0))), 0.0)
+    cos_l = ir.maximum(-ir.dot(L, direction), 0.0)
     area = size * size_y * ir.select(ellipse, ir.const(PI / 4), ir.const(1.0))
     scale = ir.select(ir.gt(_p("normalize", FLOAT, 1.0), 0.5), ir.const(1.0), area)
-    radiance = _strength() * ((1.0 / PI) * cos_l / t2 * scale)
+    inv_pdf = ir.select(ellipse, ir.const(1.0), 1.0 / pdf)
+    radiance = _strength() * ((1.0 / PI) * cos_l / t2 * scale * inv_pdf)
     return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **_factors())
 
 

@@ -112,6 +112,81 @@ def test_area_light_far_field() -> None:
     assert np.all(back["radiance"] == 0)  # one-sided
 
 
+def _rect_irradiance(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
+    """Closed-form irradiance per unit radiance on up-facing patches from a polygon
+    above them (Lambert's formula, in float64): the oracle for the sampled estimate."""
+    v = corners[None] - points[:, None]
+    v /= np.linalg.norm(v, axis=-1, keepdims=True)
+    total = np.zeros(len(points))
+    for i in range(len(corners)):
+        a, b = v[:, i], v[:, (i + 1) % len(corners)]
+        c = np.cross(a, b)
+        angle = np.arctan2(np.linalg.norm(c, axis=-1), (a * b).sum(-1))
+        total += angle * c[:, 2] / np.linalg.norm(c, axis=-1)
+    return np.abs(total) / 2
+
+
+def _irradiance_samples(params: dict, points: np.ndarray, n: int) -> np.ndarray:
+    """``n`` samples per point of radiance/pdf times cos toward +Z, ``(n, points)``: one
+    evaluation over ``n`` copies of the points, each copy's light numbers rotated by its
+    own shading-sample index."""
+    li = nb.LightInstance(lights.area_light(), params, 1)
+    many = np.tile(points.astype(np.float32), (n, 1))
+    s = nb.evaluate_light(li, many, 0, np.arange(len(many)))
+    return (s["radiance"][:, 0] * np.maximum(s["L"][:, 2], 0.0)).reshape(n, len(points))
+
+
+def test_rectangles_are_sampled_without_bias_and_with_less_noise(monkeypatch) -> None:
+    """The bilinear warp toward the corners' cos / t^2 converges to Lambert's closed
+    form, and near a big light its samples vary several times less than uniform ones."""
+    params = {"location": (0.2, -0.1, 1.0), "direction": (0.0, 0.0, -1.0),
+              "axis_u": (1.0, 0.0, 0.0), "axis_v": (0.0, 1.0, 0.0), "size": 2.0,
+              "size_y": 1.0, "energy": 100.0}
+    points = np.array([[0.0, 0.0, 0.0], [1.5, 0.3, 0.2], [-3.0, 2.0, 0.0], [5.0, 5.0, 0.0]])
+    loc = np.array(params["location"])
+    corners = np.array([loc + (sx, sy * 0.5, 0.0) for sx, sy in
+                        ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+    exact = 100.0 / (math.pi * 2.0) * _rect_irradiance(points, corners)
+    n = 65536  # independent rotations: standard errors <= 0.5 % (warped <= 0.25 %)
+    warped = _irradiance_samples(params, points, n)
+    np.testing.assert_allclose(warped.mean(axis=0), exact, rtol=1e-2)
+    # Uniform sampling is the warp with equal weights (a floor far above the corners').
+    monkeypatch.setattr(lights, "BILINEAR_FLOOR", 1e6)
+    lights.area_light.cache_clear()
+    try:
+        uniform = _irradiance_samples(params, points, n)
+    finally:
+        monkeypatch.undo()
+        lights.area_light.cache_clear()
+    np.testing.assert_allclose(uniform.mean(axis=0), exact, rtol=2e-2)
+    ratio = warped.std(axis=0) / uniform.std(axis=0)
+    assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.4 and ratio[3] < 0.3, ratio
+
+
+def test_linear_and_bilinear_warps() -> None:
+    """``sample_linear`` inverts the CDF of ``a (1 - x) + b x`` (and is the identity for
+    a = b); ``bilinear_warp``'s pdf is its density, normalised over the square."""
+    u = np.linspace(0.0, 1.0, 11, dtype=np.float32)
+    for a, b in ((1.0, 1.0), (1.0, 3.0), (0.0, 2.0), (5.0, 0.02)):
+        prog = ir.Program("lin", (("x", lights.sample_linear(
+            ir.const(a), ir.const(b), ir.param("u", ir.FLOAT, 0.0))),), "generic")
+        x = np.array([float(np.ravel(nb.evaluate(prog, nb.Env(n=1, params={"u": float(v)}))
+                                     ["x"])[0]) for v in u])
+        cdf = (a * x + (b - a) * x * x / 2) / ((a + b) / 2)
+        np.testing.assert_allclose(cdf, u, atol=2e-6)
+    w = tuple(ir.const(v) for v in (1.0, 2.0, 0.5, 3.0))
+    uv = ir.param("uv", ir.VEC2, (0.0, 0.0))
+    x, y, pdf = lights.bilinear_warp(w, uv)  # type: ignore[arg-type]
+    prog = ir.Program("bil", (("x", x), ("y", y), ("pdf", pdf)), "generic")
+    rng = np.random.default_rng(3)
+    for uu in rng.random((20, 2)):
+        out = nb.evaluate(prog, nb.Env(n=1, params={"uv": tuple(float(c) for c in uu)}))
+        xs, ys, p = (float(np.ravel(out[k])[0]) for k in ("x", "y", "pdf"))
+        dens = (1 - xs) * (1 - ys) * 1.0 + xs * (1 - ys) * 2.0 + (1 - xs) * ys * 0.5 \
+            + xs * ys * 3.0
+        assert abs(p - dens / 1.625) < 1e-5
+
+
 def test_light_params_from_snapshot_lights() -> None:
     m = np.eye(4)
     m[:3, 3] = (1, 2, 3)
