@@ -203,7 +203,8 @@ def area_light() -> Program:
     uniform sampling, at the cost of a few multiplies, and with no step whose float32
     rounding differs between backends more than plain arithmetic does (solid-angle
     sampling, Cycles' choice, loses that at small or grazing lights).  Ellipses are
-    sampled uniformly (the concentric disk map)."""
+    warped the same way before the concentric disk map (area-preserving), with the
+    weights of the points the square's corners map to."""
     P, u = ir.geom("P"), ir.light_sample()
     size = _p("size", FLOAT, 0.25)
     size_y = _p("size_y", FLOAT, 0.25)
@@ -211,7 +212,10 @@ def area_light() -> Program:
     location = _p("location", VEC3, (0.0, 0.0, 0.0))
     axis_u, axis_v = _p("axis_u", VEC3, (1.0, 0.0, 0.0)), _p("axis_v", VEC3, (0.0, 1.0, 0.0))
     direction = _p("direction", VEC3, (0.0, 0.0, -1.0))
-    half_u, half_v = axis_u * (0.5 * size), axis_v * (0.5 * size_y)
+    # The warp acts on the light's unit square: a rectangle's own, or the square the
+    # concentric map takes onto an ellipse, whose corners land on its diagonals.
+    corner = ir.select(ellipse, ir.const(0.5 * math.sqrt(0.5)), ir.const(0.5))
+    half_u, half_v = axis_u * (corner * size), axis_v * (corner * size_y)
 
     def corner_weight(c: Node) -> Node:
         d = P - c
@@ -225,7 +229,7 @@ def area_light() -> Program:
     w = tuple(ir.select(lit, r / ir.select(lit, top, ir.const(1.0)), ir.const(1.0))
               + BILINEAR_FLOOR for r in raw)
     wx, wy, pdf = bilinear_warp(w, u)  # type: ignore[arg-type]
-    dx, dy = concentric_disk(u)
+    dx, dy = concentric_disk(ir.vec2(wx, wy))
     lx = ir.select(ellipse, dx * (0.5 * size), (wx - 0.5) * size)
     ly = ir.select(ellipse, dy * (0.5 * size_y), (wy - 0.5) * size_y)
     point = location + axis_u * lx + axis_v * ly
@@ -236,7 +240,7 @@ def area_light() -> Program:
     cos_l = ir.maximum(-ir.dot(L, direction), 0.0)
     area = size * size_y * ir.select(ellipse, ir.const(PI / 4), ir.const(1.0))
     scale = ir.select(ir.gt(_p("normalize", FLOAT, 1.0), 0.5), ir.const(1.0), area)
-    inv_pdf = ir.select(ellipse, ir.const(1.0), 1.0 / pdf)
+    inv_pdf = 1.0 / pdf
     radiance = _strength() * ((1.0 / PI) * cos_l / t2 * scale * inv_pdf)
     return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **_factors())
 

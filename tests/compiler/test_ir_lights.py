@@ -163,6 +163,39 @@ def test_rectangles_are_sampled_without_bias_and_with_less_noise(monkeypatch) ->
     assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.4 and ratio[3] < 0.3, ratio
 
 
+def _disk_irradiance(points: np.ndarray, centre: np.ndarray, r: float) -> np.ndarray:
+    """Closed-form irradiance per unit radiance on up-facing patches below a parallel
+    disk: pi times the form factor 1/2 (1 - (h^2 + a^2 - r^2) / sqrt((h^2 + a^2 + r^2)^2
+    - 4 a^2 r^2)), ``a`` the horizontal offset."""
+    h = centre[2] - points[:, 2]
+    a2 = ((points[:, :2] - centre[:2]) ** 2).sum(-1)
+    f = 0.5 * (1 - (h * h + a2 - r * r) / np.sqrt((h * h + a2 + r * r) ** 2 - 4 * a2 * r * r))
+    return math.pi * f
+
+
+def test_disks_are_warped_without_bias_and_with_less_noise(monkeypatch) -> None:
+    """Ellipses: the warp on the concentric map's square, weighted at the disk points
+    its corners map to, against the disk's closed form."""
+    params = {"location": (0.0, 0.0, 1.0), "direction": (0.0, 0.0, -1.0), "size": 2.0,
+              "size_y": 2.0, "energy": 100.0, "ellipse": 1.0}
+    points = np.array([[0.0, 0.0, 0.0], [1.5, 0.3, 0.0], [-3.0, 2.0, 0.0], [0.3, 0.1, 0.8]])
+    exact = 100.0 / (math.pi * math.pi) * _disk_irradiance(points, np.array([0, 0, 1.0]), 1.0)
+    n = 65536
+    warped = _irradiance_samples(params, points, n)
+    np.testing.assert_allclose(warped.mean(axis=0), exact, rtol=1e-2)
+    monkeypatch.setattr(lights, "BILINEAR_FLOOR", 1e6)
+    lights.area_light.cache_clear()
+    try:
+        uniform = _irradiance_samples(params, points, n)
+    finally:
+        monkeypatch.undo()
+        lights.area_light.cache_clear()
+    np.testing.assert_allclose(uniform.mean(axis=0), exact, rtol=2e-2)
+    ratio = warped.std(axis=0) / uniform.std(axis=0)
+    # Right below the centre the corners weigh the same: the warp is the identity.
+    assert ratio[0] <= 1.0 + 1e-6 and np.all(ratio[1:] < 0.9) and ratio[2] < 0.5, ratio
+
+
 def test_linear_and_bilinear_warps() -> None:
     """``sample_linear`` inverts the CDF of ``a (1 - x) + b x`` (and is the identity for
     a = b); ``bilinear_warp``'s pdf is its density, normalised over the square."""
