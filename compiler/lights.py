@@ -19,10 +19,11 @@ Spots multiply by ``smoothstep((cos - cos(size/2)) / ((1 - cos(size/2)) * blend)
 Area lights are one-sided rectangles or ellipses emitting along the light's -Z with
 radiance ``strength / (pi A)`` when normalized (measured against Cycles 5.0: a diffuse
 plane under a square area light matches to 0.1%; ``strength / 4`` would be pi/4 dark),
-sampled
-uniformly by area.  Suns give ``strength * 2 / (1 + cos(angle/2))`` over a uniformly
-sampled cone (exactly ``strength`` for a zero angle).  Sample ``(0.5, 0.5)``, the first
-of the runtime's R2 sequence, is the light's centre.  Not modelled: area spread < 180
+sampled by area through a bilinear warp toward where they shine brightest on the shading
+point (:func:`area_light`).  Suns give ``strength * 2 / (1 + cos(angle/2))`` over a
+uniformly sampled cone (exactly ``strength`` for a zero angle).  Sample ``(0.5, 0.5)``,
+the first of the runtime's R2 sequence, is the centre of point, spot and sun lights (an
+area light's warp moves it toward the brighter corners).  Not modelled: area spread < 180
 degrees, non-uniformly scaled spots, shading points inside the light, light node trees.
 """
 
