@@ -26,10 +26,18 @@ def cmd_info(args: argparse.Namespace) -> int:
              f"  shading samples diced {st.get('shading_samples_diced')} -> kept "
              f"{st.get('shading_samples_kept')}",
              "  material                 samples  dynamic  varying  unique  ops(static/dyn)"]
+    detail = st.get("detail") or {}  # content-adaptive dicing (issue #14)
+    refined = {name: f"  refined {100 * dm['refined_static']:.0f}% static, "
+                     f"{100 * dm['refined_glossy']:.0f}% glossy of {dm['micro_polygons']} "
+                     f"micro-polygons" for name, dm in detail.get("materials", {}).items()}
     for name, ms in st.get("materials", {}).items():
         lines.append(f"  {name[:24]:24} {ms['samples']:8d} {ms['channels_dynamic']:8d} "
                      f"{ms['channels_varying']:8d} {ms['channels_unique']:7d}  "
-                     f"{ms['ops_static']}/{ms['ops_dynamic']}")
+                     f"{ms['ops_static']}/{ms['ops_dynamic']}{refined.get(name, '')}")
+    if detail:
+        lines.append(f"  detail tolerance {detail['tolerance']:g}: {detail['hits_refined']} of "
+                     f"{detail['hits']} hits refined, {detail['hits_finer']} on finer "
+                     f"micro-vertices, {detail['evaluated_points']} points evaluated")
     needs = m.get("needs", {})
     lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in needs.items() if k != "report"))
     if "report" in needs:  # what the scene needed, pass by pass, and what it cost

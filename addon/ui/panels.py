@@ -71,6 +71,7 @@ class LIGHTSPEED_PT_render(LightspeedPanel, bpy.types.Panel):
         col.prop(p, "resolution_scale")
         col.prop(p, "samples")
         col.prop(p, "shading_rate")
+        col.prop(p, "detail_tolerance")
         col = layout.column(align=True, heading="Transparency")
         col.prop(p, "max_layers", text="Depth")
         col.prop(p, "opacity_threshold", text="Threshold")

@@ -37,19 +37,22 @@ from ..scene import SceneSnapshot
 from ..stats import StageMeter
 from .camera import projection_matrix
 from .filters import pixel_filter
+from .detail import STATIC_SPLIT, DetailRefiner, ValuesFn
 from .raster import PassSample, Rasterizer
 
 # opacity(instance_index, triangle, bary) -> (N,) or (N, 3) opacity in [0, 1]
 OpacityFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 #: Every dice level divides this grid, so a micro-vertex is keyed by its grid coordinates
-#: and vertices shared by two levels are one shading sample.
-DICE_GRID = 3 * 2 ** 14
+#: and vertices shared by two levels are one shading sample; a micro-triangle's centre
+#: is a grid point too (the grid step of every level is a multiple of 3), and a refined
+#: hit (``detail``) is the grid point nearest to it.
+DICE_GRID = 9 * 2 ** 14
 #: Allowed segments per edge: 2^k and 3 * 2^k (from 2 on, consecutive levels differ by
 #: at most 1.5x, so the nearest is within sqrt(1.5) of the segments a hit needs).
 DICE_LEVELS = np.array(sorted({2 ** k for k in range(15)} | {3 * 2 ** k for k in range(15)}),
                        dtype=np.int64)
-MAX_DICE = int(DICE_LEVELS[-1])  # == DICE_GRID: segments per edge at most
+MAX_DICE = int(DICE_LEVELS[-1])  # == DICE_GRID / 3: segments per edge at most
 
 
 @dataclass
@@ -61,6 +64,8 @@ class HiderOptions:
     max_layers: int = 8  # transparency depth
     opacity_threshold: float = 0.996
     seed: int = 0
+    # Content-adaptive dicing (``detail``): display-space tolerance; 0 = fixed rate.
+    detail_tolerance: float = 0.0
 
 
 @dataclass
@@ -176,6 +181,11 @@ def _microvertex_refs(bary: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.n
 FLUSH_ENTRIES = 4_000_000
 #: Candidate entries (pixel x filter tap x micro-vertex) built at once by _splat_layer.
 SPLAT_CANDIDATES = 1 << 21
+#: With content-adaptive dicing, hits gathered (over layers and passes) before the
+#: refiner evaluates their static values at once: each evaluation of a material's static
+#: program has a fixed cost (~30 ms for the detail_textures materials), and a batch of
+#: this many hits holds ~100 MB.
+DETAIL_BATCH_HITS = 1 << 19
 
 
 class _Entries:
@@ -422,12 +432,17 @@ def _splat(flt, offs: np.ndarray, hx: np.ndarray, hy: np.ndarray, w: int, h: int
 def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
               opacity: OpacityFn | None = None,
               passes: list[PassSample] | None = None,
-              meter: StageMeter | None = None) -> Visibility:
+              meter: StageMeter | None = None,
+              detail: ValuesFn | None = None,
+              detail_groups: list[str] | None = None) -> Visibility:
     """Compute visibility for a scene: shading samples, filter-weighted entries, alpha.
 
     ``opacity`` gives the static opacity of hits; ``None`` means an opaque scene, which
     renders a single depth layer (no peeling).  ``meter`` records the hider's stages
-    (raster, opacity, dice, splat, coalesce, samples) nested in its open stage.
+    (raster, opacity, dice, detail, splat, coalesce, samples) nested in its open stage.
+    ``detail`` gives the static values at points for content-adaptive dicing
+    (:mod:`.detail`; used when diced with ``options.detail_tolerance`` > 0);
+    ``detail_groups`` names its material indices in the statistics.
     """
     from .sampling import pass_samples, plan_for
 
@@ -457,6 +472,58 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     layers_used = 0
     tri_ids: dict[int, int] = {}  # (instance, triangle) -> dense id in the keys
     finest: list[int] = []  # dense id -> finest level its hits used
+    refiner = None
+    if diced and detail is not None and options.detail_tolerance > 0:
+        refiner = DetailRefiner(options.detail_tolerance, detail,
+                                lambda keys: _key_points(keys, tri_ids),
+                                len(detail_groups or ()) or 1)
+    pending: list[tuple] = []  # layers waiting for the refiner (detail on)
+    n_pending = 0
+
+    def splat(sx, sy, yy, xx, ids, iw, lw) -> None:
+        """One layer's entries, splatted pixel by pixel and queued for merging."""
+        gw, gh = rast.width, rast.height
+        with meter.stage("splat"):
+            cell_ids = np.full((gh, gw, ids.shape[1]), -1, dtype=np.int64)
+            cell_ids[yy, xx] = ids
+            cell_iw = np.zeros((gh, gw, ids.shape[1]))
+            cell_iw[yy, xx] = iw
+            cell_lw = np.zeros((gh, gw, lw.shape[1]))
+            cell_lw[yy, xx] = lw
+            run = _splat_layer(flt, offs, margin, sx, sy, w, h, cell_ids, cell_iw,
+                               cell_lw, entries.id_span)
+            del cell_ids, cell_iw, cell_lw
+        entries.add(*run)
+
+    def flush_detail() -> None:
+        """Refine the pending layers' hits at once, then splat each layer."""
+        nonlocal pending, n_pending
+        if not pending:
+            return
+        batch, pending, n_pending = pending, [], 0
+        cat = [np.concatenate([layer[k] for layer in batch]) for k in (4, 5, 6, *range(8, 14))]
+        ii, tt, bb, n, dense, gi, gj, keys, iw = cat
+        with meter.stage("detail"):
+            keys, iw, split = refiner.refine(
+                ii, tt, bb, keys, iw,
+                _pack_key(dense, gi.sum(axis=1) // 3, gj.sum(axis=1) // 3),
+                _nearest_finer(bb, n, dense, STATIC_SPLIT))
+            # Glossy micro-triangles: diced finer, each hit taking its nearest finer
+            # micro-vertex (a highlight is point-sampled, not smeared).
+            fine = np.flatnonzero(split > 1)
+            if len(fine):
+                keys[fine] = _nearest_finer(bb[fine], n[fine], dense[fine],
+                                            split[fine])[:, None]
+                iw[fine] = np.array([1.0, 0.0, 0.0])
+        del cat
+        at = 0
+        for sx, sy, yy, xx, li, _, _, lw, *_ in batch:
+            k = len(li)
+            with meter.stage("dice"):
+                ids = entries.ids(keys[at:at + k])
+            splat(sx, sy, yy, xx, ids, iw[at:at + k], lw)
+            at += k
+
     try:
         for ps in passes:
             gw, gh = rast.width, rast.height
@@ -512,25 +579,29 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                         ij, iw = _microvertex_refs(bb, n.astype(np.float64))
                         dense = _dense_ids(ii, tt, tri_ids, finest, n)
                         step = (DICE_GRID // n)[:, None]
-                        ids = entries.ids(_pack_key(
-                            dense[:, None], ij[..., 0].astype(np.int64) * step,
-                            ij[..., 1].astype(np.int64) * step))
+                        gi = ij[..., 0].astype(np.int64) * step
+                        gj = ij[..., 1].astype(np.int64) * step
+                        keys = _pack_key(dense[:, None], gi, gj)
+                    if refiner is not None:
+                        # Refined together with the next layers' hits (one evaluation
+                        # of the static programs per batch, not per layer).
+                        pending.append((sx, sy, yy, xx, ii, tt, bb, lw, n, dense, gi, gj,
+                                        keys, iw))
+                        n_pending += len(ii)
+                        n_hits += len(ii)
+                        if n_pending >= DETAIL_BATCH_HITS:
+                            flush_detail()
+                    else:
+                        with meter.stage("dice"):
+                            ids = entries.ids(keys)
+                        n_hits += len(ii)
+                        splat(sx, sy, yy, xx, ids, iw, lw)
                 else:
                     ids = entries.ids((n_hits + np.arange(len(ii)))[:, None])
                     iw = np.ones((len(ii), 1))
                     hit_inst.append(ii), hit_tri.append(tt), hit_bary.append(bb)
-                n_hits += len(ii)
-                with meter.stage("splat"):
-                    cell_ids = np.full((gh, gw, ids.shape[1]), -1, dtype=np.int64)
-                    cell_ids[yy, xx] = ids
-                    cell_iw = np.zeros((gh, gw, ids.shape[1]))
-                    cell_iw[yy, xx] = iw
-                    cell_lw = np.zeros((gh, gw, lw.shape[1]))
-                    cell_lw[yy, xx] = lw
-                    run = _splat_layer(flt, offs, margin, sx, sy, w, h, cell_ids, cell_iw,
-                                       cell_lw, entries.id_span)
-                    del cell_ids, cell_iw, cell_lw
-                entries.add(*run)
+                    n_hits += len(ii)
+                    splat(sx, sy, yy, xx, ids, iw, lw)
                 done = 1.0 - trans.mean(axis=2) >= options.opacity_threshold
                 trans[done] = 0.0
                 if opacity is None or done[lay.instance > 0].all():
@@ -543,6 +614,7 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                     for c in range(3):
                         background[:, c] += np.bincount(pid, weights=bw[sel, c] * f,
                                                         minlength=npix)
+        flush_detail()
         # Shading samples: the keys some entry uses, numbered densely in key order.
         with meter.stage("coalesce"):
             pix, smp, wgt, ukey = entries.result()
@@ -579,7 +651,8 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                "shading_samples": int(len(ukey)), "raw_entries": int(entries.raw),
                "coalesce_flushes": entries.flushes,
                "filter": [flt.type, flt.width], "colored_weights": colored,
-               "uses_time": uses_time, "uses_lens": uses_lens})
+               "uses_time": uses_time, "uses_lens": uses_lens,
+               **({"detail": refiner.stats(detail_groups)} if refiner is not None else {})})
 
 
 _KEY_I = DICE_GRID + 1
@@ -590,6 +663,28 @@ MAX_DICED_TRIANGLES = (2 ** 63 - 1) // (_KEY_I * _KEY_I)
 def _pack_key(dense, i, j) -> np.ndarray:
     """One int64 per micro-vertex: (dense triangle id, grid i, grid j)."""
     return (dense.astype(np.int64) * _KEY_I + i) * _KEY_I + j
+
+
+def _nearest_finer(bary: np.ndarray, n: np.ndarray, dense: np.ndarray,
+                   split) -> np.ndarray:
+    """The key of each hit's nearest micro-vertex when its triangle is diced ``split``
+    times finer than its level ``n`` (no finer than :data:`MAX_DICE`)."""
+    nf = n * split
+    nf = np.where(nf <= MAX_DICE, nf, n)
+    ij, wf = _microvertex_refs(bary, nf.astype(np.float64))
+    step = (DICE_GRID // nf)[:, None]
+    keys = _pack_key(dense[:, None], ij[..., 0].astype(np.int64) * step,
+                     ij[..., 1].astype(np.int64) * step)
+    return keys[np.arange(len(keys)), np.argmax(wf, axis=1)]
+
+
+def _key_points(keys: np.ndarray, tri_ids: dict[int, int]
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(instance index, triangle, barycentrics) of dice-grid keys."""
+    d, i, j = _unpack_key(keys)
+    by_id = np.fromiter(tri_ids, dtype=np.int64, count=len(tri_ids))  # insertion order
+    tk = by_id[d]
+    return tk // (1 << 27), tk % (1 << 27), np.stack([i, j], axis=1) / DICE_GRID
 
 
 def _unpack_key(key: np.ndarray):

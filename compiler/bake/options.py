@@ -200,6 +200,20 @@ class BakeOptions:
         "(smaller: finer shading, bigger cache); 0: one shading sample per hit",
         "--shading-rate", "Shading Rate", range=Range(0.0, 64.0), artist=True,
         soft=(0.05, 16.0), metavar="R")
+    # Content-adaptive dicing (hider + detail, issue #14): the shading rate is the floor,
+    # micro-polygons whose static shading is not linear across them, or whose glossy
+    # highlight is narrower than their reflection spread, are refined (coalesced).
+    # 0.1 measured at 160x90 (bench/detail_bench.py, every bundled scene): the issue's
+    # cost bound is 2x the fixed rate's samples; textured, the worst, takes 2.02x (0.98 /
+    # 5.88 against 1.87 / 15.7 fixed), where 0.05 gives 0.73 / 4.71 at 2.54x and 0.02
+    # 0.59 / 4.31 at 4.3x (and triples the demo's 960x540 bake); detail_textures 0.82 /
+    # 5.49 at 1.34x (0.02: 0.76 / 5.10 at 1.65x).
+    detail_tolerance: float = option(
+        "float", 0.1, "content-adaptive dicing: refine micro-polygons whose static "
+        "shading varies across them by more than this (display-space units, 1 = full "
+        "8-bit range) or whose glossy highlight is narrower than them; 0: fixed shading "
+        "rate", "--detail-tolerance", "Detail", range=Range(0.0, 1.0), artist=True,
+        soft=(0.0, 0.2), metavar="T")
     max_layers: int = option(
         "int", 8, "transparency depth: most transparent surfaces seen through per "
         "subpixel sample", "--max-layers", "Transparency Depth", range=_ints(1, 64),

@@ -1,15 +1,14 @@
 """The default bake against converged Cycles (DESIGN.md section 5, issue #14).
 
 What an artist gets without touching a knob: each scene is baked with the default
-:class:`BakeOptions` (16 subpixel samples, shading rate 1) at 160x90 -- where a
-micro-polygon covers a few pixels, so detail finer than one is visible (64x36 hides it)
--- relit through a GL :class:`Session` with its default light samples (16 per area
-light, 1 for the others, 16 for the world) and its full level (3) compared with Cycles
-(direct lighting, matched settings: ``compiler.cycles.render_cycles``) at
-:data:`CYCLES_SPP` samples.  The bound of every case is the bar itself, mean_8bit_pct
+:class:`BakeOptions` (16 subpixel samples, shading rate 1, detail tolerance 0.1) at
+160x90 -- where a micro-polygon covers a few pixels, so detail finer than one is
+visible (64x36 hides it) -- relit through a GL :class:`Session` with its default light
+samples (16 per area light, 1 for the others, 16 for the world) and its full level (3)
+compared with Cycles (direct lighting, matched settings: ``compiler.cycles.render_cycles``)
+at :data:`CYCLES_SPP` samples.  The bound of every case is the bar itself, mean_8bit_pct
 <= 0.5 and p99_8bit_pct <= 3; a case that misses it today is marked
-``xfail(strict=True)`` with its measured figures, so the marker must go when
-content-adaptive dicing (#14) makes it pass.  On failure (expected or not) the
+``xfail(strict=True)`` with its measured figures.  On failure (expected or not) the
 Lightspeed image, the Cycles image and the heat map (10 % = white) are written into the
 test's tmp directory.
 
@@ -17,42 +16,45 @@ Cycles renders in child processes on one worker thread, started for every select
 scene when the first case asks (the session fixture :func:`cycles_references`), so it
 runs while the bakes do; a reference is rendered once per session and never committed.
 
-Measured at 160x90 (the tree of 2026-12-20) against the mean of two 1024-spp Cycles
-renders (seeds 0 and 1: 2048 samples).  "Cycles noise" is seed 0 against seed 1 at 1024
-spp, about twice what one 2048-spp render has against the truth: :data:`CYCLES_SPP`
-leaves about 0.1-0.3 % mean and 0.4-1.2 % p99 in the figures, but about 4 % p99 on
-small_lights and 2.4 % on many_lights, where Cycles picks one of 16 or 44 lights per
-sample, so each small highlight gets a small share of them.  "default" is the default
-bake (shading rate 1), "rate 0" the same with one shading sample per hit; samples are
-shading samples; times are the bake's and the first level-3 render's (GLSL compilation
-included), in seconds, on the 2-core machine while other jobs ran (load 5-9): rough.
-Every scene misses the bar at the default; several miss it even at rate 0, where what
-is left is the 16-spp visibility (edges, texel steps, subpixel highlights and strands)
-and, on small_lights, Cycles' own noise.
+Measured at 160x90 (the tree of 2026-12-20, ``python bench/detail_bench.py SCENE...``:
+one process per run, both tolerances baked and their full levels timed in turns, so the
+ratios are one run's) against one 2048-spp Cycles render.  "fixed" is the fixed shading
+rate 1 (``--detail-tolerance 0``, the default before #14), "default" content-adaptive
+dicing at 0.1 (0.02 is closer to Cycles on textured, 0.59 / 4.31, and detail_textures,
+0.76 / 5.10, but textured then takes 4.3x the samples and the demo's 960x540 bake 3.2x
+the time); "x" is the default's shading samples and full-level time (every light
+shaded and gathered) as a multiple of the fixed rate's; "rate 0" is one shading sample
+per hit (the best dicing can reach at 16 spp), "Cycles noise" seed 0 against seed 1 at
+1024 spp (about twice what one 2048-spp render has against the truth).  What is left at
+rate 0 is the 16-spp visibility: on detail_textures rate 0 at 64 spp gives 0.34 / 1.96
+(16 spp: 0.60 / 3.92); 64 light samples per light at rate 0 change small_lights only
+from 0.46 / 7.45 to 0.42 / 6.67, so light sampling is not it; its p99 is Cycles' own
+noise.  The default's error beyond rate 0 sits on spot-cone and shadow edges (lighting,
+which a bake-time criterion cannot see: lights move) and on fine_geometry's strands.
 
-===============  ============  =======  ===========  ============  ========  ==========
-scene            default       samples  bake/render  rate 0        samples   Cycles
-                 mean / p99             (default)    mean / p99              noise
-===============  ============  =======  ===========  ============  ========  ==========
-basic            0.53 / 5.10    17,892  24 / 0.8     0.30 / 2.75   172,858   0.21 / 1.96
-textured         1.87 / 15.3    18,133  41 / 1.7     0.43 / 3.92   176,713   0.25 / 1.57
-transparency     1.21 / 13.3    27,352  43 / 2.9     0.30 / 2.75   333,137   0.13 / 0.78
-motion_dof       0.59 / 7.45    18,827  50 / 1.4     0.38 / 3.53   162,238   0.22 / 2.35
-many_lights      0.55 / 9.02    22,346  45 / 3.1     0.32 / 2.75   217,059   0.45 / 4.71
-fine_geometry    1.49 / 8.63    83,936  17 / 3.0     1.12 / 5.88   179,539   0.30 / 1.18
-demo             0.78 / 7.45    22,764  62 / 2.7     0.36 / 2.75   237,269   0.19 / 1.57
-detail_textures  4.04 / 25.1    21,802  30 / 1.4     0.60 / 3.92   221,041   0.41 / 2.35
-small_lights     1.07 / 27.1    22,616  25 / 1.0     0.48 / 7.85   166,602   0.59 / 8.24
-===============  ============  =======  ===========  ============  ========  ==========
+===============  ============  =======  ============  ======  ===========  ==========  ==========
+scene            fixed         samples  default       samples full level   rate 0      Cycles
+                 mean / p99             mean / p99    x       x            mean / p99  noise
+===============  ============  =======  ============  ======  ===========  ==========  ==========
+basic            0.51 / 5.49    17,892  0.43 / 4.31   1.27    1.09         0.30 / 2.75 0.21 / 1.96
+textured         1.87 / 15.7    18,133  0.98 / 5.88   2.02    1.99         0.43 / 3.92 0.25 / 1.57
+transparency     1.20 / 13.0    27,352  0.38 / 2.75   1.25    1.20         0.30 / 2.75 0.13 / 0.78
+motion_dof       0.58 / 7.45    18,827  0.43 / 3.92   1.46    1.27         0.38 / 3.53 0.22 / 2.35
+many_lights      0.55 / 9.02    22,346  0.39 / 3.53   1.22    1.24         0.32 / 2.75 0.45 / 4.71
+fine_geometry    1.49 / 8.63    83,936  1.48 / 8.24   0.92    0.82         1.12 / 5.88 0.30 / 1.18
+demo             0.75 / 7.45    22,764  0.55 / 5.10   1.44    1.53         0.36 / 2.75 0.19 / 1.57
+detail_textures  4.04 / 25.1    21,802  0.82 / 5.49   1.34    1.39         0.60 / 3.92 0.41 / 2.35
+small_lights     1.05 / 27.1    22,616  0.55 / 8.63   1.90    1.85         0.46 / 7.45 0.59 / 8.24
+subsurface       0.36 / 3.14    18,232  0.34 / 2.75   1.06    1.01         --          --
+===============  ============  =======  ============  ======  ===========  ==========  ==========
 
 Which scenes run here: :data:`TESTED`, the two of issue #14, so that the file stays
-under 3 minutes: 2 min 44 s at load 3-4 (Cycles 79 + 79 s, overlapping bakes of 13 +
-14 s and level-3 renders of 0.8 + 0.7 s; 4.04 / 25.1 and 1.05 / 27.1 against the one
-2048-spp render), 5 min 11 s at load 8 beside the full suite.  The other scenes are in
-the table and are compared at their own settings by ``test_reference_vs_cycles.py``;
-each would add 35-80 s of Cycles at 2048 spp.  small_lights' Cycles reference is not
-converged in p99 at 2048 spp (see above): before its marker can go, it needs about 32k
-spp or a committed 8-bit reference (160x90, a few tens of KB).
+under 3 minutes (each further scene costs 35-80 s of Cycles at 2048 spp; transparency,
+which meets the bar now, is a candidate once the budget allows).  The other scenes are
+in the table and are compared at their own settings by ``test_reference_vs_cycles.py``.
+small_lights' Cycles reference is not converged in p99 at 2048 spp (see above): before
+its marker can go, it needs about 32k spp or a committed 8-bit reference (160x90, a few
+tens of KB).
 """
 
 from __future__ import annotations
@@ -91,8 +93,12 @@ TESTED: tuple[str, ...] = ("detail_textures", "small_lights")
 #: Why each tested scene misses the bar today (measured mean / p99 8-bit %, see the
 #: table); a scene absent from here meets it.
 MISSES: dict[str, str] = {
-    "detail_textures": "default 4.04 / 25.1 (shading rate 0: 0.60 / 3.92)",
-    "small_lights": "default 1.07 / 27.1 (shading rate 0: 0.48 / 7.85)",
+    "detail_textures": "default 0.82 / 5.49 (tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
+                       "4.04 / 25.1; shading rate 0: 0.60 / 3.92; rate 0 at 64 spp: "
+                       "0.34 / 1.96): the 16-spp visibility "
+                       "and spot/shadow edges interpolated at rate 1 are left",
+    "small_lights": "default 0.55 / 8.63 (fixed rate 1: 1.05 / 27.1; shading rate 0: "
+                    "0.46 / 7.45): Cycles' own noise at 2048 spp is 0.59 / 8.24",
 }
 
 
@@ -149,8 +155,7 @@ def cycles_references(request: pytest.FixtureRequest,
 
 
 def _case(name: str) -> object:
-    marks = ([pytest.mark.xfail(strict=True, reason=f"{MISSES[name]}; needs "
-                                                     f"content-adaptive dicing (#14)")]
+    marks = ([pytest.mark.xfail(strict=True, reason=MISSES[name])]
              if name in MISSES else [])
     return pytest.param(name, marks=marks, id=name)
 
@@ -158,7 +163,7 @@ def _case(name: str) -> object:
 def test_defaults_are_the_measured_ones() -> None:
     """The table above was measured at these defaults; re-measure when they change."""
     opts = BakeOptions()
-    assert (opts.spp, opts.shading_rate) == (16, 1.0)
+    assert (opts.spp, opts.shading_rate, opts.detail_tolerance) == (16, 1.0, 0.1)
 
 
 def test_every_tested_scene_is_bundled() -> None:

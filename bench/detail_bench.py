@@ -1,0 +1,107 @@
+"""Content-adaptive dicing (issue #14): cost and error against a fixed shading rate.
+
+``python bench/detail_bench.py SCENE... [--res 160x90] [--tolerances 0,0.02]
+[--cycles-dir DIR] [--cycles-spp 2048] [--repeats 5]``: each bundled scene is built
+(``blender_scenes``), rendered once by Cycles (direct light, matched settings) into
+``--cycles-dir`` (kept: a later run reuses it), then baked at every tolerance (0 is the
+fixed rate) with the other options at their defaults, in one process.  For each bake it
+prints one JSON line: shading samples, bake seconds, the full level's seconds (every
+light shaded and gathered, ``Session.render_lights``; the tolerances take turns, the
+median of ``--repeats``), error against Cycles (mean / p99 8-bit %), and the refinement
+shares per material.  The ratios (``samples_x``, ``full_level_x``) are against the first
+tolerance, measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import tempfile
+import time
+
+
+def main() -> None:
+    """Command line (module docstring)."""
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--res", default="160x90")
+    ap.add_argument("--tolerances", default="0,0.02")
+    ap.add_argument("--cycles-dir", default=os.path.join(tempfile.gettempdir(),
+                                                         "lightspeed_detail_bench"))
+    ap.add_argument("--cycles-spp", type=int, default=2048)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+
+    import bpy  # noqa: F401 - scenes are built in-process
+
+    from lightspeed import scenes as blender_scenes
+    from lightspeed.compiler.bake.baker import BakeOptions, bake
+    from lightspeed.compiler.bake.cache_io import write_bake
+    from lightspeed.compiler.blendfile import load_blend
+    from lightspeed.compiler.cycles import render_cycles
+    from lightspeed.compiler.gl_context import create_context
+    from lightspeed.compiler.imageio import read_image
+    from lightspeed.compiler.metrics import compare_images
+    from lightspeed.runtime.session import Session
+
+    res = tuple(int(x) for x in args.res.split("x"))
+    tols = [float(t) for t in args.tolerances.split(",")]
+    os.makedirs(args.cycles_dir, exist_ok=True)
+    ctx = create_context()
+    try:
+        for name in args.scenes:
+            tag = f"{name}_{res[0]}x{res[1]}_{args.cycles_spp}"
+            blend = os.path.join(args.cycles_dir, f"{name}.blend")
+            exr = os.path.join(args.cycles_dir, f"{tag}.exr")
+            if not os.path.exists(blend):
+                blender_scenes.save(name, blend)
+            if not os.path.exists(exr):
+                render_cycles(blend, exr, spp=args.cycles_spp, res=res)
+            cycles = read_image(exr)[..., :3]
+            snap = load_blend(blend)
+            rows, sessions = [], []
+            with tempfile.TemporaryDirectory() as tmp:
+                try:
+                    for tol in tols:
+                        t0 = time.perf_counter()
+                        result = bake(snap, BakeOptions(resolution=res,
+                                                        detail_tolerance=tol), ctx=ctx)
+                        bake_s = time.perf_counter() - t0
+                        cache = os.path.join(tmp, f"{tol:g}")
+                        write_bake(result, cache)
+                        s = Session(cache, backend="gl", ctx=ctx)
+                        sessions.append(s)
+                        m = compare_images(s.render(3).image[..., :3], cycles)
+                        st = result.stats()
+                        rows.append({"scene": name, "tolerance": tol,
+                                     "samples": st["shading_samples_kept"],
+                                     "bake_s": round(bake_s, 2),
+                                     "mean_8bit_pct": round(m["mean_8bit_pct"], 3),
+                                     "p99_8bit_pct": round(m["p99_8bit_pct"], 2),
+                                     "detail": st.get("detail", {}).get("materials"),
+                                     "full": []})
+                        s.render_lights(list(s.lights), 3)  # warm: programs compiled
+                    for _ in range(args.repeats):  # the tolerances take turns
+                        for row, s in zip(rows, sessions):
+                            t0 = time.perf_counter()
+                            s.render_lights(list(s.lights), 3)
+                            row["full"].append(time.perf_counter() - t0)
+                finally:
+                    for s in sessions:
+                        s.release()
+            base = rows[0]
+            base_full = statistics.median(base["full"])
+            for row in rows:
+                full = statistics.median(row.pop("full"))
+                row["full_level_s"] = round(full, 4)
+                row["samples_x"] = round(row["samples"] / max(base["samples"], 1), 2)
+                row["full_level_x"] = round(full / max(base_full, 1e-9), 2)
+                print(json.dumps(row), flush=True)
+    finally:
+        ctx.release()
+
+
+if __name__ == "__main__":
+    main()

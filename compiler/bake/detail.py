@@ -1,0 +1,399 @@
+"""Content-adaptive dicing (issue #14): shade more where the static shading has detail.
+
+A fixed shading rate interpolates the cached (static) values of a micro-triangle's three
+micro-vertices across it, which blurs whatever is finer than a micro-polygon: checker
+edges, texel steps of a ``Closest`` image, mortar joints, small sharp highlights.  The
+shading rate stays the coarse floor; :class:`DetailRefiner` decides, per micro-triangle,
+whether that interpolation is good enough, and otherwise refines it down to the hit:
+
+* *static detail*: the material's static outputs, evaluated at the micro-triangle's
+  corners and centre (display space: :func:`display_signature`), are not linear across
+  it: the centre is more than the tolerance away from the corners' mean.  A step
+  between corners always moves the centre by at least a third of it; a smooth gradient
+  (noise-driven roughness, a ``Linear`` image magnified) does not, and interpolates;
+* *glossy*: the highlight on it -- as wide as its narrowest static glossy lobe or the
+  smallest light that reaches it, whichever is wider -- is narrower than the spread of
+  its reflection directions (shading normals and view directions at the corners), so
+  interpolation would smear or miss it.  Such a micro-triangle is diced finer (by a
+  power of two up to :data:`GLOSSY_MAX_SPLIT`) and each hit takes the nearest finer
+  micro-vertex alone: a highlight is point-sampled, not smeared, and the finer vertices
+  are shared by its hits in every pass.
+
+Neither holds on flat walls and smooth diffuse objects, which keep the floor rate.  In
+a micro-triangle refined for static detail each hit is evaluated too and *coalesced*
+(the paper's visibility compression): a hit whose static values agree with a corner (or
+the centre) within the tolerance uses that micro-vertex alone, the corner its
+interpolation weight favours; only a hit that agrees with none takes the nearest
+micro-vertex of its triangle diced :data:`STATIC_SPLIT` times finer.  Every reference
+is a point of the dice grid (the hider's keys), so refined hits are shading samples like
+any other: each hit's weights still sum to one, a pixel's entries to its coverage, and
+the same keys give the same samples in every pass (deterministic; the reference renders
+the same samples).  The decision is made once per micro-triangle (cached with its
+centre), so all its hits, in every pass, agree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+#: Why a micro-triangle was refined (the order of the codes stored per centre).
+REASONS = ("static", "glossy")
+#: The glossy criterion refines where the highlight (the wider of the GGX alpha and the
+#: smallest light's angular radius, radians) is narrower than this share of the
+#: reflection directions' spread over the micro-triangle.
+GLOSSY_SPREAD = 1.0
+#: Lobes wider than this (alpha) never trigger the glossy criterion: their highlights
+#: span many micro-polygons and interpolate well.
+GLOSSY_MAX_ALPHA = 0.25
+#: A hit of a micro-triangle with static detail that agrees with none of its corners
+#: nor its centre takes the nearest micro-vertex of its triangle diced this many times
+#: finer (a noise texture's hits would otherwise each be a shading sample).  Measured on
+#: textured (160x90, 16 spp, tolerance 0.02; fixed rate 18.1k samples, 1.87 / 15.7):
+#: every such hit its own sample 93.8k, 0.52 / 3.92; split 2: 50.6k, 0.85 / 8.24;
+#: split 4: 78.0k, 0.59 / 4.31 (tolerance 0.05: 46.0k, 0.73 / 4.71; 0.1: 36.7k,
+#: 0.98 / 5.88).
+STATIC_SPLIT = 4
+#: A glossy micro-triangle is diced this many times finer at most (a power of two), and
+#: each of its hits takes its nearest finer micro-vertex.  Measured on small_lights
+#: (160x90, 16 spp; fixed rate 22.6k samples, 1.05 / 27.1): every hit its own sample
+#: 59.7k, 0.55 / 8.6; split 4 interpolated 77.6k, 0.57 / 8.2; split 2 interpolated
+#: 40.1k, 0.64 / 12.6; nearest vertex at split 2: 35.1k, 0.63 / 11.0, at 4: 50.6k,
+#: 0.55 / 8.2; 4 only where the spread is over 5.7 highlight widths (below): 43.7k,
+#: 0.57 / 8.2.
+GLOSSY_MAX_SPLIT = 4
+
+
+@dataclass
+class PointValues:
+    """What :class:`DetailRefiner` reads at a point (from the baker's static programs).
+
+    ``signature``: (n, C) display-space static values (:func:`display_signature`),
+    zero-padded to the scene's widest material; ``group``: (n,) material index;
+    ``alpha``: (n,) the narrowest static glossy lobe there (GGX alpha; inf: none);
+    ``reflect``: (n, 3) the mirror direction of the view ray about the shading normal.
+    """
+
+    signature: np.ndarray
+    group: np.ndarray
+    alpha: np.ndarray
+    reflect: np.ndarray
+
+
+# values(instance index, triangle, barycentrics) -> PointValues
+ValuesFn = Callable[[np.ndarray, np.ndarray, np.ndarray], PointValues]
+# points(keys) -> (instance index, triangle, barycentrics) of dice-grid keys
+PointsFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+
+
+def display_signature(values: dict[str, np.ndarray], channels: list[tuple[str, str]],
+                      width: int) -> np.ndarray:
+    """The static values that show, in display space, as an (n, ``width``) array.
+
+    ``channels``: (name, IR type).  Colours are compared after the sRGB transfer
+    function on [0, 1] (what the 8-bit metrics and the eye see); other values (scalars:
+    roughness, factors, masks; vectors: bumped normals) as they are, clamped to [-1, 1]
+    so a huge intermediate cannot dominate (a normal turning by 0.02 rad moves a
+    diffuse shade by at most 2 % of its light).
+    Geometry (``geom.*``: positions, view vectors) varies smoothly and is interpolated
+    exactly enough; its effect on highlights is the glossy criterion's.
+    """
+    from .. import ir
+    from ..metrics import srgb_encode
+
+    cols: list[np.ndarray] = []
+    n = None
+    for name, typ in channels:
+        if name.startswith("geom.") or name not in values:
+            continue
+        v = np.asarray(values[name], dtype=np.float64)
+        n = len(v)
+        v = v.reshape(n, -1)
+        cols.append(srgb_encode(v) if typ == ir.COLOR else np.clip(v, -1.0, 1.0))
+    if n is None:
+        n = len(next(iter(values.values()))) if values else 0
+    out = np.zeros((n, width))
+    if cols:
+        sig = np.concatenate(cols, axis=1)[:, :width]
+        out[:, :sig.shape[1]] = sig
+    return out
+
+
+class _KeyTable:
+    """Sorted int64 keys, each with a row of values computed once (on first sight)."""
+
+    def __init__(self) -> None:
+        self.keys = np.zeros(0, np.int64)
+        self.rows: dict[str, np.ndarray] = {}
+
+    def missing(self, keys: np.ndarray) -> np.ndarray:
+        """The distinct ``keys`` not in the table, sorted."""
+        uk = np.unique(keys)
+        pos = np.searchsorted(self.keys, uk)
+        known = pos < len(self.keys)
+        known[known] = self.keys[pos[known]] == uk[known]
+        return uk[~known]
+
+    def insert(self, new: np.ndarray, rows: dict[str, np.ndarray]) -> None:
+        """Add the sorted, distinct, unknown keys ``new`` with their rows."""
+        if not len(new):
+            return
+        allk = np.concatenate([self.keys, new])
+        order = np.argsort(allk, kind="stable")
+        self.keys = allk[order]
+        if not self.rows:
+            self.rows = {k: v[:0] for k, v in rows.items()}
+        self.rows = {k: np.concatenate([self.rows[k], v])[order] for k, v in rows.items()}
+
+    def get(self, keys: np.ndarray, names: tuple[str, ...] | None = None
+            ) -> dict[str, np.ndarray]:
+        """The rows of ``keys`` (all in the table): the columns ``names`` (default all)."""
+        pos = np.searchsorted(self.keys, keys)
+        return {k: v[pos] for k, v in self.rows.items() if names is None or k in names}
+
+
+class DetailRefiner:
+    """Per-hit refinement of the hider's micro-triangles (see the module docstring).
+
+    ``tolerance``: display-space tolerance (sRGB units of colour, plain units of
+    scalars); ``values``: the static values at points; ``points``: grid keys to points;
+    ``groups``: number of materials (for the statistics).
+    """
+
+    def __init__(self, tolerance: float, values: ValuesFn, points: PointsFn,
+                 groups: int) -> None:
+        self.tolerance = float(tolerance)
+        self.values = values
+        self.points = points
+        self.groups = max(int(groups), 1)
+        self._corners = _KeyTable()
+        self._centres = _KeyTable()
+        self.hits_seen = 0
+        self.hits_refined = 0
+        self.hits_finer = 0
+        self.evaluated = 0
+
+    def refine(self, ii: np.ndarray, tt: np.ndarray, bb: np.ndarray, corner_keys: np.ndarray,
+               iw: np.ndarray, centre_keys: np.ndarray, finer_keys: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """New (keys, weights), both (h, 3), for hits with micro-triangle corners
+        ``corner_keys`` (h, 3) weighted ``iw`` (``centre_keys``: their centres,
+        ``finer_keys``: their nearest micro-vertex at :data:`STATIC_SPLIT` times the
+        level), and per hit the factor (a power of two, 1: none) by which the hider
+        dices its micro-triangle finer.  Static-detail hits refer to one key alone (in
+        all three slots, weight 1 on the first); glossy ones keep their keys here: the
+        hider dices them ``split`` times finer and gives each its nearest finer
+        micro-vertex."""
+        h = len(ii)
+        self.hits_seen += h
+        ones = np.ones(h, np.int64)
+        if not h or self.tolerance <= 0:
+            return corner_keys, iw, ones
+        tol = self.tolerance
+        # Micro-triangles not seen before, and those of their corners not seen before
+        # (a corner is only ever read for a micro-triangle that was new once): one
+        # evaluation for both.
+        new_m = self._centres.missing(centre_keys)
+        if len(new_m):
+            uk, first = np.unique(centre_keys, return_index=True)
+            at = first[np.searchsorted(uk, new_m)]  # one hit of each new micro-triangle
+            new_c = self._corners.missing(corner_keys[at])
+            inst, tri, bary = self.points(np.concatenate([new_c, new_m]))
+            pv = self.values(inst, tri, bary)
+            self.evaluated += len(tri)
+            k = len(new_c)
+            self._corners.insert(new_c, {"sig": pv.signature[:k], "alpha": pv.alpha[:k],
+                                         "reflect": pv.reflect[:k]})
+            # Decided once, from the corners and the centre.
+            corners = self._corners.get(corner_keys[at].reshape(-1))
+            m = len(at)
+            msig = pv.signature[k:]
+            cm = corners["sig"].reshape(m, 3, -1).mean(axis=1)
+            static = np.abs(msig - cm).max(axis=1) > tol
+            refl = corners["reflect"].reshape(m, 3, 3)
+            cos = np.min([np.einsum("ij,ij->i", refl[:, a], refl[:, b])
+                          for a, b in ((0, 1), (0, 2), (1, 2))], axis=0)
+            spread = np.arccos(np.clip(cos, -1.0, 1.0))
+            width = np.minimum(corners["alpha"].reshape(m, 3).min(axis=1), pv.alpha[k:])
+            ratio = GLOSSY_SPREAD * spread / np.maximum(width, 1e-9)
+            glossy = (width < GLOSSY_MAX_ALPHA) & (ratio > 1.0)
+            # Finer by the power of two nearest to half the spread in highlight widths
+            # (2 up to a ratio of 2^2.5, then 4): the nearest vertex is then within
+            # about a highlight width of every hit.
+            split = 2 ** np.clip(np.rint(np.log2(np.maximum(ratio, 1.0)) - 1.0), 1,
+                                 np.log2(GLOSSY_MAX_SPLIT)).astype(np.int64)
+            why = np.where(static, 1, np.where(glossy, 2, 0))
+            self._centres.insert(new_m, {"sig": msig, "group": pv.group[k:].astype(np.int64),
+                                         "why": why, "split": np.where(why == 2, split, 1)})
+        centre = self._centres.get(centre_keys, ("why", "split"))
+        split = centre["split"]
+        ref = np.flatnonzero(centre["why"] == 1)
+        self.hits_refined += int((centre["why"] > 0).sum())
+        if not len(ref):
+            return corner_keys, iw, split
+        keys, wts = corner_keys.copy(), iw.copy()
+        # Each hit judged by its own static values: judging it by those of the finer
+        # vertex it would take instead (one evaluation per vertex, fewer than hits)
+        # puts hits near an edge on its other side (measured on detail_textures:
+        # 1.33 / 8.24 instead of 0.76 / 5.10).
+        self.evaluated += len(ref)
+        hv = self.values(ii[ref], tt[ref], bb[ref]).signature
+        cs = self._corners.get(corner_keys[ref].reshape(-1), ("sig",))["sig"] \
+            .reshape(len(ref), 3, -1)
+        msig = self._centres.get(centre_keys[ref], ("sig",))["sig"]
+        # Coalescing: the heaviest corner that agrees, else the centre, else the hit.
+        agree = np.abs(hv[:, None] - cs).max(axis=2) <= tol  # (r, 3)
+        best = np.argmax(np.where(agree, iw[ref], -1.0), axis=1)
+        has = agree.any(axis=1)
+        at_centre = ~has & (np.abs(hv - msig).max(axis=1) <= tol)
+        pick = np.where(has, corner_keys[ref, best],
+                        np.where(at_centre, centre_keys[ref], finer_keys[ref]))
+        self.hits_finer += int((~has & ~at_centre).sum())
+        keys[ref] = pick[:, None]
+        wts[ref] = np.array([1.0, 0.0, 0.0])
+        return keys, wts, split
+
+    def stats(self, names: list[str] | None = None) -> dict:
+        """Per material: micro-triangles seen and the share refined, by reason; and the
+        totals (hits refined, hits that took a finer micro-vertex, points evaluated)."""
+        why = self._centres.rows.get("why", np.zeros(0, np.int64))
+        grp = self._centres.rows.get("group", np.zeros(0, np.int64))
+        per: dict[str, dict] = {}
+        seen = np.bincount(grp, minlength=self.groups)
+        for g in range(self.groups):
+            if not seen[g]:
+                continue
+            sel = grp == g
+            name = (names[g] or "(default)") if names else str(g)
+            per[name] = {"micro_polygons": int(seen[g]), **{
+                f"refined_{r}": round(float(np.mean(why[sel] == k + 1)), 4)
+                for k, r in enumerate(REASONS)}}
+        return {"tolerance": self.tolerance, "hits": self.hits_seen,
+                "hits_refined": self.hits_refined, "hits_finer": self.hits_finer,
+                "evaluated_points": self.evaluated, "materials": per}
+
+
+def _static(node, dynamic: frozenset[str]) -> bool:
+    """Whether an IR node depends on nothing that changes after the bake."""
+    from .. import ir
+
+    return not any(n.op == "light" or (n.op == "param" and (
+        n.attr("kind") == "light" or n.attr("name") in dynamic)) for n in ir.topo_order([node]))
+
+
+def _lobe_program(cm):
+    """The static GGX lobes of a material: a program with outputs ``alpha<k>`` (each
+    lobe's narrower alpha) and ``N`` (the first such lobe's shading normal); None when
+    it has none (diffuse materials, or roughness the artist edits live)."""
+    from .. import ir
+
+    prog = cm.source  # closures are still closures here (lowering expands them)
+    outs = []
+    normal = None
+    for node in ir.topo_order([prog.output(n) for n in prog.output_names]):
+        if node.op != "bsdf_ggx":
+            continue
+        params = [p for p, _ in ir.closure_params(node.op, dict(node.attrs))]
+        alphas = [node.args[params.index(a)] for a in ("alpha_x", "alpha_y") if a in params]
+        if not all(_static(a, frozenset(cm.dynamic_params)) for a in alphas):
+            continue
+        outs += [(f"alpha{len(outs)}", a) for a in alphas]
+        n = node.args[params.index("N")]
+        if normal is None and _static(n, frozenset(cm.dynamic_params)):
+            normal = n
+    if not outs:
+        return None
+    if normal is not None:
+        outs.append(("N", normal))
+    return prog.with_outputs(outs)
+
+
+def light_angles(scene, P: np.ndarray) -> np.ndarray:
+    """Per point, the angular radius (radians) of the smallest light that can light it
+    (lights that reach no glossy lobe, and the world, excluded; inf: none)."""
+    out = np.full(len(P), np.inf)
+    for lt in scene.lights:
+        if lt.specular_factor == 0 or not lt.visible_glossy:
+            continue
+        if lt.type == "SUN":
+            out = np.minimum(out, 0.5 * lt.angle)
+            continue
+        half = lt.radius if lt.type in ("POINT", "SPOT") else 0.5 * min(lt.size, lt.size_y
+                                                                        if lt.shape in (
+                                                                            "RECTANGLE",
+                                                                            "ELLIPSE")
+                                                                        else lt.size)
+        dist = np.linalg.norm(P - np.asarray(lt.location, np.float64), axis=1)
+        out = np.minimum(out, np.arctan2(half, np.maximum(dist, 1e-9)))
+    return out
+
+
+def material_values(scene, instances: tuple[str, ...], names: list[str], compiled: dict,
+                    image_cache: dict) -> ValuesFn:
+    """The baker's :data:`ValuesFn`: each point's material's static program (its cached
+    channels, as :func:`display_signature`), its static GGX lobes and the mirror
+    direction of the view about their shading normal."""
+    from .. import ir
+    from ..backends.numpy_backend import Env, full, run
+    from .baker import STATIC_CHUNK, _geom_names, _images, load_images, sample_materials
+    from .geometry import geometry_inputs
+
+    chans = {n: [c for c in compiled[n].layout.channels if not c.name.startswith("geom.")]
+             for n in names}
+    width = max([sum(c.size for c in ch) for ch in chans.values()] + [1])
+    # Per material, what one evaluation runs: the static channels that show and the
+    # lobes, in one topological order (sorted once: the hider asks many times).
+    plans = {}
+    for n in names:
+        cm = compiled[n]
+        roots = [(c.name, cm.static.output(c.name)) for c in chans[n]]
+        lp = _lobe_program(cm)
+        if lp is not None:
+            roots += [(o, lp.output(o)) for o in lp.output_names]
+        progs = [cm.static] + ([lp] if lp is not None else [])
+        plans[n] = (roots, ir.topo_order([r for _, r in roots]),
+                    set().union(*(_geom_names(p) for p in progs)),
+                    set().union(*(_images(p) for p in progs)))
+
+    def values(inst: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> PointValues:
+        # STATIC_CHUNK points at a time: the programs' intermediates are the memory.
+        parts = [chunk(inst[a:a + STATIC_CHUNK], tri[a:a + STATIC_CHUNK],
+                       bary[a:a + STATIC_CHUNK]) for a in range(0, len(tri), STATIC_CHUNK)]
+        if len(parts) == 1:
+            return parts[0]
+        return PointValues(*(np.concatenate([getattr(p, f) for p in parts]) for f in (
+            "signature", "group", "alpha", "reflect")))
+
+    def chunk(inst: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> PointValues:
+        k = len(tri)
+        mat = sample_materials(scene, instances, inst, tri, names)
+        sig = np.zeros((k, width))
+        alpha = np.full(k, np.inf)
+        geo = geometry_inputs(scene, instances, inst, tri, bary, {"N", "I", "P"})
+        nrm = np.asarray(geo["N"], np.float64)
+        for g in np.unique(mat).tolist():
+            name = names[g]
+            sel = np.flatnonzero(mat == g)
+            roots, order, gnames, images = plans[name]
+            geom = geometry_inputs(scene, instances, inst[sel], tri[sel], bary[sel], gnames)
+            memo = run(order, Env(n=len(sel), geom=geom,
+                                  images=load_images(scene, images, image_cache)), {})
+            out = {o: full(np.asarray(memo[r]), len(sel)) for o, r in roots}
+            sig[sel] = display_signature(out, [(c.name, c.type) for c in chans[name]], width)
+            a = [out[o].astype(np.float64).reshape(len(sel)) for o, _ in roots
+                 if o.startswith("alpha")]
+            if a:
+                alpha[sel] = np.min(a, axis=0)
+            if "N" in out:
+                nrm[sel] = out["N"].astype(np.float64).reshape(-1, 3)
+        view = np.asarray(geo["I"], np.float64)
+        refl = 2.0 * np.einsum("ij,ij->i", nrm, view)[:, None] * nrm - view
+        refl /= np.maximum(np.linalg.norm(refl, axis=1, keepdims=True), 1e-12)
+        # A highlight is as wide as the lobe or the light, whichever is wider.
+        wide = np.where(np.isfinite(alpha), np.maximum(alpha, light_angles(
+            scene, np.asarray(geo["P"], np.float64))), np.inf)
+        return PointValues(signature=sig, group=mat, alpha=wide, reflect=refl)
+
+    return values
