@@ -27,6 +27,7 @@ SCENES: tuple[str, ...] = (
     "demo",
     "detail_textures",
     "small_lights",
+    "subsurface",
 )
 
 

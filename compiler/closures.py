@@ -47,6 +47,9 @@ ROUGHNESS_SQ_THRESH = 2e-10
 #: Lobe classes: which light factor applies, or where the weight goes instead.
 DIFFUSE, GLOSSY, EMISSIVE, TRANSPARENT, HOLDOUT = (
     "diffuse", "glossy", "emission", "transparent", "holdout")
+#: Subsurface lobes reflect nothing at the entry point (in Cycles a BSSRDF is no BSDF):
+#: the translucency pass (``compiler/bake/translucency.py``) gives their light.
+SUBSURFACE = "subsurface"
 
 
 @dataclass(frozen=True)
@@ -320,6 +323,7 @@ LOBES: dict[str, tuple[str, Callable[[Node, Shading], Node] | None]] = {
     "background": (EMISSIVE, None),
     "bsdf_transparent": (TRANSPARENT, None),
     "holdout": (HOLDOUT, None),
+    "bssrdf_burley": (SUBSURFACE, None),
 }
 
 
@@ -415,6 +419,8 @@ def lower_closure(closure: Node) -> dict[str, Node]:
                                                          TRANSPARENT, HOLDOUT)}
     for w, lobe in flatten(closure):
         cls, model = LOBES[lobe.op]
+        if cls == SUBSURFACE:
+            continue
         with ir.origin_scope(lobe.origin or ir.Origin()):
             if model is not None:
                 value = model(lobe, sh)
@@ -437,6 +443,30 @@ def lower_closure(closure: Node) -> dict[str, Node]:
         "transparency": _sum(by_class[TRANSPARENT]),
         "holdout": _sum(by_class[HOLDOUT]),
     }
+
+
+#: Outputs of :func:`subsurface_terms`, the translucency pass's per-sample inputs.
+SUBSURFACE_OUTPUTS = ("sss_weight", "sss_radius")
+
+
+def subsurface_terms(program: Program) -> Program | None:
+    """The subsurface inputs of a material program, or None when it has no subsurface
+    lobe with a weight that is not the constant zero.
+
+    A program with the outputs :data:`SUBSURFACE_OUTPUTS`: the summed lobe weight (RGB,
+    closure weights and the lobe's colour), and the per-channel radius of the first
+    lobe (a material mixing two subsurface lobes of different radii is rare; the
+    translucency pass says so)."""
+    if program.kind not in (ir.SURFACE, "generic") or not program.has_output("surface"):
+        return None
+    lobes = [(w, lb) for w, lb in flatten(program.output("surface"))
+             if LOBES[lb.op][0] == SUBSURFACE]
+    if not lobes:
+        return None
+    weights = [(_arg(lb, "color") if w is None else w * _arg(lb, "color")) for w, lb in lobes]
+    first = lobes[0][1]
+    outs = (("sss_weight", _sum(weights)), ("sss_radius", _arg(first, "radius")))
+    return Program(program.name, outs, "generic", program.meta)
 
 
 #: Outputs of a lowered surface the relighting evaluates (the rest are bake outputs).

@@ -785,6 +785,8 @@ CLOSURE_SIGNATURES: dict[str, tuple[tuple[str, str], ...]] = {
     "bsdf_sheen": _COLOR_N + (("roughness", FLOAT),),
     "bsdf_ggx": (),  # attribute-dependent: see closure_params
     "bsdf_transparent": (("color", COLOR),),
+    # Christensen-Burley subsurface (issue #16): weight, per-channel radius, albedo.
+    "bssrdf_burley": (("color", COLOR), ("radius", COLOR), ("albedo", COLOR), ("N", VEC3)),
     "emission": (("color", COLOR),),
     "background": (("color", COLOR),),
     "holdout": (),
@@ -1123,6 +1125,7 @@ bsdf_translucent = _closure_builder("bsdf_translucent")
 bsdf_sheen = _closure_builder("bsdf_sheen")
 bsdf_ggx = _closure_builder("bsdf_ggx")
 bsdf_transparent = _closure_builder("bsdf_transparent")
+bssrdf_burley = _closure_builder("bssrdf_burley")
 emission = _closure_builder("emission")
 background = _closure_builder("background")
 holdout = _closure_builder("holdout")

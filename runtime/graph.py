@@ -36,6 +36,7 @@ NODE_KINDS: dict[str, dict[str, str]] = {
     "light": {"params": "params"},
     "shadow": {"visibility": "visibility"},
     "material": {"params": "params"},
+    "translucency": {"colors": "colors"},  # issue #16: only with subsurface materials
     "shade": {"colors": "colors"},
     "light_cache": {"colors": "colors"},
     "refine": {"level": "level"},

@@ -285,6 +285,12 @@ class Session:
             raise SessionError("shadow_mode='maps' needs the GL backend; use "
                                "shadow_mode='rays' with backend='numpy'")
         self.shadow_device = self._resolve_shadow_device(shadow_device)
+        self._translucency = None  # the subsurface pass (runtime/translucency.py)
+        if getattr(self.bake, "translucency", None) is not None:
+            from .translucency import SessionTranslucency
+
+            self._translucency = SessionTranslucency(
+                self.bake, self._gl.ctx if self._gl is not None else None)
         self.light_cache = LightCache(LEVELS, self.n, self._contribution, self._emission)
         for name in self._order:
             if self.graph.desc.get(f"light:{name}") is None:
@@ -293,6 +299,8 @@ class Session:
         self._executors = {
             "shadow_geometry": self._run_shadow_geometry, "light": self._run_nothing,
             "material": self._run_nothing, "shadow": self._run_shadows,
+            # The pass runs inside each shade (per light, for the light cache).
+            "translucency": self._run_nothing,
             "shade": self._run_shade, "light_cache": self._run_light_cache,
             "refine": self._run_nothing, "gather": self._run_gather,
             "display": self._run_nothing}
@@ -648,6 +656,19 @@ class Session:
         """Colours (n, 3) of ``lights`` over the level's samples of ``materials`` (None:
         all); zero elsewhere.  ``coarse_vis``: ``vis`` was traced for this level only."""
         self.stats["shading_passes"] += 1
+        out = self._shade_surfaces(level, lights, vis, emission, materials, coarse_vis)
+        if self._translucency is not None:  # issue #16: subsurface materials only
+            if self._shadow_ctx is None:
+                self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
+            extra = self._translucency.colors(level, lights, self.material_params,
+                                              self._shadow_ctx, materials)
+            if extra is not None:
+                out = out + extra
+        return out
+
+    def _shade_surfaces(self, level: int, lights: list[nb.LightInstance],
+                        vis: list[np.ndarray | None], emission: bool,
+                        materials: set[int] | None, coarse_vis: bool) -> np.ndarray:
         if self._gl is not None:
             return self._gl.shade(level, lights, vis, self.material_params, emission,
                                   materials, coarse_vis)
@@ -908,6 +929,9 @@ class Session:
     def release(self) -> None:
         """Release GL resources and the CPU tracer's threads (the session cannot render
         afterwards)."""
+        if getattr(self, "_translucency", None) is not None:
+            self._translucency.release()
+            self._translucency = None
         if getattr(self, "_shadow_ctx", None) is not None:
             self._shadow_ctx.release()
         if self._maps is not None:

@@ -43,7 +43,7 @@ from .hider import HiderOptions, Visibility, run_hider
 from .ifb import IndirectFramebuffer, build_ifb
 from .options import BakeOptions, OptionError  # noqa: F401 - the schema, re-exported here
 
-DEFAULT_MATERIAL = ""  # triangles with no material: Cycles' default grey diffuse
+DEFAULT_MATERIAL = ""  # triangles with no material: Blender's default surface
 
 Progress = Callable[[str, float], None]
 
@@ -94,6 +94,9 @@ class BakeResult:
     # Per stage: seconds and memory (``StageMeter.to_dict``); empty when loaded from a
     # cache (the manifest's stats keep it).
     profile: dict[str, Any] = field(default_factory=dict)
+    # The translucency pass's static data (``translucency.Translucency``); None when no
+    # visible material scatters below its surface.
+    translucency: Any = None
 
     @property
     def width(self) -> int:
@@ -137,6 +140,8 @@ class BakeResult:
                 "ops_dynamic": m.dynamic.op_count(),
             } for m in self.materials},
         }
+        if vs.get("detail"):  # content-adaptive dicing: what it refined, per material
+            out["detail"] = vs["detail"]
         if self.profile:
             out["profile"] = self.profile
         return out
@@ -425,11 +430,23 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
                 timings["opacity_s"] += time.perf_counter() - t_op
                 return out
 
+        detail = None  # content-adaptive dicing (issue #14): only where diced
+        if options.detail_tolerance > 0 and options.shading_rate > 0:
+            from .detail import material_values
+
+            detail = material_values(scene, instances, names, compiled, image_cache)
         vis: Visibility = run_hider(ctx, scene, HiderOptions(
             spp=options.spp, shading_rate=options.shading_rate, max_layers=options.max_layers,
-            opacity_threshold=options.opacity_threshold, seed=options.seed), opacity=opacity,
-            meter=meter)
+            opacity_threshold=options.opacity_threshold, seed=options.seed,
+            detail_tolerance=options.detail_tolerance), opacity=opacity,
+            meter=meter, detail=detail, detail_groups=names)
     timings["visibility_s"] = time.perf_counter() - t1
+    if len(vis.sample_triangle) == 0:
+        # Nothing to relight: say so instead of failing inside the IFB or channel packing.
+        cam = scene.camera.name or "the scene camera"
+        raise BakeError(f"camera '{cam}' sees no geometry at {vis.width}x{vis.height} "
+                        f"(every pixel is background): aim it at the scene or make the "
+                        f"objects in view visible to the camera, then bake again")
 
     # ---- IFB
     t2 = time.perf_counter()
@@ -497,13 +514,25 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
         for m in mats:
             per_sample[m.start:m.start + m.count] = m.channels.itemsize * m.layout.scalars
         tiles = plan_tiles(ifb, per_sample, int(options.memory_budget_mb * 2 ** 20))
+    result = BakeResult(scene=scene, options=options, visibility_stats=vis.stats, ifb=ifb,
+                        materials=mats, sample_instance=s_inst, sample_triangle=s_tri,
+                        sample_bary=s_bary, instances=vis.instances, background=background,
+                        timings=timings, diagnostics=diagnostics, tiles=tiles)
+    # Translucency (issue #16): only a bake with a visible subsurface material pays.
+    from .translucency import build_translucency, subsurface_programs
+
+    if subsurface_programs({n: compiled[n].source for n in names}):
+        t4 = time.perf_counter()
+        with meter.stage("translucency"):
+            result.translucency = build_translucency(
+                result, {n: compiled[n].source for n in names})
+        if result.translucency is not None:
+            timings["translucency_s"] = time.perf_counter() - t4
+            diagnostics += result.translucency.diagnostics
     timings["total_s"] = time.perf_counter() - t0
     progress("done", 1.0)
-    return BakeResult(scene=scene, options=options, visibility_stats=vis.stats, ifb=ifb,
-                      materials=mats, sample_instance=s_inst, sample_triangle=s_tri,
-                      sample_bary=s_bary, instances=vis.instances, background=background,
-                      timings=timings, diagnostics=diagnostics, tiles=tiles,
-                      profile=meter.to_dict())
+    result.profile = meter.to_dict()
+    return result
 
 
 #: Shading samples a static program evaluates at once: its intermediate arrays are the

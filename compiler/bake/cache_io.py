@@ -152,6 +152,13 @@ def write_bake(result: BakeResult, path: str) -> None:
     for ltype in needed_light_types(result.scene, result.background):  # no unused types
         shaders[f"light_{ltype.lower()}"] = glsl.generate_light_glsl(
             light_program_for(ltype)).source
+    translucency = None
+    if getattr(result, "translucency", None) is not None:  # issue #16: only when needed
+        from .translucency import to_cache
+
+        t_arrays, t_docs, translucency = to_cache(result.translucency)
+        arrays.update(t_arrays)
+        docs.update(t_docs)
     scene_hash = result.scene.content_hash()
     manifest = {
         "kind": "lightspeed-bake",
@@ -172,6 +179,7 @@ def write_bake(result: BakeResult, path: str) -> None:
         "needs": needs(result),
         "timings": result.timings,
         "diagnostics": result.diagnostics,
+        "translucency": translucency,
     }
     images = {"alpha": _image(1.0 - (ifb.background if ifb.background.ndim == 1
                                       else ifb.background.mean(axis=1)), w, h),
@@ -251,6 +259,9 @@ def load_bake(path: str, scene_hash: str | None = None,
     result.tiles = [Tile(*t["rect"], a[f"tile{k}_samples"] if len(tl) > 1
                          else np.arange(len(a["sample_triangle"])), t["entries"])
                     for k, t in enumerate(tl)]
+    from .translucency import from_cache
+
+    result.translucency = from_cache(a, c.docs, m.get("translucency"))
     result.manifest = m  # type: ignore[attr-defined]
     result.shaders = c.shaders  # type: ignore[attr-defined]
     result.graph = c.graph  # type: ignore[attr-defined]

@@ -10,6 +10,9 @@ reaches.  Nodes:
   shadows; it depends only on the light's *shape* (a colour edit does not reach it);
 * ``material:<name>``   the editable inputs of a material, only for materials that have
   some;
+* ``translucency``      the subsurface pass (irradiance points, hierarchy, lookups), only
+  when a material of the bake scatters below its surface; it feeds the shade nodes of
+  those materials;
 * ``shade:<material>``  the material's dynamic program over its samples, for the lights
   that reach it (light linking prunes the others) with their shadows;
 * ``light_cache``       per refinement level, the sum of the lights not being edited;
@@ -98,6 +101,22 @@ def scene_graph(result: Any) -> dict[str, Any]:
             inputs[shades[k]][f"{name}/params"] = "params"
             if casts[name]:
                 inputs[shades[k]][f"{name}/visibility"] = "visibility"
+    tr = getattr(result, "translucency", None)
+    if tr is not None:  # issue #16: the subsurface pass, only when a material needs it
+        t_in = {f"{name}/params": "params" for name in names}
+        if any(casts.values()):
+            t_in["bvh"] = "bvh"
+        nodes.append({"name": "translucency", "kind": "translucency", "inputs": t_in,
+                      "outputs": {"colors": "colors"}, "materials": sorted(tr.programs),
+                      "points": int(tr.points), "lookups": int(len(tr.lookup_node))})
+        edges += [_edge(f"light:{name}", "params", "translucency", f"{name}/params")
+                  for name in names]
+        if any(casts.values()):
+            edges.append(_edge("shadow_geometry", "bvh", "translucency", "bvh"))
+        for k, m in enumerate(result.materials):
+            if m.name in tr.programs and m.count:
+                inputs[shades[k]]["translucency/colors"] = "colors"
+                edges.append(_edge("translucency", "colors", shades[k], "translucency/colors"))
     for k, m in enumerate(result.materials):
         if m.dynamic_params:
             mname = f"material:{m.name or '(default)'}"

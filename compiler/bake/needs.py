@@ -7,7 +7,8 @@ can do, whether this scene needed it, why, and what it cost where that is known:
 
 * ``passes``: visibility, transparency peeling, opacity evaluation, time and lens
   samples, the shadow pass of each light (the world included), the shadow geometry,
-  the world light, light- and shadow-linking masks, coloured IFB weights;
+  the world light, light- and shadow-linking masks, coloured IFB weights, the
+  translucency (subsurface) pass;
 * ``channels``: per material, its cached scalars (dynamic / varying / unique), the
   bytes stored and their type (float16, float32, or mixed), and per channel whether it
   was stored (as float16 or float32, and why: ``compress.choose_storage``), inlined as a
@@ -123,12 +124,51 @@ def _passes(result: Any) -> dict[str, Any]:
                           f"{kind.replace('_', ' ')} sets" if linked
                           else f"no light uses {kind.replace('_', ' ')}",
                           masks=len(linked), mask_bytes=len(linked) * n)
+    out["detail_refinement"] = _detail(result)
+    out["translucency"] = _translucency(result)
     colored = bool(result.ifb.colored)
     out["colored_ifb_weights"] = entry(
         colored, "coloured transparency: RGB weights per IFB entry" if colored
         else "no coloured transparency: one weight per IFB entry",
         weight_bytes=int(np.asarray(result.ifb.weight).nbytes))
     return out
+
+
+def _translucency(result: Any) -> dict[str, Any]:
+    """The subsurface pass (``bake.translucency``, issue #16): needed only when a
+    visible material has a subsurface lobe of non-zero weight."""
+    tr = getattr(result, "translucency", None)
+    if tr is None:
+        return entry(False, "no visible material scatters below its surface (subsurface "
+                            "weight 0 everywhere): no irradiance points, no lookups")
+    st = tr.stats
+    return entry(True, f"subsurface scattering in {_names(sorted(tr.programs))}: irradiance "
+                       f"points, their hierarchy and each sample's lookups",
+                 points=st["points"], nodes=st["nodes"], samples=st["samples"],
+                 lookups=st["lookups"], spacing=st["spacing"], d_min=st["d_min"],
+                 translucency_s=_timing(result, "translucency_s"))
+
+
+def _detail(result: Any) -> dict[str, Any]:
+    """Content-adaptive dicing (``bake.detail``, issue #14): which materials' micro-
+    polygons were refined to their hits, how many and why."""
+    d = result.visibility_stats.get("detail")
+    if not d:
+        why = ("detail tolerance 0: fixed shading rate" if result.options.shading_rate > 0
+               else "shading rate 0: every hit is a shading sample already")
+        return entry(False, why)
+    shares = [(m, s) for m, s in d["materials"].items()
+              if s["refined_static"] or s["refined_glossy"]]
+    if not shares:
+        return entry(False, "no micro-polygon has static detail or a narrow glossy lobe: "
+                            "every one at the floor rate")
+    text = "; ".join(f"'{m}' " + " + ".join(f"{100 * s[f'refined_{r}']:.0f}% {r}"
+                                           for r in ("static", "glossy")
+                                           if s[f"refined_{r}"])
+                     for m, s in shares)
+    return entry(True, f"micro-polygons refined to their hits: {text}",
+                 hits_refined=d["hits_refined"], hits_finer=d["hits_finer"],
+                 points_evaluated=d["evaluated_points"], tolerance=d["tolerance"])
 
 
 # --------------------------------------------------------------------------- channels

@@ -30,7 +30,9 @@ the published fits of its tables (:func:`ltc_sheen`), built on a diffuse closure
 Other shader nodes: Diffuse, Glossy/Anisotropic (GGX, MULTI_GGX; Beckmann and
 Ashikhmin-Shirley as GGX), Metallic (F82 and physical conductor), Glass (reflection
 only), Sheen, Translucent, Transparent, Emission, Background, Holdout, Mix/Add Shader;
-Subsurface Scattering, Toon and the hair BSDFs fall back to diffuse of their colour;
+Subsurface Scattering and the Principled BSDF's subsurface lobe are Christensen-Burley
+``bssrdf_burley`` closures, lit by the translucency pass (``compiler/subsurface.py``);
+Toon and the hair BSDFs fall back to diffuse of their colour;
 Refraction to no closure; Ray Portal to transparent.
 """
 
@@ -483,10 +485,24 @@ def _principled(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
                                                          roughness=diffuse_rough),
                                       diffuse_scale))
     if not is_zero(subsurface):
-        lw.diag(scope, node, "subsurface scattering approximated by diffuse reflection of "
-                             "the base colour", "info")
-        lobes.append(ir.bsdf_diffuse(color=weight * subsurface * clamped_base, N=n))
+        # Cycles: the subsurface lobe takes the diffuse slot (weight x Subsurface Weight x
+        # base colour), radius = Subsurface Radius x Scale per channel, albedo = base;
+        # its entry normal is the specular one (maybe_ensure_valid_specular_reflection).
+        _subsurface_method(lw, scope, node)
+        radius = ir.maximum(c("Subsurface Radius", (1.0, 0.2, 0.1)), 0.0) * \
+            ir.maximum(f("Subsurface Scale", 0.05), 0.0)
+        lobes.append(ir.bssrdf_burley(color=weight * subsurface * clamped_base,
+                                      radius=_col(radius), albedo=clamped_base, N=n_spec))
     return {"BSDF": Val(_sum(lobes), "SHADER")}
+
+
+def _subsurface_method(lw: Lowerer, scope: Scope, node: Node) -> None:
+    """Say when the node's subsurface method is not Christensen-Burley (the one modelled)."""
+    method = node.settings.get("subsurface_method", "RANDOM_WALK")
+    if method != "BURLEY":
+        lw.diag(scope, node, f"subsurface method {method} approximated by the "
+                             f"Christensen-Burley profile (set the method to Christensen-"
+                             f"Burley to match Cycles)", "info")
 
 
 # --------------------------------------------------------------------------- other BSDFs
@@ -651,7 +667,20 @@ def _diffuse_fallback(what: str, severity: str = "info"):
     return handler
 
 
-register_node("ShaderNodeSubsurfaceScattering")(_diffuse_fallback("subsurface scattering"))
+@register_node("ShaderNodeSubsurfaceScattering")
+def _subsurface_scattering(lw: Lowerer, scope: Scope, node: Node) -> Mapping[str, Val]:
+    """Subsurface Scattering: a Burley lobe of Color, Radius x Scale, albedo Color."""
+    _subsurface_method(lw, scope, node)
+    color = ir.maximum(lw.c(scope, node, "Color"), 0.0) if lw.has_input(node, "Color") \
+        else ir.const((0.8, 0.8, 0.8), COLOR)
+    radius = lw.c(scope, node, "Radius") if lw.has_input(node, "Radius") \
+        else ir.const((1.0, 0.2, 0.1), COLOR)
+    scale = lw.f(scope, node, "Scale") if lw.has_input(node, "Scale") else ir.const(0.05)
+    n = normalize_fallback(lw.normal(scope, node), lw.geom_normal()) \
+        if lw.has_input(node, "Normal") else lw.geom_normal()
+    clamped = ir.minimum(color, 1.0)
+    return {"BSSRDF": Val(ir.bssrdf_burley(color=clamped, radius=_col(
+        ir.maximum(radius, 0.0) * ir.maximum(scale, 0.0)), albedo=clamped, N=n), "SHADER")}
 register_node("ShaderNodeBsdfToon")(_diffuse_fallback("Toon BSDF", "warning"))
 register_node("ShaderNodeBsdfHair", "ShaderNodeBsdfHairPrincipled")(
     _diffuse_fallback("hair BSDF", "warning"))

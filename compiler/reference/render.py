@@ -75,7 +75,18 @@ def render_reference(result: BakeResult, lights: Sequence[Light],
     vis = reference_visibility(res, instances, tracer, tracers=tracers, rule=shadow_rule,
                                costs=costs)
     t1 = time.perf_counter()
-    img = shade.gather(res, reference_colors(res, instances, vis, params))
+    colors = reference_colors(res, instances, vis, params)
+    if getattr(result, "translucency", None) is not None:  # issue #16
+        from ..bake.translucency import translucency_colors
+
+        ctx = tracer.shadows if tracer is not None else shadow_geometry(res)
+        try:
+            colors = colors + translucency_colors(res, result.translucency, instances,
+                                                  ctx, params)
+        finally:
+            if tracer is None:
+                ctx.release()
+    img = shade.gather(res, colors)
     if stats is not None:
         stats.update(shadows_s=t1 - t0, shading_s=time.perf_counter() - t1,
                      tracers=tracers,

@@ -94,7 +94,7 @@ def _fingerprint(scene: bpy.types.Scene) -> str:
 def test_registry_lists_every_module() -> None:
     assert blender_scenes.SCENES == ("basic", "textured", "transparency", "motion_dof",
                                      "many_lights", "fine_geometry", "demo",
-                                     "detail_textures", "small_lights")
+                                     "detail_textures", "small_lights", "subsurface")
     for name in blender_scenes.SCENES:
         assert (REPO / "blender_scenes" / f"{name}.py").is_file()
     with pytest.raises(ValueError):
@@ -108,7 +108,7 @@ def test_package_imports_without_bpy() -> None:
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
                          text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip() == "9"
+    assert out.stdout.strip() == str(len(blender_scenes.SCENES))
 
 
 def test_script_args() -> None:
@@ -164,7 +164,8 @@ def test_common_settings(name: str, tmp_path: Path) -> None:
         assert render.resolution_percentage == 100
 
     bg = scene.world.node_tree.nodes["Background"]
-    grey = 0.0 if name == "small_lights" else 0.02  # its glossy lobes see only lights
+    # small_lights: its glossy lobes see only lights; subsurface: only its two lights
+    grey = 0.0 if name in ("small_lights", "subsurface") else 0.02
     assert tuple(bg.inputs["Color"].default_value)[:3] == pytest.approx((grey,) * 3)
     assert bg.inputs["Strength"].default_value == pytest.approx(1.0)
 

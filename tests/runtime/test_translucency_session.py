@@ -1,0 +1,75 @@
+"""The translucency pass through the cache and a relighting session (issue #16).
+
+A bake with a subsurface material stores the pass, generates its ``translucency`` graph
+node and needs-report entry, and a session (GL and numpy) adds its light exactly as the
+in-house reference does (``max_abs <= 1e-4`` of the image max); a scene without
+subsurface pays nothing: no entry, no node, no timing, no pass run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lightspeed.compiler.bake.baker import BakeOptions, bake
+from lightspeed.compiler.bake.cache_io import load_bake, write_bake
+from lightspeed.compiler.bake.needs import absent
+from lightspeed.compiler.reference.render import render_reference
+from lightspeed.runtime.session import Session
+
+from tests.compiler.test_translucency import few_points, sss_scene  # noqa: F401
+from tests.support.synthetic import scene as plain_scene
+
+pytestmark = pytest.mark.gl
+
+#: Preview vs reference (DESIGN.md section 5).
+TOLERANCE = 1e-4
+RES = (48, 32)
+
+
+def _bake(gl_ctx, tmp_path, scene, name):
+    path = str(tmp_path / name)
+    result = bake(scene, BakeOptions(spp=4, resolution=RES), ctx=gl_ctx)
+    write_bake(result, path)
+    return path, result, load_bake(path)
+
+
+def test_a_scene_without_subsurface_pays_nothing(gl_ctx, tmp_path) -> None:
+    path, result, back = _bake(gl_ctx, tmp_path, plain_scene(), "plain")
+    report = back.manifest["needs"]["report"]
+    assert result.translucency is None and back.translucency is None
+    assert absent(report, "passes", "translucency")
+    assert "translucency_s" not in result.timings
+    assert not any(n["kind"] == "translucency" for n in back.graph["nodes"])
+    assert not any(k.startswith("translucency_") for k in back.manifest["stats"])
+    s = Session(path, backend="gl", ctx=gl_ctx)
+    try:
+        s.render(3)
+        assert s._translucency is None
+    finally:
+        s.release()
+
+
+def test_session_adds_the_pass_as_the_reference_does(gl_ctx, tmp_path, few_points) -> None:
+    path, result, back = _bake(gl_ctx, tmp_path, sss_scene(), "sss")
+    report = back.manifest["needs"]["report"]
+    entry = report["passes"]["translucency"]
+    assert entry["needed"] and entry["cost"]["points"] > 0 and entry["cost"]["lookups"] > 0
+    assert "'Box'" in entry["why"]
+    assert any(n["kind"] == "translucency" for n in back.graph["nodes"])
+    assert back.translucency is not None
+    assert np.array_equal(back.translucency.lookup_node, result.translucency.lookup_node)
+    ref = render_reference(back, back.scene.lights)
+    for backend in ("gl", "numpy"):
+        s = Session(path, backend=backend, ctx=gl_ctx if backend == "gl" else None)
+        try:
+            img = s.render(3).image
+            assert s._translucency.stats["translucency_passes"] > 0
+            err = np.abs(img[..., :3] - ref[..., :3]).max()
+            assert err <= TOLERANCE * ref[..., :3].max(), (backend, err)
+            # The pass is light: a session without it is darker on the box.
+            s.set_light("Key", energy=400.0)
+            brighter = s.render(3).image
+            assert brighter[..., :3].sum() > img[..., :3].sum()
+        finally:
+            s.release()
