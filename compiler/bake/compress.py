@@ -92,6 +92,16 @@ VECTOR_TYPES = frozenset({ir.VEC2, ir.VEC3})
 EXACT_TYPES = frozenset({ir.INT, ir.BOOL, ir.STRING})
 
 
+def _rows(channels: np.ndarray, scalars: int) -> np.ndarray:
+    """Packed channels as ``(n, scalars)`` float32; also when every channel folded to a
+    constant (``scalars == 0``: a material seen by no sample, or one with nothing to
+    cache), where ``reshape(-1, 0)`` has no answer."""
+    a = np.asarray(channels, dtype=np.float32)
+    if a.ndim == 2 and a.shape[1] == scalars:
+        return a
+    return a.reshape(-1, scalars) if scalars else a.reshape(0, 0)
+
+
 @dataclass
 class ChannelStorage:
     """Per-channel storage type of one material's deep framebuffer, and why.
@@ -134,7 +144,7 @@ class ChannelStorage:
     def split(self, layout: ChannelLayout, channels: np.ndarray
               ) -> tuple[np.ndarray, np.ndarray]:
         """The ``(n, k)`` float32 view as its (float16 columns, float32 columns)."""
-        a = np.asarray(channels, dtype=np.float32).reshape(-1, layout.scalars)
+        a = _rows(channels, layout.scalars)
         return (np.ascontiguousarray(a[:, self.columns(layout, HALF)], dtype=np.float16),
                 np.ascontiguousarray(a[:, self.columns(layout, FLOAT)], dtype=np.float32))
 
@@ -202,7 +212,7 @@ def choose_storage(layout: ChannelLayout, packed: np.ndarray, half: bool
        range): float32;
     6. otherwise (colours, weights, cosines, roughness): float16.
     """
-    a = np.asarray(packed, dtype=np.float32).reshape(-1, layout.scalars)
+    a = _rows(packed, layout.scalars)
     if not half:
         return ChannelStorage.uniform(layout, FLOAT, "float32 storage (half channels not "
                                                      "asked for)")

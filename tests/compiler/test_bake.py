@@ -138,3 +138,34 @@ def test_scaled_vertex_normals_lift_shadow_rays_as_unit_ones(gl_ctx) -> None:
         with np.errstate(all="raise"):
             got = shade.shading_points(res)["P"]
         np.testing.assert_allclose(got, ref, rtol=0, atol=1e-5)
+
+
+def _camera_at(scene, matrix) -> None:
+    scene.camera.matrix_world = np.array(matrix, dtype=np.float64)
+
+
+def test_a_material_no_sample_sees_bakes_and_relights(gl_ctx, tmp_path) -> None:
+    """From below the floor the box is out of view: its material has no shading sample
+    (every channel then folds to a constant); the bake stores it empty and both backends
+    relight the cache (it used to fail reshaping zero channels)."""
+    from lightspeed.runtime.session import Session
+
+    sc = _scene()
+    _camera_at(sc, [[1, 0, 0, 0], [0, -1, 0, 0], [0, 0, -1, -5], [0, 0, 0, 1]])
+    r = bake(sc, BakeOptions(spp=1), ctx=gl_ctx)
+    by_name = {m.name: m for m in r.materials}
+    assert by_name["Box"].channels.shape[0] == 0 and by_name["Floor"].channels.shape[0] > 0
+    write_bake(r, str(tmp_path / "c"))
+    for backend in ("gl", "numpy"):
+        s = Session(str(tmp_path / "c"), backend=backend, ctx=gl_ctx if backend == "gl" else None)
+        try:
+            assert np.all(np.isfinite(s.render(3).image))
+        finally:
+            s.release()
+
+
+def test_a_camera_that_sees_nothing_is_a_clear_error(gl_ctx) -> None:
+    sc = _scene()
+    _camera_at(sc, [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, -5], [0, 0, 0, 1]])  # looks down, away
+    with pytest.raises(BakeError, match="camera 'Camera' sees no geometry at 48x32"):
+        bake(sc, BakeOptions(spp=1), ctx=gl_ctx)
