@@ -97,9 +97,15 @@ CASES: dict[str, Case] = {
 }
 
 
+#: Bundled scenes compared with Cycles by a file of their own (at 160x90, with the checks
+#: their feature needs), so not rendered again here.
+ELSEWHERE = {"subsurface": "tests/fidelity/test_subsurface_vs_cycles.py"}
+
+
 def _cases() -> list:
     return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=CASES[n].known))
-            if n in CASES and CASES[n].known else n for n in blender_scenes.SCENES]
+            if n in CASES and CASES[n].known else n for n in blender_scenes.SCENES
+            if n not in ELSEWHERE]
 
 
 def measure(name: str, case: Case, workdir: Path, ctx, scenes: BundledScenes) -> dict:
@@ -148,7 +154,10 @@ def _write_failure(out: dict, where: Path) -> None:
 
 
 def test_every_scene_has_a_case() -> None:
-    assert sorted(CASES) == sorted(blender_scenes.SCENES)
+    assert sorted([*CASES, *ELSEWHERE]) == sorted(blender_scenes.SCENES)
+    assert not set(CASES) & set(ELSEWHERE)
+    root = Path(__file__).resolve().parents[2]
+    assert all((root / f).is_file() for f in ELSEWHERE.values())
 
 
 @pytest.mark.parametrize("name", _cases())
