@@ -136,6 +136,22 @@ def _irradiance_samples(params: dict, points: np.ndarray, n: int) -> np.ndarray:
     return (s["radiance"][:, 0] * np.maximum(s["L"][:, 2], 0.0)).reshape(n, len(points))
 
 
+def _warped_and_uniform(params: dict, points: np.ndarray, monkeypatch, n: int = 65536
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_irradiance_samples` with the warp, and with uniform sampling (the warp
+    with equal weights: a floor far above the corners'); independent rotations, so the
+    standard errors are <= 0.5 % (warped <= 0.25 %) at the default ``n``."""
+    warped = _irradiance_samples(params, points, n)
+    monkeypatch.setattr(lights, "BILINEAR_FLOOR", 1e6)
+    lights.area_light.cache_clear()
+    try:
+        uniform = _irradiance_samples(params, points, n)
+    finally:
+        monkeypatch.undo()
+        lights.area_light.cache_clear()
+    return warped, uniform
+
+
 def test_rectangles_are_sampled_without_bias_and_with_less_noise(monkeypatch) -> None:
     """The bilinear warp toward the corners' cos / t^2 converges to Lambert's closed
     form, and near a big light its samples vary several times less than uniform ones."""
@@ -147,17 +163,8 @@ def test_rectangles_are_sampled_without_bias_and_with_less_noise(monkeypatch) ->
     corners = np.array([loc + (sx, sy * 0.5, 0.0) for sx, sy in
                         ((-1, -1), (1, -1), (1, 1), (-1, 1))])
     exact = 100.0 / (math.pi * 2.0) * _rect_irradiance(points, corners)
-    n = 65536  # independent rotations: standard errors <= 0.5 % (warped <= 0.25 %)
-    warped = _irradiance_samples(params, points, n)
+    warped, uniform = _warped_and_uniform(params, points, monkeypatch)
     np.testing.assert_allclose(warped.mean(axis=0), exact, rtol=1e-2)
-    # Uniform sampling is the warp with equal weights (a floor far above the corners').
-    monkeypatch.setattr(lights, "BILINEAR_FLOOR", 1e6)
-    lights.area_light.cache_clear()
-    try:
-        uniform = _irradiance_samples(params, points, n)
-    finally:
-        monkeypatch.undo()
-        lights.area_light.cache_clear()
     np.testing.assert_allclose(uniform.mean(axis=0), exact, rtol=2e-2)
     ratio = warped.std(axis=0) / uniform.std(axis=0)
     assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.4 and ratio[3] < 0.3, ratio
@@ -180,16 +187,8 @@ def test_disks_are_warped_without_bias_and_with_less_noise(monkeypatch) -> None:
               "size_y": 2.0, "energy": 100.0, "ellipse": 1.0}
     points = np.array([[0.0, 0.0, 0.0], [1.5, 0.3, 0.0], [-3.0, 2.0, 0.0], [0.3, 0.1, 0.8]])
     exact = 100.0 / (math.pi * math.pi) * _disk_irradiance(points, np.array([0, 0, 1.0]), 1.0)
-    n = 65536
-    warped = _irradiance_samples(params, points, n)
+    warped, uniform = _warped_and_uniform(params, points, monkeypatch)
     np.testing.assert_allclose(warped.mean(axis=0), exact, rtol=1e-2)
-    monkeypatch.setattr(lights, "BILINEAR_FLOOR", 1e6)
-    lights.area_light.cache_clear()
-    try:
-        uniform = _irradiance_samples(params, points, n)
-    finally:
-        monkeypatch.undo()
-        lights.area_light.cache_clear()
     np.testing.assert_allclose(uniform.mean(axis=0), exact, rtol=2e-2)
     ratio = warped.std(axis=0) / uniform.std(axis=0)
     # Right below the centre the corners weigh the same: the warp is the identity.
