@@ -314,7 +314,7 @@ class _Builder:
         n = ir.geom("N") if ch.int(0, 2) else self.unit()
         col = self.color01()
         kind = ch.pick(["diffuse", "oren_nayar", "translucent", "ggx", "ggx", "sheen",
-                        "transparent", "emission", "holdout"])
+                        "transparent", "emission", "holdout", "subsurface"])
         rough = ir.saturate(ir.abs_(self.pick(FLOAT)))
         alpha = ir.clamp(ir.abs_(self.pick(FLOAT)), 0.03, 1.0)
         if kind == "diffuse":
@@ -331,6 +331,8 @@ class _Builder:
             return ir.emission(col * 2.0)
         if kind == "holdout":
             return ir.holdout()
+        if kind == "subsurface":  # reflects nothing directly: the translucency pass's
+            return ir.bssrdf_burley(col, self.color01() * 0.2 + 0.001, self.color01(), n)
         fresnel = ch.pick(list(ir.FRESNEL_PARAMS))
         kw: dict[str, Any] = {}
         ior = 1.05 + ir.clamp(ir.abs_(self.pick(FLOAT)), 0.0, 2.0)
