@@ -67,3 +67,12 @@ def check_geometry(where: str, points: np.ndarray, indices: np.ndarray) -> None:
             raise SnapshotError(
                 f"USD prim <{where}>: face vertex index {bad} out of range (the mesh has "
                 f"{len(points)} points)")
+
+
+def unique_key(name: str, used: set[str] | dict[str, Any]) -> str:
+    """Blender-style unique name: Name, Name.001, Name.002 ..."""
+    name = name or "Unnamed"
+    n, i = name, 1
+    while n in used:
+        n, i = f"{name}.{i:03d}", i + 1
+    return n

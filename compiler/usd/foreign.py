@@ -13,18 +13,17 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pxr import Ar, Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
+from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdRender, UsdShade
 
 from ..blackbody import blackbody_rgb
 from ..default_nodes import link as _link
-from ..default_nodes import material_output_node as _material_output
-from ..default_nodes import principled_node as _principled
 from ..default_nodes import socket as _sock
-from ..scene import (Attribute, Camera, Image, Instance, Light, LinkSet, Material, Mesh,
+from ..scene import (Attribute, Camera, Image, Instance, Light, LinkSet, Mesh,
                      Node, NodeTree, SceneSnapshot, SnapshotError, World)
-from .common import (MM_PER_TENTH_METRE, NS, SUN_ANGLE_SCALE, SUN_INTENSITY_SCALE, as_float,
-                     as_rgb, check_geometry, from_gf)
+from .common import (MM_PER_TENTH_METRE, NS, SUN_ANGLE_SCALE, SUN_INTENSITY_SCALE,
+                     as_rgb, check_geometry, from_gf, unique_key)
 from .implicit import IMPLICIT_TYPES, ImplicitError, tessellate, vertex_normals
+from .materials import PreviewSurfaceReader
 
 __all__ = ["read_foreign", "ForeignReader", "StageCamera", "stage_camera"]
 
@@ -82,60 +81,6 @@ def stage_camera(path: str, camera: str | None = None) -> StageCamera | None:
                        resolution=(int(r.resolution_x), int(r.resolution_y)))
 
 
-def _unique_key(name: str, used: set[str] | dict[str, Any]) -> str:
-    """Blender-style unique name: Name, Name.001, Name.002 ..."""
-    name = name or "Unnamed"
-    n, i = name, 1
-    while n in used:
-        n, i = f"{name}.{i:03d}", i + 1
-    return n
-
-
-def _image_node(name: str, image: str, extension: str) -> Node:
-    return Node(name=name, type="ShaderNodeTexImage", image=image,
-                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
-                outputs=[_sock("Color", "RGBA", (0.8, 0.8, 0.8, 1.0)),
-                         _sock("Alpha", "VALUE", 0.0)],
-                settings={"projection": "FLAT", "interpolation": "Linear",
-                          "projection_blend": 0.0, "extension": extension})
-
-
-def _uv_node(name: str, uv_map: str) -> Node:
-    return Node(name=name, type="ShaderNodeUVMap",
-                outputs=[_sock("UV", "VECTOR", (0.0, 0.0, 0.0))],
-                settings={"from_instancer": False, "uv_map": uv_map})
-
-
-def _vector_math_node(name: str, operation: str, b: tuple[float, ...],
-                      c: tuple[float, ...]) -> Node:
-    return Node(name=name, type="ShaderNodeVectorMath",
-                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0)),
-                        _sock("Vector_001", "VECTOR", tuple(b)),
-                        _sock("Vector_002", "VECTOR", tuple(c)),
-                        _sock("Scale", "VALUE", 1.0)],
-                outputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0)),
-                         _sock("Value", "VALUE", 0.0)],
-                settings={"operation": operation})
-
-
-def _separate_color_node(name: str) -> Node:
-    return Node(name=name, type="ShaderNodeSeparateColor",
-                inputs=[_sock("Color", "RGBA", (0.8, 0.8, 0.8, 1.0))],
-                outputs=[_sock("Red", "VALUE", 0.0), _sock("Green", "VALUE", 0.0),
-                         _sock("Blue", "VALUE", 0.0)],
-                settings={"mode": "RGB"})
-
-
-def _mapping_node(name: str, location: tuple[float, ...], rotation: tuple[float, ...],
-                  scale: tuple[float, ...]) -> Node:
-    return Node(name=name, type="ShaderNodeMapping",
-                inputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0)),
-                        _sock("Location", "VECTOR", tuple(location)),
-                        _sock("Rotation", "VECTOR", tuple(rotation)),
-                        _sock("Scale", "VECTOR", tuple(scale))],
-                outputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
-                settings={"vector_type": "POINT"})
-
 
 def _bound(prim: Usd.Prim) -> UsdShade.Material | None:
     """The material Blender's importer binds to ``prim``: the ``full`` purpose binding
@@ -149,19 +94,13 @@ def _bound(prim: Usd.Prim) -> UsdShade.Material | None:
     return None
 
 
-def _set_input(node: Node, key: str, value: Any) -> None:
-    node.input(key).default = value
-
-
-_WRAP_TO_EXTENSION = {"repeat": "REPEAT", "clamp": "EXTEND", "black": "CLIP",
-                      "mirror": "MIRROR", "useMetadata": "REPEAT"}
 _LIGHT_TYPES = ("SphereLight", "RectLight", "DiskLight", "DistantLight")
 _CONTAINER_TYPES = ("", "Xform", "Scope", "GeomSubset")
 _PRUNED_TYPES = ("Material", "Shader", "NodeGraph", "RenderSettings", "RenderProduct",
                  "RenderVar", "RenderPass")
 
 
-class ForeignReader:
+class ForeignReader(PreviewSurfaceReader):
     """Reads any stage from the standard schemas into Blender conventions (one reader per
     stage: :meth:`read` makes the snapshot)."""
 
@@ -458,7 +397,7 @@ class ForeignReader:
         known = self.mesh_keys.get(key)
         if known is None:
             mesh, subsets, uncovered = self.read_mesh(prim)
-            mesh_name = _unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
+            mesh_name = unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
                                     self.snap.meshes)
             self.snap.meshes[mesh_name] = mesh
             known = self.mesh_keys[key] = (mesh_name, uncovered, len(subsets))
@@ -484,12 +423,12 @@ class ForeignReader:
         obj = self.blender_name(prim, "object_name") or prim.GetName()
         used = {i.name for i in self.snap.instances}
         if placed is None:
-            inst_name = obj if obj not in used else _unique_key(str(prim.GetPath()), used)
+            inst_name = obj if obj not in used else unique_key(str(prim.GetPath()), used)
             times, mats = self.motion(prim)
             world = self.world_matrix(prim)
         else:
             instancer, rel = placed
-            inst_name = _unique_key(name or str(prim.GetPath()), used)
+            inst_name = unique_key(name or str(prim.GetPath()), used)
             times, mats = self.motion(instancer)
             mats = mats @ rel
             world = self.world_matrix(instancer) @ rel
@@ -731,230 +670,6 @@ class ForeignReader:
             self.material_keys[p] = self.read_material(mat)
         return self.material_keys[p]
 
-    def read_material(self, mat: UsdShade.Material) -> str:
-        prim = mat.GetPrim()
-        name = _unique_key(self.blender_name(prim, "data_name") or prim.GetName(),
-                           self.snap.materials)
-        tree = NodeTree(name=name, nodes=[_principled(), _material_output()])
-        _link(tree, "Principled BSDF", "BSDF", "Material Output", "Surface")
-        out = Material(name=name, node_tree=tree)
-        shader = mat.ComputeSurfaceSource()[0]
-        if not shader or shader.GetIdAttr().Get() != "UsdPreviewSurface":
-            self.diag.append(f"material <{prim.GetPath()}>: no UsdPreviewSurface surface; "
-                             f"using a default Principled BSDF")
-            self.snap.materials[name] = out
-            return name
-        p = tree.node("Principled BSDF")
-        textures: dict[str, tuple[str, tuple[str, str]]] = {}
-
-        def source(inp_name: str, fallback: Any) -> tuple[Any, UsdShade.Shader | None, str]:
-            """Value of a preview input, or the UsdUVTexture and output feeding it."""
-            inp = shader.GetInput(inp_name)
-            if not inp:
-                return fallback, None, ""
-            for a in inp.GetValueProducingAttributes():
-                if UsdShade.Utils.GetType(a.GetName()) == UsdShade.AttributeType.Output:
-                    src = UsdShade.Shader(a.GetPrim())
-                    if src and src.GetIdAttr().Get() == "UsdUVTexture":
-                        return fallback, src, UsdShade.Utils.GetBaseNameAndType(a.GetName())[0]
-                    self.diag.append(f"material <{prim.GetPath()}>: input {inp_name} is "
-                                     f"driven by an unsupported shader <{a.GetPrim().GetPath()}>"
-                                     f"; using its value")
-                    return fallback, None, ""
-                v = a.Get(self.time)
-                return (fallback if v is None else v), None, ""
-            v = inp.Get(self.time)
-            return (fallback if v is None else v), None, ""
-
-        def texture(tex: UsdShade.Shader, color: bool) -> tuple[str, tuple[str, str]]:
-            """The Image Texture node of ``tex`` and its rgb output (node, socket)."""
-            key = str(tex.GetPath())
-            if key not in textures:  # its first use decides its colour space
-                textures[key] = self.read_texture(prim, tree, tex, color)
-            return textures[key]
-
-        separators: dict[str, str] = {}
-
-        def feed(tex: UsdShade.Shader, out_name: str, color: bool, target: str) -> None:
-            """Link texture output ``out_name`` into the Principled input ``target`` as
-            Blender's importer does: r, g, b through one Separate Color per texture; a
-            from the image's Alpha, or from the scale/bias node's vector when there is
-            one (Blender reads it as a value, the mean of its components)."""
-            node, rgb = texture(tex, color)
-            if out_name in ("r", "g", "b"):
-                sep = separators.get(node)
-                if sep is None:
-                    sep = separators[node] = _unique_key("Separate Color",
-                                                         {n.name for n in tree.nodes})
-                    tree.nodes.append(_separate_color_node(sep))
-                    _link(tree, *rgb, sep, "Color")
-                _link(tree, sep, {"r": "Red", "g": "Green", "b": "Blue"}[out_name],
-                      "Principled BSDF", target)
-            elif out_name == "a":
-                _link(tree, *(rgb if rgb[0] != node else (node, "Alpha")), "Principled BSDF",
-                      target)
-            else:
-                _link(tree, *rgb, "Principled BSDF", target)
-
-        diffuse, tex, _ = source("diffuseColor", (0.18, 0.18, 0.18))
-        rgb = as_rgb(diffuse, (0.18, 0.18, 0.18))
-        _set_input(p, "Base Color", rgb + (1.0,))
-        if tex is not None:
-            _link(tree, *texture(tex, True)[1], "Principled BSDF", "Base Color")
-        # The colour inputs first: a texture's first use decides its colour space, and
-        # Blender's importer reads the colour inputs before the others.
-        emissive, tex, _ = source("emissiveColor", (0.0, 0.0, 0.0))
-        e = as_rgb(emissive, (0.0, 0.0, 0.0))
-        if tex is not None:
-            _link(tree, *texture(tex, True)[1], "Principled BSDF", "Emission Color")
-            _set_input(p, "Emission Strength", 1.0)
-        elif any(c != 0.0 for c in e):
-            _set_input(p, "Emission Color", e + (1.0,))
-            _set_input(p, "Emission Strength", 1.0)
-        for usd, blender, fb in (("roughness", "Roughness", 0.5), ("metallic", "Metallic", 0.0),
-                                 ("ior", "IOR", 1.5), ("clearcoat", "Coat Weight", 0.0),
-                                 ("clearcoatRoughness", "Coat Roughness", 0.01)):
-            v, tex_, out_name = source(usd, fb)
-            _set_input(p, blender, as_float(v, fb))
-            if tex_ is not None:
-                feed(tex_, out_name, False, blender)
-        opacity, tex, out_name = source("opacity", 1.0)
-        _set_input(p, "Alpha", as_float(opacity, 1.0))
-        if tex is not None:
-            feed(tex, out_name, False, "Alpha")
-        _, tex, _ = source("normal", None)
-        if tex is not None:
-            # Blender builds a tangent-space Normal Map node here; its tangents (MikkTSpace
-            # of the UV map) are not computed for foreign meshes yet.
-            self.diag.append(f"material <{prim.GetPath()}>: normal map <{tex.GetPath()}> "
-                             f"ignored (tangents of USD meshes are not computed)")
-        if int(as_float(source("useSpecularWorkflow", 0)[0], 0)):
-            self.diag.append(f"material <{prim.GetPath()}>: specular workflow read as "
-                             f"metallic/roughness")
-        out.diffuse_color = rgb + (1.0,)
-        out.roughness = as_float(p.input("Roughness").default, 0.5)
-        out.metallic = as_float(p.input("Metallic").default, 0.0)
-        self.snap.materials[name] = out
-        return name
-
-    def read_texture(self, mat_prim: Usd.Prim, tree: NodeTree, tex: UsdShade.Shader,
-                     color: bool) -> tuple[str, tuple[str, str]]:
-        """Add the nodes Blender's importer makes of a UsdUVTexture: an Image Texture
-        (wrapS as its extension, sourceColorSpace as the image's colour space), a Vector
-        Math multiply-add after it when scale or bias is authored, and before it a UV Map
-        and a Mapping node for a UsdTransform2d.  Returns the Image Texture node's name
-        and the (node, socket) its rgb comes out of."""
-        where = f"material <{mat_prim.GetPath()}>"
-        f = tex.GetInput("file")
-        asset = f.Get(self.time) if f else None
-        raw = asset.path if asset is not None else ""
-        resolved = asset.resolvedPath if asset is not None else ""
-
-        def token(name: str, fallback: str) -> str:
-            inp = tex.GetInput(name)
-            return str(inp.Get(self.time) or fallback) if inp else fallback
-
-        # Blender's importer reads wrapS alone (measured with bpy 5.0.1).
-        wrap, cs = token("wrapS", "useMetadata"), token("sourceColorSpace", "auto")
-        if token("wrapT", wrap) != wrap:
-            self.diag.append(f"{where}: texture <{tex.GetPath()}> wrapT '{token('wrapT', '')}'"
-                             f" read as wrapS '{wrap}' (as Blender's import)")
-        file_key = resolved or raw
-        img_key = self.image_keys.get(file_key)
-        if img_key is not None:
-            self.image_use(img_key, tex, color)
-        else:
-            name = _unique_key(os.path.basename(raw.rstrip("]").split("[")[-1]) or
-                               tex.GetPrim().GetName(), self.snap.images)
-            img = Image(name=name,
-                        colorspace="sRGB" if cs == "sRGB" or (cs == "auto" and color)
-                        else "Non-Color")
-            if "[" in resolved:  # inside a USDZ package: keep the bytes
-                try:
-                    data = Ar.GetResolver().OpenAsset(Ar.ResolvedPath(resolved))
-                    img.packed_data = bytes(memoryview(data.GetBuffer())) if data else None
-                except Exception as exc:  # noqa: BLE001 - any resolver failure: report it
-                    self.diag.append(f"{where}: cannot read packaged texture {raw} ({exc})")
-            else:
-                img.filepath = resolved or (os.path.normpath(os.path.join(
-                    os.path.dirname(os.path.abspath(self.path)), raw)) if raw else "")
-                if raw and not resolved:
-                    self.diag.append(f"{where}: texture file {raw} not found")
-            img.file_format = os.path.splitext(raw.rstrip("]"))[1].lstrip(".").upper()
-            self.snap.images[name] = img
-            img_key = self.image_keys[file_key] = name
-        names = {n.name for n in tree.nodes}
-        node_name = _unique_key("Image Texture", names)
-        tree.nodes.append(_image_node(node_name, img_key, _WRAP_TO_EXTENSION.get(wrap, "REPEAT")))
-        rgb = (node_name, "Color")
-        scale, bias = (self.vec4(tex, k, fb) for k, fb in (("scale", 1.0), ("bias", 0.0)))
-        if scale != (1.0,) * 4 or bias != (0.0,) * 4:
-            # Blender: Color * scale.rgb + bias.rgb in a Vector Math node; alpha untouched.
-            vm = _unique_key("Vector Math", {n.name for n in tree.nodes})
-            tree.nodes.append(_vector_math_node(vm, "MULTIPLY_ADD", scale[:3], bias[:3]))
-            _link(tree, node_name, "Color", vm, "Vector")
-            rgb = (vm, "Vector")
-            if scale[3] != 1.0 or bias[3] != 0.0:
-                self.diag.append(f"{where}: texture <{tex.GetPath()}> alpha scale/bias "
-                                 f"ignored (as Blender's import)")
-        st = tex.GetInput("st")
-        for a in (st.GetValueProducingAttributes() if st else []):
-            src = UsdShade.Shader(a.GetPrim())
-            if UsdShade.Utils.GetType(a.GetName()) != UsdShade.AttributeType.Output or not src:
-                continue
-            sid = src.GetIdAttr().Get()
-            into = (node_name, "Vector")
-            if sid == "UsdTransform2d" and (id(tree), str(src.GetPath())) in self.st_nodes:
-                # Blender makes one node per UV shader of a material, shared by its users.
-                _link(tree, self.st_nodes[id(tree), str(src.GetPath())], "Vector",
-                      node_name, "Vector")
-                continue
-            if sid == "UsdTransform2d":
-                # Blender: a Mapping node (Point): in * scale, rotated, + translation.
-                mp = _unique_key("Mapping", {n.name for n in tree.nodes})
-                self.st_nodes[id(tree), str(src.GetPath())] = mp
-                sc = self.vec4(src, "scale", 1.0)
-                tr = self.vec4(src, "translation", 0.0)
-                rot = src.GetInput("rotation")
-                angle = float(rot.Get(self.time) or 0.0) if rot else 0.0
-                tree.nodes.append(_mapping_node(mp, (tr[0], tr[1], 0.0),
-                                                (0.0, 0.0, math.radians(angle)),
-                                                (sc[0], sc[1], 1.0)))
-                _link(tree, mp, "Vector", node_name, "Vector")
-                into = (mp, "Vector")
-                inner = src.GetInput("in")
-                prods = inner.GetValueProducingAttributes() if inner else []
-                src = UsdShade.Shader(prods[0].GetPrim()) if prods else None
-                sid = src.GetIdAttr().Get() if src else None
-            if sid and str(sid).startswith("UsdPrimvarReader"):
-                vn = src.GetInput("varname")
-                varname = str(vn.Get(self.time) or "st") if vn else "st"
-                # Blender adds a UV Map node for every primvar reader, st included.
-                uv_name = self.st_nodes.get((id(tree), str(src.GetPath())))
-                if uv_name is None:
-                    uv_name = _unique_key("UV Map", {n.name for n in tree.nodes})
-                    self.st_nodes[id(tree), str(src.GetPath())] = uv_name
-                    tree.nodes.append(_uv_node(uv_name, varname))
-                _link(tree, uv_name, "UV", *into)
-        return node_name, rgb
-
-    def image_use(self, image: str, tex: UsdShade.Shader, color: bool) -> None:
-        """Another use of an image already read: Blender's import keeps one image per
-        file, which any raw or non-colour ``auto`` use makes Non-Color for every use."""
-        inp = tex.GetInput("sourceColorSpace")
-        cs = str(inp.Get(self.time) or "auto") if inp else "auto"
-        if cs == "raw" or (cs == "auto" and not color):
-            self.snap.images[image].colorspace = "Non-Color"
-
-    def vec4(self, shader: UsdShade.Shader, name: str, fallback: float) -> tuple[float, ...]:
-        """A shader input as four floats (missing components: ``fallback``)."""
-        inp = shader.GetInput(name)
-        v = inp.Get(self.time) if inp else None
-        vals = [float(x) for x in v] if v is not None else []
-        return tuple(vals[:4] + [fallback] * (4 - len(vals[:4])))
-
-    # ---- lights and world
-
     def read_light(self, prim: Usd.Prim) -> Light | None:
         t = prim.GetTypeName()
         api = UsdLux.LightAPI(prim)
@@ -962,7 +677,7 @@ class ForeignReader:
         g = lambda a, fb: fb if a.Get(self.time) is None else a.Get(self.time)  # noqa: E731
         used = {lt.name for lt in self.snap.lights}
         name = self.blender_name(prim, "object_name") or prim.GetName()
-        name = name if name not in used else _unique_key(str(prim.GetPath()), used)
+        name = name if name not in used else unique_key(str(prim.GetPath()), used)
         lt = Light(name=name, data_name=self.blender_name(prim, "data_name") or prim.GetName())
         intensity = float(g(api.GetIntensityAttr(), 1.0))
         lt.exposure = float(g(api.GetExposureAttr(), 0.0))
@@ -1086,7 +801,7 @@ class ForeignReader:
         _link(tree, "Background", "Background", "World Output", "Surface")
         asset = g(dome.GetTextureFileAttr(), None)
         if asset is not None and asset.path:
-            img_name = _unique_key(os.path.basename(asset.path), self.snap.images)
+            img_name = unique_key(os.path.basename(asset.path), self.snap.images)
             self.snap.images[img_name] = Image(
                 name=img_name, colorspace="Linear Rec.709",
                 filepath=asset.resolvedPath or os.path.normpath(os.path.join(
