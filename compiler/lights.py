@@ -165,10 +165,22 @@ def spot_light() -> Program:
                             **_factors())
 
 
-#: Share of the bilinear warp's density kept uniform: the warp follows the corners'
-#: ``cos / t^2``, which is 0 at corners behind the shading point's view of the light,
-#: and a little uniform density keeps radiance/pdf bounded there.
+#: Share of the bilinear warp's density kept uniform, relative to the largest corner
+#: weight: the warp follows the corners' ``cos / t^2``, which is 0 at corners behind
+#: the shading point's view of the light, and this keeps radiance/pdf bounded there.
 BILINEAR_FLOOR = 0.02
+
+#: Uniform weight added to every corner, in units of a cosine (the weights are the
+#: corners' ``cos / t^2`` scaled by the nearest corner's ``t^2``, so in [0, 1]).  It
+#: bounds what float32 noise in a cosine (~1e-7, different per backend) can move a
+#: sample, to a relative ~1e-5 of the weights, so the warp goes over to uniform
+#: sampling continuously as a light turns edge-on (at 1e-3 a 1000 m x 1 um light a
+#: few cm off the floor differed between GL and numpy by 3e-4 of the image max).
+WARP_UNIFORM = 0.005
+
+#: Corner cosines at or below this count as 0: a shading point in the light's plane
+#: (cosines that are rounding noise of either sign) samples it exactly uniformly.
+WARP_COS_EPSILON = 1e-5
 
 
 def sample_linear(a: Node, b: Node, u: Node) -> Node:
@@ -200,7 +212,8 @@ def area_light() -> Program:
 
     Rectangles are sampled by area through a bilinear warp whose corner weights are
     what each corner would give, ``cos / t^2`` (plus :data:`BILINEAR_FLOOR` of the
-    largest): near a big light radiance/pdf then varies several times less than under
+    largest, and :data:`WARP_UNIFORM` so that an edge-on light is sampled uniformly):
+    near a big light radiance/pdf then varies several times less than under
     uniform sampling, at the cost of a few multiplies, and with no step whose float32
     rounding differs between backends more than plain arithmetic does (solid-angle
     sampling, Cycles' choice, loses that at small or grazing lights).  Ellipses are
@@ -218,17 +231,20 @@ def area_light() -> Program:
     corner = ir.select(ellipse, ir.const(0.5 * math.sqrt(0.5)), ir.const(0.5))
     half_u, half_v = axis_u * (corner * size), axis_v * (corner * size_y)
 
-    def corner_weight(c: Node) -> Node:
+    def cos_and_t2(c: Node) -> tuple[Node, Node]:
         d = P - c
         t2 = ir.maximum(ir.dot(d, d), 1e-30)
-        return ir.maximum(ir.dot(d, direction), 0.0) / (t2 * ir.sqrt(t2))
+        cos = ir.dot(d, direction) / ir.sqrt(t2)
+        return ir.maximum(cos - WARP_COS_EPSILON, 0.0), t2
 
-    raw = tuple(corner_weight(location + su * half_u + sv * half_v)
-                for su, sv in ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0)))
+    corners = [cos_and_t2(location + su * half_u + sv * half_v)
+               for su, sv in ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))]
+    nearest = ir.minimum(ir.minimum(corners[0][1], corners[1][1]),
+                         ir.minimum(corners[2][1], corners[3][1]))
+    # cos / t^2 scaled by the nearest corner's t^2: in [0, 1], no division by its max.
+    raw = tuple(cos * (nearest / t2) for cos, t2 in corners)
     top = ir.maximum(ir.maximum(raw[0], raw[1]), ir.maximum(raw[2], raw[3]))
-    lit = ir.gt(top, 0.0)
-    w = tuple(ir.select(lit, r / ir.select(lit, top, ir.const(1.0)), ir.const(1.0))
-              + BILINEAR_FLOOR for r in raw)
+    w = tuple(r + (BILINEAR_FLOOR * top + WARP_UNIFORM) for r in raw)
     wx, wy, pdf = bilinear_warp(w, u)  # type: ignore[arg-type]
     dx, dy = concentric_disk(ir.vec2(wx, wy))
     lx = ir.select(ellipse, dx * (0.5 * size), (wx - 0.5) * size)

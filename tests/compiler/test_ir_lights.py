@@ -139,10 +139,10 @@ def _irradiance_samples(params: dict, points: np.ndarray, n: int) -> np.ndarray:
 def _warped_and_uniform(params: dict, points: np.ndarray, monkeypatch, n: int = 65536
                         ) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_irradiance_samples` with the warp, and with uniform sampling (the warp
-    with equal weights: a floor far above the corners'); independent rotations, so the
+    with equal weights: a uniform part far above the corners'); independent rotations, so the
     standard errors are <= 0.5 % (warped <= 0.25 %) at the default ``n``."""
     warped = _irradiance_samples(params, points, n)
-    monkeypatch.setattr(lights, "BILINEAR_FLOOR", 1e6)
+    monkeypatch.setattr(lights, "WARP_UNIFORM", 1e6)
     lights.area_light.cache_clear()
     try:
         uniform = _irradiance_samples(params, points, n)
@@ -167,7 +167,9 @@ def test_rectangles_are_sampled_without_bias_and_with_less_noise(monkeypatch) ->
     np.testing.assert_allclose(warped.mean(axis=0), exact, rtol=1e-2)
     np.testing.assert_allclose(uniform.mean(axis=0), exact, rtol=2e-2)
     ratio = warped.std(axis=0) / uniform.std(axis=0)
-    assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.4 and ratio[3] < 0.3, ratio
+    # Measured 0.876 / 0.509 / 0.355 / 0.305 (without the uniform part, WARP_UNIFORM = 0,
+    # 0.875 / 0.504 / 0.340 / 0.275: it costs the grazing, far point most).
+    assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.4 and ratio[3] < 0.33, ratio
 
 
 def _disk_irradiance(points: np.ndarray, centre: np.ndarray, r: float) -> np.ndarray:

@@ -214,6 +214,31 @@ def test_a_light_exactly_at_a_shading_sample_is_finite(rig) -> None:
         _restore(s, "Key", old)
 
 
+def test_an_edge_on_area_light_through_a_shading_sample_matches_the_reference(rig) -> None:
+    """A 1000 m x 3 um rectangle whose plane holds a shading sample: the corners'
+    cosines there are float32 noise of either sign, and the bilinear warp must not be
+    steered by it (GL was 0.398 off the reference before ``WARP_COS_EPSILON``)."""
+    sessions, ref = rig.sessions, rig.ref
+    m = np.array([[0.19982029, 0.88988148, -0.41010096, -1 / 3],  # as hypothesis drew it
+                  [-0.97983256, 0.18147629, -0.08363316, -1 / 3],
+                  [0.0, 0.41854188, 0.9081975, 1.0], [0.0, 0.0, 0.0, 1.0]])
+    name = f"NewAREA{next(_serial)}"
+    try:
+        for s in sessions.values():
+            s.add_light(Light(name, type="AREA"))
+            s.set_light(name, energy=1115.9, color=(1.0, 0.114, 0.407), matrix_world=m,
+                        shape="RECTANGLE", size=1000.0, size_y=2.8e-6)
+        reference = ref.image(sessions["numpy"])
+        for be, s in sessions.items():
+            img = sl.render_checked(s, 3)
+            err = _gl_error(img, reference) if be == "gl" else sl.rel_error(img, reference)
+            if not err <= BOUND:
+                sl.assert_close_to_reference(img, reference, BOUND, f"edge-on-{be}")
+    finally:
+        for s in sessions.values():
+            s.remove_light(name)
+
+
 def test_a_light_re_added_under_its_old_name_gets_new_shadows(rig) -> None:
     s = Session(rig.path, backend="numpy")  # its own: the bug leaves a session stale
     s.add_light(Light("Again", type="SUN", energy=2.0,
