@@ -22,6 +22,9 @@ from __future__ import annotations
 
 import math
 import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,6 +33,8 @@ from lightspeed.compiler.scene import Light
 from lightspeed.runtime.session import Session
 
 from tests.support import stresslib as sl
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 DRIFT_BAR = 1e-5
 EDITS = {"gl": (100_000, 20_000), "numpy": (3_000, 1_000)}
@@ -65,12 +70,12 @@ def _fresh_image(path: str, backend: str, gl_ctx, session: Session) -> np.ndarra
         fresh.release()
 
 
-def test_random_edits_do_not_drift(backend, backend_ctx, tiny_cache) -> None:
-    path, scene_hash = tiny_cache
+def run_edits(path: str, scene_hash: str, backend: str, gl_ctx) -> None:
+    """The edit session of :func:`test_random_edits_do_not_drift` (asserts the bar)."""
     total, every = EDITS[backend]
     seed = int(os.environ.get("LIGHTSPEED_STRESS_SEED", "0"))
     rng = np.random.default_rng(seed)
-    s = Session(path, backend=backend, ctx=backend_ctx, light_samples=1)
+    s = Session(path, backend=backend, ctx=gl_ctx, light_samples=1)
     worst, drifts = 0.0, []
     try:
         sl.render_checked(s, 0)
@@ -89,7 +94,7 @@ def test_random_edits_do_not_drift(backend, backend_ctx, tiny_cache) -> None:
             if step % every == 0:
                 assert s.stats.get("nonfinite_pixels", 0) == 0
                 assert np.all(np.isfinite(img))
-                ref = _fresh_image(path, backend, backend_ctx, s)
+                ref = _fresh_image(path, backend, gl_ctx, s)
                 drift = sl.rel_error(img, ref)
                 drifts.append(drift)
                 worst = max(worst, drift)
@@ -104,3 +109,29 @@ def test_random_edits_do_not_drift(backend, backend_ctx, tiny_cache) -> None:
     finally:
         s.release()
     sl.assert_cache_intact(path, scene_hash)
+
+
+def test_random_edits_do_not_drift(backend, backend_ctx, tiny_cache) -> None:
+    """The drift bar; the GL session runs in a fresh interpreter with its own context:
+    inside a long suite the same 100,000 edits took 1.6-2x as long (state of the
+    process, not of the session), which is minutes of CI."""
+    path, scene_hash = tiny_cache
+    if backend != "gl":
+        run_edits(path, scene_hash, backend, backend_ctx)
+        return
+    child = subprocess.run([sys.executable, "-m", "tests.stress.test_long_sessions", path,
+                            scene_hash], cwd=REPO_ROOT, capture_output=True, text=True)
+    print(child.stdout)
+    assert child.returncode == 0, (f"the GL edit session failed (exit "
+                                   f"{child.returncode}):\n{child.stdout[-4000:]}"
+                                   f"\n{child.stderr[-8000:]}")
+
+
+if __name__ == "__main__":  # the GL case's child process
+    from lightspeed.compiler.gl_context import create_context
+
+    ctx = create_context()
+    try:
+        run_edits(sys.argv[1], sys.argv[2], "gl", ctx)
+    finally:
+        ctx.release()
