@@ -8,8 +8,13 @@ OUT ?= out
 setup:
 	@bash scripts/setup.sh
 
+# Test files are spread over TEST_WORKERS processes (pytest-xdist; a file stays on one,
+# so its module fixtures are made once): on 2 cores the suite is Python-bound and a
+# second process takes ~40 % off. TEST_WORKERS=0 runs it in this process.
+TEST_WORKERS ?= 2
+
 test: setup
-	$(VENV)/bin/python -m pytest -q --durations=25 $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -q --durations=25 -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
 
 demo: setup
 	$(VENV)/bin/lightspeed demo -o $(OUT)/demo
