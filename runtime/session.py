@@ -415,6 +415,11 @@ class Session:
         self.graph.replace(self.graph.desc.without([f"light:{name}", f"shadow:{name}"]))
         self._add_light_nodes(light)
 
+    @property
+    def editable_inputs(self) -> list[str]:
+        """The material inputs :meth:`set_material_input` takes ("Material.Node.Input")."""
+        return sorted(self._editable)
+
     def set_material_input(self, name: str, value: Any) -> None:
         """Change an editable material input ("Material.Node.Input")."""
         if name not in self._editable:
@@ -430,7 +435,10 @@ class Session:
     def _checked_input(self, k: int, name: str, value: Any) -> Any:
         """``value`` as the editable input's type wants it (SessionError otherwise)."""
         mb = self.bake.materials[k]
-        node = mb.dynamic.params().get(name) or mb.lowered.params().get(name)
+        sss = (self.bake.translucency.programs.get(mb.name)
+               if self.bake.translucency is not None else None)
+        node = (mb.dynamic.params().get(name) or mb.lowered.params().get(name)
+                or (sss.params().get(name) if sss is not None else None))
         typ = node.type if node is not None else "float"
         if typ in ("float", "int", "bool"):
             v = _as_float(value[0] if isinstance(value, (tuple, list)) and len(value) == 1

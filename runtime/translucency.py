@@ -157,7 +157,15 @@ class SessionTranslucency:
     :meth:`colors` for the lights it shades): irradiance at the points per light with
     its shadows (the CPU tracer, as the session's rays on a software GL device), the
     accumulation and the gather on the GL device (numpy when the session has none),
-    the subsurface inputs re-evaluated when a material input changes."""
+    the subsurface inputs re-evaluated when a material input changes.
+
+    A coarse level shades a subset of the points (``coarse_point_stride``; each value
+    stands for its patch) and the full level all of them.  Each light's irradiance is
+    kept per level, keyed by the light's program, parameters and samples: a material
+    edit (Radius, Scale, Weight) or a light that did not change only gathers again."""
+
+    #: Irradiance entries kept (light x level), oldest dropped first.
+    CACHE_ENTRIES = 64
 
     def __init__(self, bake: Any, ctx: Any = None) -> None:
         self.bake = bake
@@ -166,7 +174,11 @@ class SessionTranslucency:
         self._params_key: Any = None
         self._params: tuple[np.ndarray, np.ndarray] | None = None
         self._mats = {k for k, m in enumerate(bake.materials) if m.name in self.tr.programs}
-        self.stats = {"translucency_passes": 0, "translucency_s": 0.0}
+        self._geometry: dict[str, np.ndarray] | None = None
+        self._subsets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._irradiance: dict[Any, np.ndarray] = {}
+        self.stats = {"translucency_passes": 0, "translucency_s": 0.0,
+                      "translucency_points_shaded": 0, "translucency_reused": 0}
 
     def _inputs(self, params: dict) -> tuple[np.ndarray, np.ndarray]:
         from lightspeed.compiler.bake.translucency import sample_parameters
@@ -186,21 +198,51 @@ class SessionTranslucency:
             keep[mb.start:mb.start + m] = True
         return keep[self.tr.samples]
 
+    def irradiance(self, level: int, lights: list, shadows: Any) -> np.ndarray:
+        """``E / pi`` (m, 3) at every point for ``lights`` at ``level`` (a coarse
+        level's subset values spread over their patches), from the cache where the
+        light is unchanged."""
+        from lightspeed.compiler.bake.translucency import (coarse_point_stride,
+                                                           irradiance_geometry,
+                                                           point_irradiance, point_subset)
+
+        stride = coarse_point_stride(level)
+        if stride not in self._subsets:
+            self._subsets[stride] = point_subset(self.tr, stride)
+        subset, owner = self._subsets[stride]
+        if self._geometry is None:
+            self._geometry = irradiance_geometry(self.bake, self.tr)
+        total = np.zeros((len(subset), 3))
+        for li in lights:
+            key = (li.name, id(li.program), li.samples, stride,
+                   tuple(sorted((k, repr(v)) for k, v in li.params.items())))
+            e = self._irradiance.pop(key, None)
+            if e is None:
+                e = point_irradiance(self.bake, self.tr, [li], shadows, subset,
+                                     self._geometry)[0]
+                self.stats["translucency_points_shaded"] += len(subset)
+            else:
+                self.stats["translucency_reused"] += 1
+            self._irradiance[key] = e  # most recent last
+            while len(self._irradiance) > self.CACHE_ENTRIES:
+                del self._irradiance[next(iter(self._irradiance))]
+            total += e
+        return total[owner]
+
     def colors(self, level: int, lights: list, params: dict, shadows: Any,
                materials: set[int] | None = None) -> np.ndarray | None:
         """RGB ``(n, 3)`` the pass adds for ``lights`` over the level's samples (None
         when none of ``materials`` scatters below its surface)."""
         import time
 
-        from lightspeed.compiler.bake.translucency import (gather_samples, node_values,
-                                                           point_irradiance)
+        from lightspeed.compiler.bake.translucency import gather_samples, node_values
 
         if materials is not None and not (materials & self._mats):
             return None
         if not lights:
             return None
         t0 = time.perf_counter()
-        e = sum(point_irradiance(self.bake, self.tr, lights, shadows))
+        e = self.irradiance(level, lights, shadows)
         w, r = self._inputs(params)
         if self._gl is not None:
             got = self._gl.colors(e, w, r)

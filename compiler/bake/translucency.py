@@ -25,9 +25,13 @@ sample's lookups with the profile evaluated from the current Subsurface Radius, 
 and Weight (editable).  The lookups reach ``REACH_MARGIN`` times the bake's largest
 truncation radius (``16 d``).
 
+Progressive levels: a coarse level shades one point in :func:`coarse_point_stride`
+(as sparse as its shading samples) and each value stands for its patch of the tree
+order (:func:`point_subset`); the full level shades every point, as the reference.
+
 Limits (issue #16, left): the lists are not tiled nor compressed; the points'
 irradiance is evaluated with numpy on the CPU (the GL shading of points as extra
-samples is not done); no progressive levels (coarse point subsets).
+samples is not done).
 """
 
 from __future__ import annotations
@@ -505,29 +509,72 @@ def _irradiance_program() -> ir.Program:
     return lower_surface(ir.surface_program("(translucency irradiance)", white))
 
 
+def irradiance_geometry(result: Any, tr: Translucency) -> dict[str, np.ndarray]:
+    """What :func:`point_irradiance` shades at every point (float32 ``P``, ``N``,
+    ``Ng``): a session computes it once and hands it back on every call."""
+    geo = point_geometry(result.scene, result.instances, tr.point_instance,
+                         tr.point_triangle, tr.point_bary)
+    return {k: geo[k].astype(np.float32) for k in ("P", "N", "Ng")}
+
+
+def coarse_point_stride(level: int) -> int:
+    """Points one irradiance value stands for at ``level``: a coarse level shades a
+    subset as sparse as its shading samples (block ``b``: one point in ``b * b``), the
+    full level every point (issue #16: the paper reshaded the whole buffer first)."""
+    from .ifb import LEVEL_BLOCKS, LEVELS
+
+    return 1 if level >= LEVELS - 1 else LEVEL_BLOCKS[level] ** 2
+
+
+def point_subset(tr: Translucency, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(subset, owner)``: the points a coarse level shades and, per point, the index
+    into ``subset`` of the one that stands for it.
+
+    Points are in tree order, so ``stride`` consecutive points of one instance are a
+    compact patch of its surface (a subtree, or two); the middle one stands for the
+    patch, and a patch never crosses into another instance.  ``stride`` 1: every point
+    for itself."""
+    m = tr.points
+    j = np.arange(m)
+    if stride <= 1 or m == 0:
+        return j, j
+    inst = np.asarray(tr.point_instance)
+    cut = np.flatnonzero(inst[1:] != inst[:-1]) + 1
+    starts = np.concatenate([[0], cut])
+    ends = np.concatenate([cut, [m]])
+    run = np.repeat(np.arange(len(starts)), ends - starts)
+    lo, hi = starts[run], ends[run]
+    middle = np.minimum(lo + ((j - lo) // stride) * stride + stride // 2, hi - 1)
+    subset, owner = np.unique(middle, return_inverse=True)
+    return subset, owner.reshape(-1)
+
+
 def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightInstance],
-                     shadows: Any = None) -> list[np.ndarray]:
-    """Per light instance, ``E / pi`` (RGB) at every irradiance point, with the light's
-    shadows through the CPU tracer ``shadows`` (a ``shade.ShadowContext``; None: none)
-    and its light linking.  Linear in the light, so the light cache applies."""
+                     shadows: Any = None, subset: np.ndarray | None = None,
+                     geometry: Mapping[str, np.ndarray] | None = None
+                     ) -> list[np.ndarray]:
+    """Per light instance, ``E / pi`` (RGB) at every irradiance point (or at the points
+    ``subset``, in its order), with the light's shadows through the CPU tracer
+    ``shadows`` (a ``shade.ShadowContext``; None: none) and its light linking.  Linear
+    in the light, so the light cache applies.  ``geometry``: :func:`irradiance_geometry`
+    when the caller keeps it (None: computed here)."""
     from . import shade
     from ..scene import Light
 
     scene = result.scene
-    geo = point_geometry(scene, result.instances, tr.point_instance, tr.point_triangle,
-                         tr.point_bary)
-    P = geo["P"].astype(np.float32)
-    Ng = geo["Ng"].astype(np.float32)
-    env_geom = {"P": P, "N": geo["N"].astype(np.float32), "I": geo["N"].astype(np.float32)}
+    geo = irradiance_geometry(result, tr) if geometry is None else geometry
+    index = np.arange(tr.points) if subset is None else np.asarray(subset, np.int64)
+    P, Ng, N = geo["P"][index], geo["Ng"][index], geo["N"][index]
+    env_geom = {"P": P, "N": N, "I": N}
     prog = _irradiance_program()
     by_name = {lt.name: lt for lt in scene.lights}
-    index = np.arange(tr.points)
+    inst = tr.point_instance[index]
     out = []
     for li in lights:
         lt = by_name.get(li.name, Light(li.name, type="SUN"))
-        recv = shade.receiver_mask(scene, lt, result.instances, tr.point_instance)
+        recv = shade.receiver_mask(scene, lt, result.instances, inst)
         vis = shade.light_visibility(shadows, scene, lt, li, P, Ng, recv, index)
-        env = nb.Env(n=tr.points, geom=env_geom, sample_index=index)
+        env = nb.Env(n=len(index), geom=env_geom, sample_index=index)
         out.append(nb.shade(prog, env, [li], [vis], include_emission=False))
     return out
 

@@ -14,10 +14,11 @@ import pytest
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import load_bake, write_bake
 from lightspeed.compiler.bake.needs import absent
+from lightspeed.compiler.bake.translucency import coarse_point_stride, point_subset
 from lightspeed.compiler.reference.render import render_reference
 from lightspeed.runtime.session import Session
 
-from tests.compiler.test_translucency import few_points, sss_scene  # noqa: F401
+from tests.compiler.test_translucency import SCALE, few_points, sss_scene  # noqa: F401
 from tests.support.synthetic import scene as plain_scene
 
 pytestmark = pytest.mark.gl
@@ -27,9 +28,9 @@ TOLERANCE = 1e-4
 RES = (48, 32)
 
 
-def _bake(gl_ctx, tmp_path, scene, name):
+def _bake(gl_ctx, tmp_path, scene, name, dynamic=()):
     path = str(tmp_path / name)
-    result = bake(scene, BakeOptions(spp=4, resolution=RES), ctx=gl_ctx)
+    result = bake(scene, BakeOptions(spp=4, resolution=RES, dynamic=dynamic), ctx=gl_ctx)
     write_bake(result, path)
     return path, result, load_bake(path)
 
@@ -73,3 +74,52 @@ def test_session_adds_the_pass_as_the_reference_does(gl_ctx, tmp_path, few_point
             assert brighter[..., :3].sum() > img[..., :3].sum()
         finally:
             s.release()
+
+
+def test_a_scattering_edit_gathers_again_without_shading_the_points(gl_ctx, tmp_path,
+                                                                     few_points) -> None:
+    """Radius, Scale and Weight change the profile, not the irradiance: the session
+    keeps each light's point irradiance and only gathers again, and the result is the
+    reference's for the edited input."""
+    path, result, back = _bake(gl_ctx, tmp_path, sss_scene(), "sss", dynamic=(SCALE,))
+    for backend in ("gl", "numpy"):
+        s = Session(path, backend=backend, ctx=gl_ctx if backend == "gl" else None)
+        try:
+            s.render(3)
+            stats = s._translucency.stats
+            shaded, reused = stats["translucency_points_shaded"], stats["translucency_reused"]
+            assert shaded > 0
+            s.set_material_input(SCALE, 0.2)
+            img = s.render(3).image
+            assert stats["translucency_points_shaded"] == shaded, backend
+            assert stats["translucency_reused"] > reused, backend
+            ref = render_reference(back, back.scene.lights, params={SCALE: 0.2})
+            err = np.abs(img[..., :3] - ref[..., :3]).max()
+            assert err <= TOLERANCE * ref[..., :3].max(), (backend, err)
+        finally:
+            s.release()
+
+
+def test_coarse_levels_shade_a_subset_of_the_points(gl_ctx, tmp_path, few_points) -> None:
+    """A coarse level shades one point per ``coarse_point_stride`` (each stands for a
+    patch of one instance), the full level every point; the coarse irradiance is the
+    full one at the patch's middle point, and the gathered light stays close."""
+    path, result, back = _bake(gl_ctx, tmp_path, sss_scene(), "sss")
+    tr = back.translucency
+    s = Session(path, backend="numpy")
+    try:
+        st = s._translucency
+        s.render(0)
+        coarse = st.stats["translucency_points_shaded"]
+        stride = coarse_point_stride(0)
+        runs = len(np.unique(tr.point_instance))
+        n_lights = len(back.scene.lights) + 1  # and the world
+        assert stride > 1
+        assert 0 < coarse <= n_lights * (tr.points // stride + 2 * runs), (coarse, tr.points)
+        subset, owner = point_subset(tr, stride)
+        assert np.array_equal(tr.point_instance[subset][owner], tr.point_instance)
+        assert np.all(np.abs(subset[owner] - np.arange(tr.points)) < stride)
+        s.render(3)
+        assert st.stats["translucency_points_shaded"] > coarse + tr.points
+    finally:
+        s.release()
