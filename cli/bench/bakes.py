@@ -61,9 +61,11 @@ def bake_run(snap: Any, run: BakeRun, res: tuple[int, int] | None, ctx: Any, cac
     from lightspeed.compiler.bake.cache_io import write_bake
     from lightspeed.compiler.bake.needs import scene_report
 
+    from .edits import scattering_scale_inputs
+
     try:
         opts = BakeOptions(spp=run.spp, shading_rate=run.shading_rate, resolution=res,
-                           half_channels=run.half)
+                           half_channels=run.half, dynamic=scattering_scale_inputs(snap))
     except OptionError as exc:  # a --sweep value outside the schema's range
         raise CommandError(f"bake {run.label}: {exc}") from exc
     t0 = time.perf_counter()

@@ -30,6 +30,7 @@ EDIT_KINDS: dict[str, str] = {
     "move_point": "the first point light moved by a few centimetres",
     "move_area": "the first area light moved by a few centimetres",
     "size_area": "size of the first area light",
+    "subsurface_scale": "Subsurface Scale of the first subsurface material",
 }
 #: Light type each kind edits (the others edit the key light).
 _KIND_TYPES = {"spot_blend": "SPOT", "move_point": "POINT", "move_area": "AREA",
@@ -156,6 +157,34 @@ def parse_edit_kinds(text: str | None) -> list[str]:
     return [k for k in EDIT_KINDS if k in out]
 
 
+#: Inputs the bench bakes as editable so ``subsurface_scale`` can edit them: the scale
+#: of every scattering node (only the translucency pass reads it).
+SCATTERING_SCALE = {"ShaderNodeBsdfPrincipled": ("Subsurface Weight", "Subsurface Scale"),
+                    "ShaderNodeSubsurfaceScattering": (None, "Scale")}
+
+
+def scattering_scale_inputs(scene: Any) -> tuple[str, ...]:
+    """``"Material.Node.Input"`` of the scale of every scattering node whose weight is
+    linked or above 0 (Principled BSDF, Subsurface Scattering) and whose scale is not
+    linked, in material order."""
+    out = []
+    for mat, m in scene.materials.items():
+        tree = getattr(m, "node_tree", None)
+        for node in getattr(tree, "nodes", ()):
+            socks = SCATTERING_SCALE.get(node.type)
+            if socks is None or node.mute:
+                continue
+            by_name = {sk.name: sk for sk in node.inputs}
+            weight = by_name.get(socks[0]) if socks[0] else None
+            scale = by_name.get(socks[1])
+            if scale is None or scale.linked:
+                continue
+            if weight is not None and not weight.linked and not float(weight.default or 0):
+                continue
+            out.append(f"{mat}.{node.name}.{socks[1]}")
+    return tuple(out)
+
+
 def kind_edit(session: Any, kind: str, key: str
               ) -> tuple[str | None, Callable[[int], None] | None, str]:
     """``(light, edit, note)`` for one :data:`EDIT_KINDS` kind; ``(None, None, why)`` when
@@ -170,6 +199,8 @@ def kind_edit(session: Any, kind: str, key: str
 
     if kind == "color_energy":
         return key, edit_lights(session, [key]), EDIT_KINDS[kind]
+    if kind == "subsurface_scale":
+        return _scale_edit(session)
     want = _KIND_TYPES.get(kind)
     light = key
     if want is not None:
@@ -202,6 +233,24 @@ def kind_edit(session: Any, kind: str, key: str
         session.set_light(light, **(changed(r) if r % 2 == 0 else restore))
 
     return light, edit, EDIT_KINDS[kind]
+
+
+def _scale_edit(session: Any) -> tuple[str | None, Callable[[int], None] | None, str]:
+    inputs = [n for n in session.editable_inputs
+              if n.rsplit(".", 1)[-1] in ("Subsurface Scale", "Scale")
+              and n.split(".", 1)[0] in session.bake.translucency.programs] \
+        if session.bake.translucency is not None else []
+    if not inputs:
+        return None, None, "the scene has no subsurface material"
+    name = inputs[0]
+    node = session.bake.translucency.programs[name.split(".", 1)[0]].params()[name]
+    base = float(node.attr("default") or 0.05) or 0.05
+
+    def edit(r: int) -> None:  # even r: 0.75x or 1.5x the baked scale; odd r: restore
+        session.set_material_input(name, base * (0.75 if r % 4 == 0 else 1.5)
+                                   if r % 2 == 0 else base)
+
+    return name, edit, EDIT_KINDS["subsurface_scale"]
 
 
 def edit_names(session: Any) -> tuple[str, list[str]]:

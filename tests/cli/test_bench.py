@@ -20,6 +20,8 @@ from lightspeed.compiler.cycles import render_cycles
 from lightspeed.compiler.imageio import read_image
 from lightspeed.compiler.metrics import compare_images
 
+from tests.compiler.test_translucency import few_points  # noqa: F401
+
 #: What ``render_cycles(..., denoise=True)`` reports it set (the viewport's denoiser).
 DENOISER = {"denoiser": "OPENIMAGEDENOISE", "denoising_input_passes": "RGB_ALBEDO_NORMAL",
             "denoising_prefilter": "FAST", "denoising_quality": "BALANCED",
@@ -144,11 +146,14 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
         assert not any(q["time_s"] < p["time_s"] and q[metric] < p[metric] for q in pts)
 
     kinds = ls["edits"]["kinds"]
-    assert set(kinds) == set(EDIT_KINDS) and ls["edits"]["kinds_skipped"] == {}
+    lit = set(EDIT_KINDS) - {"subsurface_scale"}  # the tiny scene has no subsurface
+    assert set(kinds) == lit
+    assert ls["edits"]["kinds_skipped"] == {
+        "subsurface_scale": "the scene has no subsurface material"}
     assert kinds["color_energy"]["same_as"] == "one_light"  # not timed twice
     assert [kinds[k]["light"] for k in ("specular", "spot_blend", "move_point", "move_area",
                                         "size_area")] == ["Key", "Spot", "Key", "Area", "Area"]
-    for kind in EDIT_KINDS:
+    for kind in lit:
         rec = ls["edits"]["one_light"] if kind == "color_energy" else kinds[kind]
         for lv in (0, 1, 2, 3):
             r = rec[f"level{lv}"]
@@ -176,7 +181,9 @@ def test_bench_tiny_run(tmp_path, capsys) -> None:
     summary = report["edit_kind_summary"]
     assert len(summary) == len(EDIT_KINDS) and all(
         line.startswith(f"speed ratio at equal error, {k} at full refinement: ")
-        and line.split(": ", 1)[1][0] in "<>0123456789" for line, k in zip(summary, EDIT_KINDS))
+        and (line.split(": ", 1)[1][0] in "<>0123456789" if k in lit else
+             line.endswith("skipped (the scene has no subsurface material)"))
+        for line, k in zip(summary, EDIT_KINDS))
 
     md = (out / "bench.md").read_text()
     assert "## One-light edits by kind" in md
@@ -248,6 +255,39 @@ def test_edit_kinds_flag_and_a_kind_the_scene_lacks() -> None:
 
     light, edit, note = kind_edit(Lights(), "spot_blend", "Key")
     assert light is None and edit is None and note == "the scene has no spot light"
+
+
+def test_subsurface_scale_edit_on_a_scattering_material(gl_ctx, tmp_path,
+                                                        few_points) -> None:
+    """The bench bakes the scale of every scattering node as editable and its
+    ``subsurface_scale`` kind changes the first one, then restores the baked image."""
+    from lightspeed.cli.bench.edits import scattering_scale_inputs
+    from lightspeed.compiler.bake.baker import BakeOptions, bake
+    from lightspeed.compiler.bake.cache_io import write_bake
+    from lightspeed.runtime.session import Session
+
+    from tests.compiler.test_translucency import SCALE, sss_scene
+
+    scene = sss_scene()
+    assert scattering_scale_inputs(scene) == (SCALE,)
+    assert scattering_scale_inputs(sss_scene(weight=0.0)) == ()
+    path = str(tmp_path / "sss")
+    write_bake(bake(scene, BakeOptions(spp=4, resolution=(48, 32),
+                                       dynamic=scattering_scale_inputs(scene)),
+                    ctx=gl_ctx), path)
+    s = Session(path, backend="gl", ctx=gl_ctx)
+    try:
+        before = s.render(3).image
+        light, edit, note = kind_edit(s, "subsurface_scale", "Key")
+        assert light == SCALE and edit is not None
+        edit(0)
+        changed = s.render(3).image
+        edit(1)
+        back = s.render(3).image
+        assert np.abs(changed - before).max() > 1e-4 * before.max()  # 9e-4 measured
+        assert np.abs(back - before).max() <= 1e-6 * before.max()
+    finally:
+        s.release()
 
 
 def test_denoised_cycles_render_is_the_viewport_denoiser(tmp_path) -> None:
