@@ -9,8 +9,8 @@ setup:
 	@bash scripts/setup.sh
 
 # Test files are spread over TEST_WORKERS processes (pytest-xdist; a file stays on one,
-# so its module fixtures are made once): on 2 cores the suite is Python-bound and a
-# second process takes ~40 % off. TEST_WORKERS=0 runs it in this process.
+# so its module fixtures are made once): on 2 cores most of the suite is one Python
+# thread, and two processes took it from 22-27 min to 18 min. TEST_WORKERS=0: one process.
 TEST_WORKERS ?= 2
 
 test: setup
