@@ -2,11 +2,17 @@
 (``compiler/bake/translucency.py``: :func:`node_values`, :func:`gather_samples`).
 
 Two compute passes over the bake's static lists: the accumulation up the hierarchy
-(each node's area-weighted mean of its points' ``E / pi``; the points are in tree order,
-so a node is a range) and the gather (per subsurface shading sample, its lookups with
+(each node's area-weighted mean of its points' ``E / pi``, one tree depth per dispatch
+from the leaves up: a node is the mean of its two children) and the gather (per subsurface shading sample, its lookups with
 the Burley profile evaluated from the current Radius, Scale and Weight:
 ``compiler/subsurface.BURLEY_GLSL``).  Buffers are made once and released by
 :meth:`GLTranslucency.release`.
+
+Each lookup's weight depends only on the scattering inputs, so the GL twin keeps the
+weights it has computed (per row, until those inputs change): a light edit gathers with
+a few multiply-adds a lookup instead of the profile's 8 rings (measured on the bundled
+subsurface scene at 480x270, 16.8M lookups: a moved point light's level 3 went from
+1.5 s to 0.27 s; the cache holds 12 bytes a lookup, :data:`WEIGHT_CACHE_BYTES` at most).
 
 Known limit: on llvmpipe, lists of about 100k lookups per sample (the brute force of a
 160x90 frame) come back truncated (measured; the default lists, a few hundred per
@@ -25,130 +31,284 @@ from lightspeed.compiler.subsurface import BURLEY_GLSL
 
 LOCAL_SIZE = 256
 
+# One tree depth per dispatch, deepest first: a leaf is its point, a node the
+# area-weighted mean of its two children (O(nodes) in all; a node summing its whole
+# point range made the root's invocation a serial loop over every point).
 _ACCUMULATE = f"""
 #version 430
 layout(local_size_x = {LOCAL_SIZE}) in;
 layout(std430, binding = 0) readonly buffer Lo {{ int node_lo[]; }};
-layout(std430, binding = 1) readonly buffer Hi {{ int node_hi[]; }};
-layout(std430, binding = 2) readonly buffer PArea {{ float point_area[]; }};
+layout(std430, binding = 1) readonly buffer Left {{ int node_left[]; }};
+layout(std430, binding = 2) readonly buffer Right {{ int node_right[]; }};
 layout(std430, binding = 3) readonly buffer PVal {{ float point_val[]; }};
 layout(std430, binding = 4) readonly buffer NArea {{ float node_area[]; }};
-layout(std430, binding = 5) writeonly buffer NVal {{ float node_val[]; }};
-uniform int n_nodes;
+layout(std430, binding = 5) buffer NVal {{ float node_val[]; }};
+layout(std430, binding = 6) readonly buffer ByDepth {{ int by_depth[]; }};
+uniform int first;
+uniform int count;
+vec3 val(int k) {{ return vec3(node_val[3 * k], node_val[3 * k + 1], node_val[3 * k + 2]); }}
 void main() {{
-    int k = int(gl_GlobalInvocationID.x);
-    if (k >= n_nodes) return;
-    vec3 acc = vec3(0.0);
-    for (int j = node_lo[k]; j < node_hi[k]; ++j) {{
-        acc += point_area[j] * vec3(point_val[3 * j], point_val[3 * j + 1],
-                                    point_val[3 * j + 2]);
+    if (int(gl_GlobalInvocationID.x) >= count) return;
+    int k = by_depth[first + int(gl_GlobalInvocationID.x)];
+    vec3 v;
+    int l = node_left[k];
+    if (l < 0) {{
+        int j = node_lo[k];
+        v = vec3(point_val[3 * j], point_val[3 * j + 1], point_val[3 * j + 2]);
+    }} else {{
+        int r = node_right[k];
+        v = (node_area[l] * val(l) + node_area[r] * val(r)) / max(node_area[k], 1e-30);
     }}
-    acc /= max(node_area[k], 1e-30);
-    node_val[3 * k] = acc.x; node_val[3 * k + 1] = acc.y; node_val[3 * k + 2] = acc.z;
+    node_val[3 * k] = v.x; node_val[3 * k + 1] = v.y; node_val[3 * k + 2] = v.z;
 }}
 """
 
-_GATHER = f"""
+
+def depth_order(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, list[tuple[int, int]]]:
+    """Nodes deepest first and the ``(first, count)`` of each depth in that order."""
+    n = len(left)
+    depth = np.full(n, -1, np.int64)
+    child = np.zeros(n, bool)
+    child[left[left >= 0]] = True
+    child[right[right >= 0]] = True
+    front = np.flatnonzero(~child)  # the roots
+    d = 0
+    while len(front):
+        depth[front] = d
+        kids = np.concatenate([left[front], right[front]])
+        front = kids[kids >= 0]
+        d += 1
+    order = np.argsort(-depth, kind="stable")
+    counts = np.bincount(depth, minlength=d)[::-1]
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return order, [(int(a), int(c)) for a, c in zip(starts, counts) if c]
+
+
+# What the gather and the weight pass share: the lists, each sample's inputs, and the
+# weight of one lookup (the profile over the node's disk, Cycles' disk factor).
+_LISTS = f"""
 #version 430
 layout(local_size_x = {LOCAL_SIZE}) in;
 layout(std430, binding = 0) readonly buffer Off {{ int offsets[]; }};
 layout(std430, binding = 1) readonly buffer LNode {{ int lookup_node[]; }};
 layout(std430, binding = 2) readonly buffer LDist {{ float lookup_dist[]; }};
 layout(std430, binding = 3) readonly buffer NArea {{ float node_area[]; }};
-layout(std430, binding = 4) readonly buffer NVal {{ float node_val[]; }};
-layout(std430, binding = 5) readonly buffer Params {{ float params[]; }};
-layout(std430, binding = 6) writeonly buffer Out {{ float colors[]; }};
-layout(std430, binding = 7) readonly buffer LG {{ float lookup_g[]; }};
+layout(std430, binding = 4) readonly buffer Params {{ float params[]; }};
+layout(std430, binding = 5) readonly buffer LG {{ float lookup_g[]; }};
+layout(std430, binding = 6) readonly buffer Rows {{ int rows[]; }};
 uniform int n_samples;
 uniform float spacing;
 {BURLEY_GLSL}
 vec3 at(int base, int i) {{ return vec3(params[base + 6 * i], params[base + 6 * i + 1],
                                          params[base + 6 * i + 2]); }}
-void main() {{
-    int i = int(gl_GlobalInvocationID.x);
-    if (i >= n_samples) return;
-    vec3 weight = at(0, i);
+vec3 lookup_weight(int j, vec3 d) {{
+    int k = lookup_node[j];
+    float g = lookup_g[j];
+    float r = lookup_dist[j];
+    float s_eff = sqrt(r * r + node_area[k] * {0.25 / math.pi:.9f}) / max(abs(g), 1e-30);
+    return burley_disk_weight(r, node_area[k], d) * (abs(g) * burley_reach(s_eff, r, d));
+}}
+// As translucency.gather_samples: normalised where the points are coarser than d.
+vec3 front_norm(vec3 wsum, vec3 d) {{
+    vec3 t = clamp(2.0 * spacing / d - 1.0, 0.0, 1.0);
+    return (1.0 - t) + t / max(wsum, vec3({WSUM_MIN:.1e}));
+}}
+"""
+
+_GATHER = _LISTS + """
+layout(std430, binding = 7) readonly buffer NVal { float node_val[]; };
+layout(std430, binding = 8) writeonly buffer Out { float colors[]; };
+void main() {
+    int o = int(gl_GlobalInvocationID.x);
+    if (o >= n_samples) return;
+    int i = rows[o];
     vec3 d = burley_d(at(3, i));
     vec3 acc = vec3(0.0);
     vec3 back = vec3(0.0);
     vec3 wsum = vec3(0.0);
-    for (int j = offsets[i]; j < offsets[i + 1]; ++j) {{
+    for (int j = offsets[i]; j < offsets[i + 1]; ++j) {
         int k = lookup_node[j];
-        float g = lookup_g[j];
-        float r = lookup_dist[j];
-        float s_eff = sqrt(r * r + node_area[k] * {0.25 / math.pi:.9f}) / max(abs(g), 1e-30);
-        vec3 w = burley_disk_weight(r, node_area[k], d) * (abs(g) * burley_reach(s_eff, r, d));
+        vec3 w = lookup_weight(j, d);
         vec3 e = w * vec3(node_val[3 * k], node_val[3 * k + 1], node_val[3 * k + 2]);
-        if (g > 0.0) {{
+        if (lookup_g[j] > 0.0) {
             acc += e;
             wsum += w;
-        }} else {{
+        } else {
             back += e;
-        }}
+        }
+    }
+    vec3 c = at(0, i) * (acc * front_norm(wsum, d) + back);
+    colors[3 * o] = c.x; colors[3 * o + 1] = c.y; colors[3 * o + 2] = c.z;
+}
+"""
+
+# The weight pass: each lookup's weight (the profile over the node's disk, Cycles' disk
+# factor) and each row's two factors (the sample's weight, with the normalisation for
+# what faces the entry) for the rows given, kept until a scattering input changes; a
+# light edit then gathers with a few multiply-adds a lookup.
+_WEIGHTS = _LISTS + """
+layout(std430, binding = 7) writeonly buffer W { float lw[]; };
+layout(std430, binding = 8) writeonly buffer F { float factors[]; };
+void main() {
+    int o = int(gl_GlobalInvocationID.x);
+    if (o >= n_samples) return;
+    int i = rows[o];
+    vec3 d = burley_d(at(3, i));
+    vec3 wsum = vec3(0.0);
+    for (int j = offsets[i]; j < offsets[i + 1]; ++j) {
+        vec3 w = lookup_weight(j, d);
+        if (lookup_g[j] > 0.0) wsum += w;
+        lw[3 * j] = w.x; lw[3 * j + 1] = w.y; lw[3 * j + 2] = w.z;
+    }
+    vec3 weight = at(0, i);
+    vec3 front = weight * front_norm(wsum, d);
+    factors[6 * i] = front.x; factors[6 * i + 1] = front.y; factors[6 * i + 2] = front.z;
+    factors[6 * i + 3] = weight.x; factors[6 * i + 4] = weight.y;
+    factors[6 * i + 5] = weight.z;
+}
+"""
+
+_GATHER_CACHED = f"""
+#version 430
+layout(local_size_x = {LOCAL_SIZE}) in;
+layout(std430, binding = 0) readonly buffer Off {{ int offsets[]; }};
+layout(std430, binding = 1) readonly buffer LNode {{ int lookup_node[]; }};
+layout(std430, binding = 2) readonly buffer W {{ float lw[]; }};
+layout(std430, binding = 3) readonly buffer NVal {{ float node_val[]; }};
+layout(std430, binding = 4) readonly buffer Rows {{ int rows[]; }};
+layout(std430, binding = 5) writeonly buffer Out {{ float colors[]; }};
+layout(std430, binding = 6) readonly buffer LG {{ float lookup_g[]; }};
+layout(std430, binding = 7) readonly buffer F {{ float factors[]; }};
+uniform int n_samples;
+void main() {{
+    int o = int(gl_GlobalInvocationID.x);
+    if (o >= n_samples) return;
+    int i = rows[o];
+    vec3 front = vec3(0.0);
+    vec3 back = vec3(0.0);
+    for (int j = offsets[i]; j < offsets[i + 1]; ++j) {{
+        int k = lookup_node[j];
+        vec3 e = vec3(lw[3 * j], lw[3 * j + 1], lw[3 * j + 2])
+            * vec3(node_val[3 * k], node_val[3 * k + 1], node_val[3 * k + 2]);
+        if (lookup_g[j] > 0.0) front += e; else back += e;
     }}
-    // As translucency.gather_samples: normalised where the points are coarser than d.
-    vec3 t = clamp(2.0 * spacing / d - 1.0, 0.0, 1.0);
-    vec3 norm = (1.0 - t) + t / max(wsum, vec3({WSUM_MIN:.1e}));
-    vec3 c = weight * (acc * norm + back);
-    colors[3 * i] = c.x; colors[3 * i + 1] = c.y; colors[3 * i + 2] = c.z;
+    vec3 c = vec3(factors[6 * i], factors[6 * i + 1], factors[6 * i + 2]) * front
+        + vec3(factors[6 * i + 3], factors[6 * i + 4], factors[6 * i + 5]) * back;
+    colors[3 * o] = c.x; colors[3 * o + 1] = c.y; colors[3 * o + 2] = c.z;
 }}
 """
 
+#: Largest lookup-weight cache the GL twin keeps (12 bytes a lookup); beyond it every
+#: gather evaluates the profile (the same result, slower).
+WEIGHT_CACHE_BYTES = 768 * 2 ** 20
+
 
 class GLTranslucency:
-    """The pass's static lists on the GL device and its two compute programs."""
+    """The pass's static lists on the GL device and its compute programs.
 
-    def __init__(self, ctx: Any, tr: Translucency) -> None:
+    With ``cache_weights`` (and lists within :data:`WEIGHT_CACHE_BYTES`), each lookup's
+    final weight is kept per row once computed, until :meth:`colors` is called with
+    other scattering inputs: rows gathered before cost three multiply-adds a lookup,
+    the profile is evaluated only for rows not seen since the inputs changed."""
+
+    def __init__(self, ctx: Any, tr: Translucency, cache_weights: bool = True) -> None:
         self.ctx = ctx
         self.tr = tr
         self._accumulate = ctx.compute_shader(_ACCUMULATE)
         self._gather = ctx.compute_shader(_GATHER)
         i32 = lambda a: ctx.buffer(np.ascontiguousarray(a, np.int32).tobytes() or b"\0" * 4)
         f32 = lambda a: ctx.buffer(np.ascontiguousarray(a, np.float32).tobytes() or b"\0" * 4)
+        order, self._depths = depth_order(np.asarray(tr.node_left, np.int64),
+                                          np.asarray(tr.node_right, np.int64))
         self._static = {
-            "node_lo": i32(tr.node_lo), "node_hi": i32(tr.node_hi),
-            "point_area": f32(tr.point_area), "node_area": f32(tr.node_area),
+            "node_lo": i32(tr.node_lo), "node_left": i32(tr.node_left),
+            "node_right": i32(tr.node_right), "by_depth": i32(order),
+            "node_area": f32(tr.node_area),
             "offsets": i32(tr.offsets), "lookup_node": i32(tr.lookup_node),
             "lookup_dist": f32(tr.lookup_dist), "lookup_g": f32(tr.lookup_g)}
         self._point_val = ctx.buffer(reserve=max(12 * tr.points, 4))
         self._node_val = ctx.buffer(reserve=max(12 * len(tr.node_lo), 4))
         self._params = ctx.buffer(reserve=max(24 * len(tr.samples), 4))
         self._out = ctx.buffer(reserve=max(12 * len(tr.samples), 4))
+        self._rows = ctx.buffer(reserve=max(4 * len(tr.samples), 4))
+        self._params_key: bytes | None = None
+        self._weights = None  # the lookup-weight cache, when kept
+        self._weighed = np.zeros(len(tr.samples), bool)  # rows whose weights it holds
+        if cache_weights and 0 < 12 * len(tr.lookup_node) <= WEIGHT_CACHE_BYTES:
+            self._weights = ctx.buffer(reserve=12 * len(tr.lookup_node))
+            self._factors = ctx.buffer(reserve=max(24 * len(tr.samples), 4))
+            self._weigh = ctx.compute_shader(_WEIGHTS)
+            self._gather_cached = ctx.compute_shader(_GATHER_CACHED)
+        self.stats = {"rows_weighed": 0, "rows_gathered": 0}
 
-    def colors(self, point_values: np.ndarray, weight: np.ndarray, radius: np.ndarray
+    def _run(self, prog: Any, buffers: tuple, n: int) -> None:
+        for b, buf in enumerate(buffers):
+            buf.bind_to_storage_buffer(b)
+        prog["n_samples"] = n
+        if prog.get("spacing", None) is not None:
+            prog["spacing"] = float(self.tr.stats["spacing"])
+        prog.run(max(1, -(-n // LOCAL_SIZE)))
+        self.ctx.memory_barrier()
+
+    def colors(self, point_values: np.ndarray, weight: np.ndarray, radius: np.ndarray,
+               rows: np.ndarray | None = None
                ) -> np.ndarray:
-        """Per subsurface sample, the pass's RGB (as ``gather_samples(tr,
-        node_values(tr, point_values), weight, radius)``)."""
+        """Per subsurface sample (or per sample of ``rows``, indices into
+        ``tr.samples``), the pass's RGB (as ``gather_samples(tr, node_values(tr,
+        point_values), weight, radius, rows)``)."""
         tr, s = self.tr, self._static
         self._point_val.write(np.ascontiguousarray(point_values, np.float32).tobytes())
-        for b, buf in enumerate((s["node_lo"], s["node_hi"], s["point_area"],
-                                 self._point_val, s["node_area"], self._node_val)):
+        for b, buf in enumerate((s["node_lo"], s["node_left"], s["node_right"],
+                                 self._point_val, s["node_area"], self._node_val,
+                                 s["by_depth"])):
             buf.bind_to_storage_buffer(b)
-        k = len(tr.node_lo)
-        self._accumulate["n_nodes"] = k
-        self._accumulate.run(max(1, -(-k // LOCAL_SIZE)))
-        # The gather reads what the accumulation wrote through storage buffers.
-        self.ctx.memory_barrier()
-        params = np.concatenate([weight, radius], axis=1).astype(np.float32)
-        self._params.write(np.ascontiguousarray(params).tobytes())
-        for b, buf in enumerate((s["offsets"], s["lookup_node"], s["lookup_dist"],
-                                 s["node_area"], self._node_val, self._params, self._out,
-                                 s["lookup_g"])):
-            buf.bind_to_storage_buffer(b)
-        n = len(tr.samples)
-        self._gather["n_samples"] = n
-        self._gather["spacing"] = float(tr.stats["spacing"])
-        self._gather.run(max(1, -(-n // LOCAL_SIZE)))
-        self.ctx.memory_barrier()  # before the read-back
+        for first, count in self._depths:  # each depth reads the one below it
+            self._accumulate["first"] = first
+            self._accumulate["count"] = count
+            self._accumulate.run(max(1, -(-count // LOCAL_SIZE)))
+            self.ctx.memory_barrier()
+        rows = np.arange(len(tr.samples)) if rows is None else np.asarray(rows, np.int64)
+        n = len(rows)
+        if n == 0:
+            return np.zeros((0, 3), np.float32)
+        params = np.ascontiguousarray(np.concatenate([weight, radius], axis=1), np.float32)
+        key = params.tobytes()
+        if key != self._params_key:  # other scattering inputs: every weight is stale
+            self._params.write(key)
+            self._params_key = key
+            self._weighed[:] = False
+        lists = (s["offsets"], s["lookup_node"], s["lookup_dist"], s["node_area"],
+                 self._params, s["lookup_g"], self._rows)
+        self.stats["rows_gathered"] += n
+        if self._weights is None:
+            self._rows.write(np.ascontiguousarray(rows, np.int32).tobytes())
+            self._run(self._gather, lists + (self._node_val, self._out), n)
+        else:
+            new = rows[~self._weighed[rows]]
+            if len(new):
+                self._rows.write(np.ascontiguousarray(new, np.int32).tobytes())
+                self._run(self._weigh, lists + (self._weights, self._factors), len(new))
+                self._weighed[new] = True
+                self.stats["rows_weighed"] += len(new)
+            self._rows.write(np.ascontiguousarray(rows, np.int32).tobytes())
+            self._run(self._gather_cached, (s["offsets"], s["lookup_node"], self._weights,
+                                            self._node_val, self._rows, self._out,
+                                            s["lookup_g"], self._factors), n)
         return np.frombuffer(self._out.read(), np.float32)[:3 * n].reshape(n, 3).copy()
 
     def release(self) -> None:
         """Release the GL buffers and programs."""
         for buf in (*self._static.values(), self._point_val, self._node_val, self._params,
-                    self._out):
+                    self._out, self._rows):
             buf.release()
         self._accumulate.release()
         self._gather.release()
+        if self._weights is not None:
+            self._weights.release()
+            self._factors.release()
+            self._weigh.release()
+            self._gather_cached.release()
+            self._weights = None
         self._static = {}
 
 
@@ -242,13 +402,6 @@ class SessionTranslucency:
         if not lights:
             return None
         t0 = time.perf_counter()
-        e = self.irradiance(level, lights, shadows)
-        w, r = self._inputs(params)
-        if self._gl is not None:
-            got = self._gl.colors(e, w, r)
-        else:
-            got = gather_samples(self.tr, node_values(self.tr, e), w, r)
-        out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)
         keep = self._level_mask(level)
         if materials is not None:
             mine = np.zeros(len(self.bake.sample_triangle), bool)
@@ -256,7 +409,15 @@ class SessionTranslucency:
                 mb = self.bake.materials[k]
                 mine[mb.start:mb.start + mb.count] = True
             keep &= mine[self.tr.samples]
-        out[self.tr.samples[keep]] = got[keep]
+        rows = np.flatnonzero(keep)  # gather only what the level shows
+        e = self.irradiance(level, lights, shadows)
+        w, r = self._inputs(params)
+        if self._gl is not None:
+            got = self._gl.colors(e, w, r, rows)
+        else:
+            got = gather_samples(self.tr, node_values(self.tr, e), w, r, rows)
+        out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)
+        out[self.tr.samples[rows]] = got
         self.stats["translucency_passes"] += 1
         self.stats["translucency_s"] += time.perf_counter() - t0
         return out

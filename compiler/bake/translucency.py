@@ -588,25 +588,44 @@ def node_values(tr: Translucency, point_values: np.ndarray) -> np.ndarray:
     return (cum[hi] - cum[lo]) / np.maximum(tr.node_area.astype(np.float64), 1e-300)[:, None]
 
 
+def lookup_rows(tr: Translucency, rows: np.ndarray) -> np.ndarray:
+    """Indices into the lookup arrays of the samples ``rows`` (indices into
+    ``tr.samples``), row after row."""
+    rows = np.asarray(rows, np.int64)
+    lo = tr.offsets[rows].astype(np.int64)
+    counts = tr.offsets[rows + 1].astype(np.int64) - lo
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    return np.repeat(lo - starts, counts) + np.arange(int(counts.sum()))
+
+
 def gather_samples(tr: Translucency, node_vals: np.ndarray, weight: np.ndarray,
-                   radius: np.ndarray) -> np.ndarray:
+                   radius: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
     """Per subsurface shading sample, ``weight * sum over its lookups of the profile
     integrated over the node's disk times the node's E / pi`` (RGB): the numpy
-    definition of the run-time gather, the profile evaluated from the current inputs."""
+    definition of the run-time gather, the profile evaluated from the current inputs.
+    ``rows``: only these samples (indices into ``tr.samples``; their rows, in order)."""
+    if rows is None:
+        rows = np.arange(len(tr.samples))
+        which = slice(None)
+    else:
+        rows = np.asarray(rows, np.int64)
+        which = lookup_rows(tr, rows)
+    weight, radius = weight[rows], radius[rows]
     d = burley_d(radius)
-    counts = np.diff(tr.offsets)
-    owner = np.repeat(np.arange(len(tr.samples)), counts)
-    g = tr.lookup_g.astype(np.float64)
-    area = tr.node_area[tr.lookup_node].astype(np.float64)
-    dist = tr.lookup_dist.astype(np.float64)
+    counts = tr.offsets[rows + 1] - tr.offsets[rows]
+    owner = np.repeat(np.arange(len(rows)), counts)
+    lnode = tr.lookup_node[which]
+    g = tr.lookup_g[which].astype(np.float64)
+    area = tr.node_area[lnode].astype(np.float64)
+    dist = tr.lookup_dist[which].astype(np.float64)
     # The disk radius Cycles divides by (regularised as disk_mis_factor's): r / G.
     s_eff = np.sqrt(dist * dist + area / (4.0 * math.pi)) / np.maximum(np.abs(g), 1e-30)
     phi = channel_reach(s_eff, dist, d[owner])
     w = disk_weight_rows(dist, area, d[owner]) * (np.abs(g) * phi)[:, None]
     g = g[:, None]
-    contrib = w * node_vals[tr.lookup_node]
+    contrib = w * node_vals[lnode]
     facing = g > 0
-    n = len(tr.samples)
+    n = len(rows)
     front, back, wsum = np.zeros((n, 3)), np.zeros((n, 3)), np.zeros((n, 3))
     for c in range(3):
         front[:, c] = np.bincount(owner, weights=np.where(facing[:, 0], contrib[:, c], 0.0),
