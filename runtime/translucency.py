@@ -251,11 +251,13 @@ class GLTranslucency:
         self.ctx.memory_barrier()
 
     def colors(self, point_values: np.ndarray, weight: np.ndarray, radius: np.ndarray,
-               rows: np.ndarray | None = None
+               rows: np.ndarray | None = None, inputs_key: Any = None
                ) -> np.ndarray:
         """Per subsurface sample (or per sample of ``rows``, indices into
         ``tr.samples``), the pass's RGB (as ``gather_samples(tr, node_values(tr,
-        point_values), weight, radius, rows)``)."""
+        point_values), weight, radius, rows)``).  ``inputs_key``: what identifies the
+        scattering inputs for the weight cache (None: ``weight`` and ``radius``
+        themselves; a caller that fills them row by row passes a version)."""
         tr, s = self.tr, self._static
         self._point_val.write(np.ascontiguousarray(point_values, np.float32).tobytes())
         for b, buf in enumerate((s["node_lo"], s["node_left"], s["node_right"],
@@ -272,9 +274,9 @@ class GLTranslucency:
         if n == 0:
             return np.zeros((0, 3), np.float32)
         params = np.ascontiguousarray(np.concatenate([weight, radius], axis=1), np.float32)
-        key = params.tobytes()
+        self._params.write(params.tobytes())
+        key = params.tobytes() if inputs_key is None else ("key", inputs_key)
         if key != self._params_key:  # other scattering inputs: every weight is stale
-            self._params.write(key)
             self._params_key = key
             self._weighed[:] = False
         lists = (s["offsets"], s["lookup_node"], s["lookup_dist"], s["node_area"],
@@ -333,6 +335,8 @@ class SessionTranslucency:
         self._gl = GLTranslucency(ctx, self.tr) if ctx is not None else None
         self._params_key: Any = None
         self._params: tuple[np.ndarray, np.ndarray] | None = None
+        self._params_done = np.zeros(0, bool)
+        self._inputs_version = 0
         self._mats = {k for k, m in enumerate(bake.materials) if m.name in self.tr.programs}
         self._geometry: dict[str, np.ndarray] | None = None
         self._subsets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -340,13 +344,24 @@ class SessionTranslucency:
         self.stats = {"translucency_passes": 0, "translucency_s": 0.0,
                       "translucency_points_shaded": 0, "translucency_reused": 0}
 
-    def _inputs(self, params: dict) -> tuple[np.ndarray, np.ndarray]:
+    def _inputs(self, params: dict, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Weight and radius per subsurface sample, evaluated for ``rows`` where not yet
+        done since the inputs last changed (the other rows hold stale values)."""
         from lightspeed.compiler.bake.translucency import sample_parameters
 
         key = tuple(sorted((k, repr(v)) for k, v in params.items()))
+        n = len(self.tr.samples)
         if self._params is None or key != self._params_key:
-            self._params = sample_parameters(self.bake, self.tr.programs, params)
+            self._params = (np.zeros((n, 3)), np.zeros((n, 3)))
             self._params_key = key
+            self._params_done = np.zeros(n, bool)
+            self._inputs_version += 1
+        todo = rows[~self._params_done[rows]]
+        if len(todo):
+            w, r = sample_parameters(self.bake, self.tr.programs, params, rows=todo)
+            self._params[0][todo] = w
+            self._params[1][todo] = r
+            self._params_done[todo] = True
         return self._params
 
     def _level_mask(self, level: int) -> np.ndarray:
@@ -411,9 +426,9 @@ class SessionTranslucency:
             keep &= mine[self.tr.samples]
         rows = np.flatnonzero(keep)  # gather only what the level shows
         e = self.irradiance(level, lights, shadows)
-        w, r = self._inputs(params)
+        w, r = self._inputs(params, rows)
         if self._gl is not None:
-            got = self._gl.colors(e, w, r, rows)
+            got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version)
         else:
             got = gather_samples(self.tr, node_values(self.tr, e), w, r, rows)
         out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)

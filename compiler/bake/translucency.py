@@ -360,32 +360,39 @@ def subsurface_programs(programs: Mapping[str, ir.Program]) -> dict[str, ir.Prog
 
 def sample_parameters(result: Any, programs: Mapping[str, ir.Program],
                       params: Mapping[str, Any] | None = None,
-                      images: dict[str, np.ndarray] | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+                      images: dict[str, np.ndarray] | None = None,
+                      rows: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per visible subsurface shading sample (material order), the weight and radius
     (RGB each) of its material's subsurface terms, with ``params`` for the
-    editable inputs: the numpy definition of the dynamic part of the pass."""
+    editable inputs: the numpy definition of the dynamic part of the pass.  ``rows``:
+    only these samples (indices into that order), in their order."""
     from .baker import _geom_names, _images, load_images
 
-    ws, rs = [], []
+    order = subsurface_samples(result, programs)
+    pick = np.arange(len(order)) if rows is None else np.asarray(rows, np.int64)
+    want = order[pick]
+    w_out, r_out = np.zeros((len(pick), 3)), np.zeros((len(pick), 3))
     images = {} if images is None else images
     for mb in result.materials:
         prog = programs.get(mb.name)
         if prog is None or mb.count == 0:
             continue
-        a, b = mb.start, mb.start + mb.count
-        geom = geometry_inputs(result.scene, result.instances, result.sample_instance[a:b],
-                               result.sample_triangle[a:b], result.sample_bary[a:b],
+        at = np.flatnonzero((want >= mb.start) & (want < mb.start + mb.count))
+        if not len(at):
+            continue
+        idx = want[at]
+        geom = geometry_inputs(result.scene, result.instances, result.sample_instance[idx],
+                               result.sample_triangle[idx], result.sample_bary[idx],
                                _geom_names(prog))
-        env = nb.Env(n=b - a, geom=geom, params=dict(params or {}),
+        env = nb.Env(n=len(idx), geom=geom, params=dict(params or {}),
                      images=load_images(result.scene, _images(prog), images),
-                     sample_index=np.arange(a, b))
+                     sample_index=idx)
         got = nb.evaluate(prog, env)
-        ws.append(np.asarray(got["sss_weight"], np.float64).reshape(-1, 3))
-        rs.append(np.asarray(got["sss_radius"], np.float64).reshape(-1, 3))
-    if not ws:
-        return np.zeros((0, 3)), np.zeros((0, 3))
-    return np.concatenate(ws), np.concatenate(rs)
+        w_out[at] = np.broadcast_to(np.asarray(got["sss_weight"], np.float64).reshape(-1, 3),
+                                    (len(idx), 3))
+        r_out[at] = np.broadcast_to(np.asarray(got["sss_radius"], np.float64).reshape(-1, 3),
+                                    (len(idx), 3))
+    return w_out, r_out
 
 
 def subsurface_samples(result: Any, programs: Mapping[str, ir.Program]) -> np.ndarray:
