@@ -328,6 +328,8 @@ class SessionTranslucency:
 
     #: Irradiance entries kept (light x level), oldest dropped first.
     CACHE_ENTRIES = 64
+    #: Gathered results kept (lights x level x materials x inputs), oldest dropped first.
+    COLOR_ENTRIES = 16
 
     def __init__(self, bake: Any, ctx: Any = None) -> None:
         self.bake = bake
@@ -341,8 +343,10 @@ class SessionTranslucency:
         self._geometry: dict[str, np.ndarray] | None = None
         self._subsets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._irradiance: dict[Any, np.ndarray] = {}
+        self._colors: dict[Any, np.ndarray] = {}
         self.stats = {"translucency_passes": 0, "translucency_s": 0.0,
-                      "translucency_points_shaded": 0, "translucency_reused": 0}
+                      "translucency_points_shaded": 0, "translucency_reused": 0,
+                      "translucency_colors_reused": 0}
 
     def _inputs(self, params: dict, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Weight and radius per subsurface sample, evaluated for ``rows`` where not yet
@@ -389,8 +393,7 @@ class SessionTranslucency:
             self._geometry = irradiance_geometry(self.bake, self.tr)
         total = np.zeros((len(subset), 3))
         for li in lights:
-            key = (li.name, id(li.program), li.samples, stride,
-                   tuple(sorted((k, repr(v)) for k, v in li.params.items())))
+            key = (self._light_key(li), stride)
             e = self._irradiance.pop(key, None)
             if e is None:
                 e = point_irradiance(self.bake, self.tr, [li], shadows, subset,
@@ -404,10 +407,18 @@ class SessionTranslucency:
             total += e
         return total[owner]
 
+    @staticmethod
+    def _light_key(li: Any) -> tuple:
+        """What a light's contribution to the pass depends on (besides the level)."""
+        return (li.name, id(li.program), li.samples,
+                tuple(sorted((k, repr(v)) for k, v in li.params.items())))
+
     def colors(self, level: int, lights: list, params: dict, shadows: Any,
                materials: set[int] | None = None) -> np.ndarray | None:
         """RGB ``(n, 3)`` the pass adds for ``lights`` over the level's samples (None
-        when none of ``materials`` scatters below its surface)."""
+        when none of ``materials`` scatters below its surface).  The last few results
+        are kept: the light cache re-basing the lights not being edited asks again for
+        what it had (read-only arrays)."""
         import time
 
         from lightspeed.compiler.bake.translucency import gather_samples, node_values
@@ -425,14 +436,25 @@ class SessionTranslucency:
                 mine[mb.start:mb.start + mb.count] = True
             keep &= mine[self.tr.samples]
         rows = np.flatnonzero(keep)  # gather only what the level shows
-        e = self.irradiance(level, lights, shadows)
         w, r = self._inputs(params, rows)
+        ckey = (tuple(self._light_key(li) for li in lights), level,
+                None if materials is None else tuple(sorted(materials)), self._inputs_version)
+        hit = self._colors.pop(ckey, None)
+        if hit is not None:
+            self._colors[ckey] = hit
+            self.stats["translucency_colors_reused"] += 1
+            return hit
+        e = self.irradiance(level, lights, shadows)
         if self._gl is not None:
             got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version)
         else:
             got = gather_samples(self.tr, node_values(self.tr, e), w, r, rows)
         out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)
         out[self.tr.samples[rows]] = got
+        out.flags.writeable = False
+        self._colors[ckey] = out
+        while len(self._colors) > self.COLOR_ENTRIES:
+            del self._colors[next(iter(self._colors))]
         self.stats["translucency_passes"] += 1
         self.stats["translucency_s"] += time.perf_counter() - t0
         return out

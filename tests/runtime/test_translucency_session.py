@@ -96,6 +96,16 @@ def test_a_scattering_edit_gathers_again_without_shading_the_points(gl_ctx, tmp_
             ref = render_reference(back, back.scene.lights, params={SCALE: 0.2})
             err = np.abs(img[..., :3] - ref[..., :3]).max()
             assert err <= TOLERANCE * ref[..., :3].max(), (backend, err)
+            # A moved light after it: the kept irradiance and gathers of the old
+            # position must not be served again (only the other lights' are).
+            key = s.light("Key")
+            s.set_light("Key", location=tuple(float(v) + 0.3 for v in key.location))
+            for level in range(4):
+                img = s.render(level).image
+            lights = [s.light(lt.name) for lt in back.scene.lights]
+            ref = render_reference(back, lights, params={SCALE: 0.2})
+            err = np.abs(img[..., :3] - ref[..., :3]).max()
+            assert err <= TOLERANCE * ref[..., :3].max(), (backend, "moved", err)
         finally:
             s.release()
 
