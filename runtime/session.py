@@ -668,8 +668,9 @@ class Session:
         if self._translucency is not None:  # issue #16: subsurface materials only
             if self._shadow_ctx is None:
                 self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
-            extra = self._translucency.colors(level, lights, self.material_params,
-                                              self._shadow_ctx, materials)
+            extra = self._translucency.colors(
+                level, lights, self.material_params, self._shadow_ctx, materials,
+                {n: st.light for n, st in self._lights.items()})
             if extra is not None:
                 out = out + extra
         return out

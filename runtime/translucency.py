@@ -377,7 +377,8 @@ class SessionTranslucency:
             keep[mb.start:mb.start + m] = True
         return keep[self.tr.samples]
 
-    def irradiance(self, level: int, lights: list, shadows: Any) -> np.ndarray:
+    def irradiance(self, level: int, lights: list, shadows: Any,
+                   light_objects: dict | None = None) -> np.ndarray:
         """``E / pi`` (m, 3) at every point for ``lights`` at ``level`` (a coarse
         level's subset values spread over their patches), from the cache where the
         light is unchanged."""
@@ -393,11 +394,11 @@ class SessionTranslucency:
             self._geometry = irradiance_geometry(self.bake, self.tr)
         total = np.zeros((len(subset), 3))
         for li in lights:
-            key = (self._light_key(li), stride)
+            key = (self._light_key(li, light_objects), stride)
             e = self._irradiance.pop(key, None)
             if e is None:
                 e = point_irradiance(self.bake, self.tr, [li], shadows, subset,
-                                     self._geometry)[0]
+                                     self._geometry, light_objects)[0]
                 self.stats["translucency_points_shaded"] += len(subset)
             else:
                 self.stats["translucency_reused"] += 1
@@ -408,15 +409,21 @@ class SessionTranslucency:
         return total[owner]
 
     @staticmethod
-    def _light_key(li: Any) -> tuple:
-        """What a light's contribution to the pass depends on (besides the level)."""
-        return (li.name, id(li.program), li.samples,
+    def _light_key(li: Any, light_objects: dict | None = None) -> tuple:
+        """What a light's contribution to the pass depends on (besides the level): its
+        program, parameters and samples, and its cast flag and linking."""
+        lt = (light_objects or {}).get(li.name)
+        links = None if lt is None else (lt.cast_shadow, repr(lt.receivers),
+                                         repr(lt.blockers))
+        return (li.name, id(li.program), li.samples, links,
                 tuple(sorted((k, repr(v)) for k, v in li.params.items())))
 
     def colors(self, level: int, lights: list, params: dict, shadows: Any,
-               materials: set[int] | None = None) -> np.ndarray | None:
+               materials: set[int] | None = None, light_objects: dict | None = None
+               ) -> np.ndarray | None:
         """RGB ``(n, 3)`` the pass adds for ``lights`` over the level's samples (None
-        when none of ``materials`` scatters below its surface).  The last few results
+        when none of ``materials`` scatters below its surface); ``light_objects``: the
+        session's lights by name (cast flags, linking).  The last few results
         are kept: the light cache re-basing the lights not being edited asks again for
         what it had (read-only arrays)."""
         import time
@@ -437,14 +444,14 @@ class SessionTranslucency:
             keep &= mine[self.tr.samples]
         rows = np.flatnonzero(keep)  # gather only what the level shows
         w, r = self._inputs(params, rows)
-        ckey = (tuple(self._light_key(li) for li in lights), level,
+        ckey = (tuple(self._light_key(li, light_objects) for li in lights), level,
                 None if materials is None else tuple(sorted(materials)), self._inputs_version)
         hit = self._colors.pop(ckey, None)
         if hit is not None:
             self._colors[ckey] = hit
             self.stats["translucency_colors_reused"] += 1
             return hit
-        e = self.irradiance(level, lights, shadows)
+        e = self.irradiance(level, lights, shadows, light_objects)
         if self._gl is not None:
             got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version)
         else:

@@ -558,13 +558,16 @@ def point_subset(tr: Translucency, stride: int) -> tuple[np.ndarray, np.ndarray]
 
 def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightInstance],
                      shadows: Any = None, subset: np.ndarray | None = None,
-                     geometry: Mapping[str, np.ndarray] | None = None
+                     geometry: Mapping[str, np.ndarray] | None = None,
+                     light_objects: Mapping[str, Any] | None = None
                      ) -> list[np.ndarray]:
     """Per light instance, ``E / pi`` (RGB) at every irradiance point (or at the points
     ``subset``, in its order), with the light's shadows through the CPU tracer
     ``shadows`` (a ``shade.ShadowContext``; None: none) and its light linking.  Linear
     in the light, so the light cache applies.  ``geometry``: :func:`irradiance_geometry`
-    when the caller keeps it (None: computed here)."""
+    when the caller keeps it (None: computed here).  ``light_objects``: the scene
+    lights by name whose cast flag and linking apply (a session's edited ones; None:
+    the bake's)."""
     from . import shade
     from ..scene import Light
 
@@ -575,6 +578,7 @@ def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightIns
     env_geom = {"P": P, "N": N, "I": N}
     prog = _irradiance_program()
     by_name = {lt.name: lt for lt in scene.lights}
+    by_name.update(light_objects or {})
     inst = tr.point_instance[index]
     out = []
     for li in lights:

@@ -133,3 +133,27 @@ def test_coarse_levels_shade_a_subset_of_the_points(gl_ctx, tmp_path, few_points
         assert st.stats["translucency_points_shaded"] > coarse + tr.points
     finally:
         s.release()
+
+
+def test_the_pass_uses_the_session_s_light_linking_and_cast_flags(gl_ctx, few_points) -> None:
+    """The session hands its own lights to the pass (as the reference is given the
+    edited lights): their linking and cast flags apply, and they key the kept
+    irradiance, so an edit of them is not served from before."""
+    import dataclasses
+
+    from lightspeed.compiler.bake import shade
+    from lightspeed.compiler.bake.translucency import point_irradiance
+    from lightspeed.compiler.scene import LinkSet
+    from lightspeed.runtime.translucency import SessionTranslucency
+
+    result = bake(sss_scene(), BakeOptions(spp=4, resolution=RES), ctx=gl_ctx)
+    tr = result.translucency
+    key = next(lt for lt in result.scene.lights if lt.name == "Key")
+    li = next(i for i in shade.scene_lights(result.scene) if i.name == "Key")
+    lit = point_irradiance(result, tr, [li])[0]
+    unlinked = dataclasses.replace(key, receivers=LinkSet("c", exclude=["Box"]))
+    dark = point_irradiance(result, tr, [li], light_objects={"Key": unlinked})[0]
+    assert lit.max() > 0 and dark.max() == 0.0
+    no_shadow = dataclasses.replace(key, cast_shadow=False)
+    k = SessionTranslucency._light_key
+    assert k(li, {"Key": key}) != k(li, {"Key": no_shadow}) != k(li, {"Key": unlinked})
