@@ -314,11 +314,81 @@ class GLTranslucency:
         self._static = {}
 
 
+class GLIrradiance:
+    """The points' irradiance on the GL device: the pass's white Lambert
+    (``translucency.irradiance_surface``) compiled like any material, its cached
+    channels the points' geometry, shaded by the GLSL kernel with the visibility the
+    CPU tracer gives and each point's own light-sample rotation (its index, as the
+    numpy definition's ``sample_index``).  One kernel per light program, made on first
+    use; call :meth:`release`."""
+
+    def __init__(self, ctx: Any, geometry: dict[str, np.ndarray]) -> None:
+        from lightspeed.compiler.backends import glsl
+        from lightspeed.compiler.backends import numpy_backend as nb
+        from lightspeed.compiler.bake.translucency import irradiance_surface
+        from lightspeed.compiler.program import compile_material
+
+        self.ctx = ctx
+        cm = compile_material(irradiance_surface(), dynamic=())
+        m = len(geometry["P"])
+        env = nb.Env(n=m, geom={"P": geometry["P"], "N": geometry["N"], "I": geometry["N"]},
+                     sample_index=np.arange(m))
+        self._channels = np.ascontiguousarray(cm.layout.pack(cm.bake(env), m), np.float32)
+        self._surface = glsl.generate_glsl(cm.dynamic, cm.layout, "irr")
+        self._kernels: dict[int, tuple[Any, Any]] = {}
+
+    def _kernel(self, program: Any) -> tuple[Any, Any]:
+        from lightspeed.compiler.backends import glsl
+
+        got = self._kernels.get(id(program))
+        if got is None:
+            kernel = glsl.build_kernel(self._surface, [glsl.generate_light_glsl(program)],
+                                       shadows=True)
+            got = (kernel, self.ctx.compute_shader(kernel.source))
+            self._kernels[id(program)] = got
+        return got
+
+    def __call__(self, li: Any, vis: np.ndarray | None, index: np.ndarray) -> np.ndarray:
+        """``E / pi`` (n, 3) at the points ``index`` for light ``li`` with visibility
+        ``vis`` ((n, samples), None: all visible)."""
+        from lightspeed.compiler.backends.glsl import visibility_rows
+
+        kernel, prog = self._kernel(li.program)
+        index = np.asarray(index, np.int64)
+        n = len(index)
+        if n == 0:
+            return np.zeros((0, 3))
+        values = {"u_n": n, "u_out_offset": 0, "u_first_index": 0, "u_use_index": 1,
+                  "u_light_first": 0, "u_light_count": 1, "u_vis_first": 0,
+                  "u_vis_stride": n, "u_emission": 0, "u_use_base": 0, "u_scale": 1.0}
+        for name, v in values.items():
+            if name in prog:
+                prog[name].value = v
+        data = [self._channels[index], kernel.pack_lights([li]), np.zeros(3 * n, np.float32),
+                visibility_rows([li], [vis], n), np.zeros(3, np.float32),
+                index.astype(np.uint32)]
+        bufs = [self.ctx.buffer(np.ascontiguousarray(d).tobytes()) for d in data]
+        try:
+            for b, buf in enumerate(bufs):
+                buf.bind_to_storage_buffer(b)
+            prog.run(max(1, -(-n // kernel.local_size)))
+            return np.frombuffer(bufs[2].read(), np.float32).reshape(n, 3).astype(np.float64)
+        finally:
+            for buf in bufs:
+                buf.release()
+
+    def release(self) -> None:
+        """Release the kernels."""
+        for _, prog in self._kernels.values():
+            prog.release()
+        self._kernels = {}
+
+
 class SessionTranslucency:
     """The pass inside a relighting session (``Session._shade_with`` calls
     :meth:`colors` for the lights it shades): irradiance at the points per light with
-    its shadows (the CPU tracer, as the session's rays on a software GL device), the
-    accumulation and the gather on the GL device (numpy when the session has none),
+    its shadows (the CPU tracer's rays; the shading on the GL device, :class:`GLIrradiance`),
+    the accumulation and the gather on the GL device (numpy when the session has none),
     the subsurface inputs re-evaluated when a material input changes.
 
     A coarse level shades a subset of the points (``coarse_point_stride``; each value
@@ -335,6 +405,8 @@ class SessionTranslucency:
         self.bake = bake
         self.tr: Translucency = bake.translucency
         self._gl = GLTranslucency(ctx, self.tr) if ctx is not None else None
+        self._ctx = ctx
+        self._gl_points: GLIrradiance | None = None
         self._params_key: Any = None
         self._params: tuple[np.ndarray, np.ndarray] | None = None
         self._params_done = np.zeros(0, bool)
@@ -392,13 +464,15 @@ class SessionTranslucency:
         subset, owner = self._subsets[stride]
         if self._geometry is None:
             self._geometry = irradiance_geometry(self.bake, self.tr)
+        if self._gl_points is None and self._ctx is not None:
+            self._gl_points = GLIrradiance(self._ctx, self._geometry)
         total = np.zeros((len(subset), 3))
         for li in lights:
             key = (self._light_key(li, light_objects), stride)
             e = self._irradiance.pop(key, None)
             if e is None:
                 e = point_irradiance(self.bake, self.tr, [li], shadows, subset,
-                                     self._geometry, light_objects)[0]
+                                     self._geometry, light_objects, self._gl_points)[0]
                 self.stats["translucency_points_shaded"] += len(subset)
             else:
                 self.stats["translucency_reused"] += 1
@@ -471,3 +545,6 @@ class SessionTranslucency:
         if self._gl is not None:
             self._gl.release()
             self._gl = None
+        if self._gl_points is not None:
+            self._gl_points.release()
+            self._gl_points = None

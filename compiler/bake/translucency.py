@@ -29,16 +29,19 @@ Progressive levels: a coarse level shades one point in :func:`coarse_point_strid
 (as sparse as its shading samples) and each value stands for its patch of the tree
 order (:func:`point_subset`); the full level shades every point, as the reference.
 
-Limits (issue #16, left): the lists are not tiled nor compressed; the points'
-irradiance is evaluated with numpy on the CPU (the GL shading of points as extra
-samples is not done).
+The points' irradiance is shaded by the numpy backend here (the definition) and by the
+GLSL kernel in a GL session (``runtime/translucency.GLIrradiance``, the same white
+Lambert compiled like a material); shadows come from the CPU tracer in both.
+
+Limits (issue #16, left): the lists are not tiled nor compressed.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from functools import lru_cache
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -507,13 +510,23 @@ def lookups(tr: Translucency, result: Any, theta: float,
 # --------------------------------------------------------------------------- numpy definition
 
 
-def _irradiance_program() -> ir.Program:
+@lru_cache(maxsize=None)
+def irradiance_surface() -> ir.Program:
     """A white Lambert surface: its radiance is the irradiance over pi (Cycles' exit
-    BSDF, weight 1, at the exit point's normal)."""
+    BSDF, weight 1, at the exit point's normal).  The material program; the GL twin
+    compiles it like any material."""
+    white = ir.bsdf_diffuse(color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=ir.geom("N"))
+    return ir.surface_program("(translucency irradiance)", white)
+
+
+@lru_cache(maxsize=None)
+def _irradiance_program() -> ir.Program:
     from ..closures import lower_surface
 
-    white = ir.bsdf_diffuse(color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=ir.geom("N"))
-    return lower_surface(ir.surface_program("(translucency irradiance)", white))
+    return lower_surface(irradiance_surface())
+
+
+PointShader = Callable[[nb.LightInstance, "np.ndarray | None", np.ndarray], np.ndarray]
 
 
 def irradiance_geometry(result: Any, tr: Translucency) -> dict[str, np.ndarray]:
@@ -559,15 +572,17 @@ def point_subset(tr: Translucency, stride: int) -> tuple[np.ndarray, np.ndarray]
 def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightInstance],
                      shadows: Any = None, subset: np.ndarray | None = None,
                      geometry: Mapping[str, np.ndarray] | None = None,
-                     light_objects: Mapping[str, Any] | None = None
-                     ) -> list[np.ndarray]:
+                     light_objects: Mapping[str, Any] | None = None,
+                     shader: PointShader | None = None) -> list[np.ndarray]:
     """Per light instance, ``E / pi`` (RGB) at every irradiance point (or at the points
     ``subset``, in its order), with the light's shadows through the CPU tracer
     ``shadows`` (a ``shade.ShadowContext``; None: none) and its light linking.  Linear
     in the light, so the light cache applies.  ``geometry``: :func:`irradiance_geometry`
     when the caller keeps it (None: computed here).  ``light_objects``: the scene
     lights by name whose cast flag and linking apply (a session's edited ones; None:
-    the bake's)."""
+    the bake's).  ``shader(light, visibility, index)``: shades the points ``index``
+    (None: the numpy backend, the definition; ``runtime/translucency.GLIrradiance`` is
+    its GL twin)."""
     from . import shade
     from ..scene import Light
 
@@ -585,6 +600,9 @@ def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightIns
         lt = by_name.get(li.name, Light(li.name, type="SUN"))
         recv = shade.receiver_mask(scene, lt, result.instances, inst)
         vis = shade.light_visibility(shadows, scene, lt, li, P, Ng, recv, index)
+        if shader is not None:
+            out.append(np.asarray(shader(li, vis, index), np.float64))
+            continue
         env = nb.Env(n=len(index), geom=env_geom, sample_index=index)
         out.append(nb.shade(prog, env, [li], [vis], include_emission=False))
     return out
