@@ -32,7 +32,9 @@ from lightspeed.compiler.scene import Node, Socket  # noqa: E402
 
 pytestmark = pytest.mark.blender
 
-#: Principled inputs with no effect on a direct-lighting preview (see principled.py).
+#: Principled inputs that may have no effect on the preview (see principled.py): the
+#: subsurface ones where the Subsurface Weight is 0 (elsewhere the translucency pass
+#: reads Radius and Scale), the others never.
 UNMODELLED = {"Subsurface Radius", "Subsurface Scale", "Subsurface Anisotropy",
               "Subsurface IOR", "Thin Film Thickness", "Thin Film IOR", "Weight"}
 
