@@ -20,7 +20,7 @@ import numpy as np
 from . import ir
 from .backends import numpy_backend
 from .backends.numpy_backend import Env, LightInstance
-from .closures import lower_surface
+from .closures import lower_surface, subsurface_terms
 from .ir import Program
 from .passes.bindparams import BindStaticParams
 from .passes.constfold import ConstFold
@@ -91,6 +91,9 @@ def compile_material(program: Program, dynamic: Iterable[str] = (), *,
         ir.validate(program)
     lowered = lower_surface(program) if program.kind == ir.SURFACE else program
     known = {n for n, p in lowered.params().items() if p.attr("kind") == "material"}
+    sss = subsurface_terms(program) if program.kind == ir.SURFACE else None
+    if sss is not None:  # Subsurface Radius, Scale...: the translucency pass reads them
+        known |= {n for n, p in sss.params().items() if p.attr("kind") == "material"}
     for name in sorted(ctx.dynamic - known):
         ctx.warn(f"{program.name}: no editable input named '{name}'")
     optimized = PassManager(specialize_passes()).run(lowered, ctx)

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field, replace
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
@@ -529,25 +529,10 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
         if result.translucency is not None:
             timings["translucency_s"] = time.perf_counter() - t4
             diagnostics += result.translucency.diagnostics
-            _add_subsurface_inputs(mats, result.translucency.programs, options.dynamic)
     timings["total_s"] = time.perf_counter() - t0
     progress("done", 1.0)
     result.profile = meter.to_dict()
     return result
-
-
-def _add_subsurface_inputs(mats: Sequence[MaterialBake], programs: Mapping[str, ir.Program],
-                           dynamic: Sequence[str]) -> None:
-    """Editable inputs only the translucency pass reads (Subsurface Radius and Scale
-    drop out of the surface's dynamic part) stay editable: the pass evaluates its terms
-    with them at run time (``runtime/translucency.py``)."""
-    for m in mats:
-        prog = programs.get(m.name)
-        if prog is None:
-            continue
-        reads = prog.params()
-        extra = {d for d in dynamic if d.split(".", 1)[0] == m.name and d in reads}
-        m.dynamic_params = frozenset(m.dynamic_params | extra)
 
 
 #: Shading samples a static program evaluates at once: its intermediate arrays are the

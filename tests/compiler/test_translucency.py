@@ -165,3 +165,16 @@ def test_radius_and_weight_are_editable(gl_ctx, few_points) -> None:
     e = node_values(tr, sum(point_irradiance(result, tr, lights)))
     assert np.allclose(wide, gather_samples(tr, e, w, 2.0 * r), rtol=1e-9, atol=1e-12)
     assert not np.allclose(wide, base, rtol=1e-3)
+
+
+def test_scattering_inputs_stay_editable() -> None:
+    """Subsurface Radius and Scale drop out of the surface's direct lighting, but the
+    translucency pass reads them: baked as editable they stay editable, no warning."""
+    from lightspeed.compiler.frontends.blender_nodes import lower_material
+    from lightspeed.compiler.program import compile_material
+
+    radius = "Box.Principled BSDF.Subsurface Radius"
+    prog, _ = lower_material(sss_scene(), "Box", frozenset({SCALE, radius}))
+    cm = compile_material(prog, dynamic=(SCALE, radius))
+    assert cm.dynamic_params == {SCALE, radius}
+    assert not [w for w in cm.warnings if "no editable input" in w], cm.warnings
