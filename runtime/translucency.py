@@ -3,9 +3,9 @@
 
 Two compute passes over the bake's static lists: the accumulation up the hierarchy
 (each node's area-weighted mean of its points' ``E / pi``, one tree depth per dispatch
-from the leaves up: a node is the mean of its two children) and the gather (per subsurface shading sample, its lookups with
-the Burley profile evaluated from the current Radius, Scale and Weight:
-``compiler/subsurface.BURLEY_GLSL``).  Buffers are made once and released by
+from the leaves up: a node is the mean of its two children) and the gather (per
+subsurface shading sample, its lookups with the Burley profile evaluated from the
+current Radius, Scale and Weight: ``compiler/subsurface.BURLEY_GLSL``).  Buffers are made once and released by
 :meth:`GLTranslucency.release`.
 
 Each lookup's weight depends only on the scattering inputs, so the GL twin keeps the
@@ -86,17 +86,21 @@ def depth_order(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, list[t
 
 # What the gather and the weight pass share: the lists, each sample's inputs, and the
 # weight of one lookup (the profile over the node's disk, Cycles' disk factor).
-_LISTS = f"""
+# Every pass over the lookup lists: one invocation a row, its CSR range and nodes.
+_ROWS = f"""
 #version 430
 layout(local_size_x = {LOCAL_SIZE}) in;
 layout(std430, binding = 0) readonly buffer Off {{ int offsets[]; }};
 layout(std430, binding = 1) readonly buffer LNode {{ int lookup_node[]; }};
+uniform int n_samples;
+"""
+
+_LISTS = _ROWS + f"""
 layout(std430, binding = 2) readonly buffer LDist {{ float lookup_dist[]; }};
 layout(std430, binding = 3) readonly buffer NArea {{ float node_area[]; }};
 layout(std430, binding = 4) readonly buffer Params {{ float params[]; }};
 layout(std430, binding = 5) readonly buffer LG {{ float lookup_g[]; }};
 layout(std430, binding = 6) readonly buffer Rows {{ int rows[]; }};
-uniform int n_samples;
 uniform float spacing;
 {BURLEY_GLSL}
 vec3 at(int base, int i) {{ return vec3(params[base + 6 * i], params[base + 6 * i + 1],
@@ -168,34 +172,29 @@ void main() {
 }
 """
 
-_GATHER_CACHED = f"""
-#version 430
-layout(local_size_x = {LOCAL_SIZE}) in;
-layout(std430, binding = 0) readonly buffer Off {{ int offsets[]; }};
-layout(std430, binding = 1) readonly buffer LNode {{ int lookup_node[]; }};
-layout(std430, binding = 2) readonly buffer W {{ float lw[]; }};
-layout(std430, binding = 3) readonly buffer NVal {{ float node_val[]; }};
-layout(std430, binding = 4) readonly buffer Rows {{ int rows[]; }};
-layout(std430, binding = 5) writeonly buffer Out {{ float colors[]; }};
-layout(std430, binding = 6) readonly buffer LG {{ float lookup_g[]; }};
-layout(std430, binding = 7) readonly buffer F {{ float factors[]; }};
-uniform int n_samples;
-void main() {{
+_GATHER_CACHED = _ROWS + """
+layout(std430, binding = 2) readonly buffer W { float lw[]; };
+layout(std430, binding = 3) readonly buffer NVal { float node_val[]; };
+layout(std430, binding = 4) readonly buffer Rows { int rows[]; };
+layout(std430, binding = 5) writeonly buffer Out { float colors[]; };
+layout(std430, binding = 6) readonly buffer LG { float lookup_g[]; };
+layout(std430, binding = 7) readonly buffer F { float factors[]; };
+void main() {
     int o = int(gl_GlobalInvocationID.x);
     if (o >= n_samples) return;
     int i = rows[o];
     vec3 front = vec3(0.0);
     vec3 back = vec3(0.0);
-    for (int j = offsets[i]; j < offsets[i + 1]; ++j) {{
+    for (int j = offsets[i]; j < offsets[i + 1]; ++j) {
         int k = lookup_node[j];
         vec3 e = vec3(lw[3 * j], lw[3 * j + 1], lw[3 * j + 2])
             * vec3(node_val[3 * k], node_val[3 * k + 1], node_val[3 * k + 2]);
         if (lookup_g[j] > 0.0) front += e; else back += e;
-    }}
+    }
     vec3 c = vec3(factors[6 * i], factors[6 * i + 1], factors[6 * i + 2]) * front
         + vec3(factors[6 * i + 3], factors[6 * i + 4], factors[6 * i + 5]) * back;
     colors[3 * o] = c.x; colors[3 * o + 1] = c.y; colors[3 * o + 2] = c.z;
-}}
+}
 """
 
 #: Largest lookup-weight cache the GL twin keeps (12 bytes a lookup); beyond it every
@@ -231,7 +230,7 @@ class GLTranslucency:
         self._params = ctx.buffer(reserve=max(24 * len(tr.samples), 4))
         self._out = ctx.buffer(reserve=max(12 * len(tr.samples), 4))
         self._rows = ctx.buffer(reserve=max(4 * len(tr.samples), 4))
-        self._params_key: bytes | None = None
+        self._params_key: Any = None
         self._weights = None  # the lookup-weight cache, when kept
         self._weighed = np.zeros(len(tr.samples), bool)  # rows whose weights it holds
         if cache_weights and 0 < 12 * len(tr.lookup_node) <= WEIGHT_CACHE_BYTES:
@@ -273,9 +272,10 @@ class GLTranslucency:
         n = len(rows)
         if n == 0:
             return np.zeros((0, 3), np.float32)
-        params = np.ascontiguousarray(np.concatenate([weight, radius], axis=1), np.float32)
-        self._params.write(params.tobytes())
-        key = params.tobytes() if inputs_key is None else ("key", inputs_key)
+        params = np.ascontiguousarray(np.concatenate([weight, radius], axis=1),
+                                      np.float32).tobytes()
+        self._params.write(params)
+        key = params if inputs_key is None else ("key", inputs_key)
         if key != self._params_key:  # other scattering inputs: every weight is stale
             self._params_key = key
             self._weighed[:] = False
@@ -384,6 +384,28 @@ class GLIrradiance:
         self._kernels = {}
 
 
+class _Recent(dict):
+    """At most ``limit`` entries, the least recently used dropped first."""
+
+    def __init__(self, limit: int) -> None:
+        super().__init__()
+        self.limit = limit
+
+    def take(self, key: Any) -> Any:
+        """The entry for ``key`` (None when absent), now the most recent."""
+        value = self.pop(key, None)
+        if value is not None:
+            self[key] = value
+        return value
+
+    def keep(self, key: Any, value: Any) -> None:
+        """Store ``value`` as the most recent entry."""
+        self.pop(key, None)
+        self[key] = value
+        while len(self) > self.limit:
+            del self[next(iter(self))]
+
+
 class SessionTranslucency:
     """The pass inside a relighting session (``Session._shade_with`` calls
     :meth:`colors` for the lights it shades): irradiance at the points per light with
@@ -414,8 +436,9 @@ class SessionTranslucency:
         self._mats = {k for k, m in enumerate(bake.materials) if m.name in self.tr.programs}
         self._geometry: dict[str, np.ndarray] | None = None
         self._subsets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-        self._irradiance: dict[Any, np.ndarray] = {}
-        self._colors: dict[Any, np.ndarray] = {}
+        self._levels: dict[int, np.ndarray] = {}
+        self._irradiance = _Recent(self.CACHE_ENTRIES)
+        self._colors = _Recent(self.COLOR_ENTRIES)
         self.stats = {"translucency_passes": 0, "translucency_s": 0.0,
                       "translucency_points_shaded": 0, "translucency_reused": 0,
                       "translucency_colors_reused": 0}
@@ -441,13 +464,16 @@ class SessionTranslucency:
         return self._params
 
     def _level_mask(self, level: int) -> np.ndarray:
+        """Which subsurface samples ``level`` shows (static: made once per level)."""
         from lightspeed.compiler.bake.ifb import LEVELS
 
-        keep = np.zeros(len(self.bake.sample_triangle), bool)
-        for mb in self.bake.materials:
-            m = mb.count if level >= LEVELS - 1 else mb.prefix[level]
-            keep[mb.start:mb.start + m] = True
-        return keep[self.tr.samples]
+        if level not in self._levels:
+            keep = np.zeros(len(self.bake.sample_triangle), bool)
+            for mb in self.bake.materials:
+                m = mb.count if level >= LEVELS - 1 else mb.prefix[level]
+                keep[mb.start:mb.start + m] = True
+            self._levels[level] = keep[self.tr.samples]
+        return self._levels[level]
 
     def irradiance(self, level: int, lights: list, shadows: Any,
                    light_objects: dict | None = None) -> np.ndarray:
@@ -469,16 +495,14 @@ class SessionTranslucency:
         total = np.zeros((len(subset), 3))
         for li in lights:
             key = (self._light_key(li, light_objects), stride)
-            e = self._irradiance.pop(key, None)
+            e = self._irradiance.take(key)
             if e is None:
                 e = point_irradiance(self.bake, self.tr, [li], shadows, subset,
                                      self._geometry, light_objects, self._gl_points)[0]
+                self._irradiance.keep(key, e)
                 self.stats["translucency_points_shaded"] += len(subset)
             else:
                 self.stats["translucency_reused"] += 1
-            self._irradiance[key] = e  # most recent last
-            while len(self._irradiance) > self.CACHE_ENTRIES:
-                del self._irradiance[next(iter(self._irradiance))]
             total += e
         return total[owner]
 
@@ -515,14 +539,13 @@ class SessionTranslucency:
             for k in materials & self._mats:
                 mb = self.bake.materials[k]
                 mine[mb.start:mb.start + mb.count] = True
-            keep &= mine[self.tr.samples]
+            keep = keep & mine[self.tr.samples]  # not in place: the mask is kept
         rows = np.flatnonzero(keep)  # gather only what the level shows
         w, r = self._inputs(params, rows)
         ckey = (tuple(self._light_key(li, light_objects) for li in lights), level,
                 None if materials is None else tuple(sorted(materials)), self._inputs_version)
-        hit = self._colors.pop(ckey, None)
+        hit = self._colors.take(ckey)
         if hit is not None:
-            self._colors[ckey] = hit
             self.stats["translucency_colors_reused"] += 1
             return hit
         e = self.irradiance(level, lights, shadows, light_objects)
@@ -533,9 +556,7 @@ class SessionTranslucency:
         out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)
         out[self.tr.samples[rows]] = got
         out.flags.writeable = False
-        self._colors[ckey] = out
-        while len(self._colors) > self.COLOR_ENTRIES:
-            del self._colors[next(iter(self._colors))]
+        self._colors.keep(ckey, out)
         self.stats["translucency_passes"] += 1
         self.stats["translucency_s"] += time.perf_counter() - t0
         return out

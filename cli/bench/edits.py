@@ -236,19 +236,20 @@ def kind_edit(session: Any, kind: str, key: str
 
 
 def _scale_edit(session: Any) -> tuple[str | None, Callable[[int], None] | None, str]:
-    inputs = [n for n in session.editable_inputs
-              if n.rsplit(".", 1)[-1] in ("Subsurface Scale", "Scale")
-              and n.split(".", 1)[0] in session.bake.translucency.programs] \
-        if session.bake.translucency is not None else []
+    tr = session.bake.translucency
+    scales = {sock for _, sock in SCATTERING_SCALE.values()}
+    inputs = [] if tr is None else [
+        n for n in session.editable_inputs
+        if n.split(".", 1)[0] in tr.programs and n.rsplit(".", 1)[-1] in scales]
     if not inputs:
         return None, None, "the scene has no subsurface material"
     name = inputs[0]
-    node = session.bake.translucency.programs[name.split(".", 1)[0]].params()[name]
-    base = float(node.attr("default") or 0.05) or 0.05
+    baked = float(tr.programs[name.split(".", 1)[0]].params()[name].attr("default") or 0.0)
 
     def edit(r: int) -> None:  # even r: 0.75x or 1.5x the baked scale; odd r: restore
-        session.set_material_input(name, base * (0.75 if r % 4 == 0 else 1.5)
-                                   if r % 2 == 0 else base)
+        step = 0.75 if r % 4 == 0 else 1.5
+        session.set_material_input(
+            name, (baked * step if baked > 0 else 0.05 * step) if r % 2 == 0 else baked)
 
     return name, edit, EDIT_KINDS["subsurface_scale"]
 
