@@ -55,16 +55,18 @@ class PerTileShading(TiledGLBackend):
     """The alternative: shade tile by tile, each tile's samples of the prefix that no
     earlier tile of this pass shaded, compacted (one dispatch per tile and material)."""
 
-    def _segments(self, level: int, materials: set[int] | None):
+    def _segments(self, level: int, materials: set[int] | None,
+                  first_rows: dict[int, int] | None = None):
         done = np.zeros(self.n, bool)
         out = []
         for t in self.tiles:
             s = np.asarray(t.samples, np.int64)
             for k, mb in enumerate(self.bake.materials):
                 count = mb.prefix[level] if level < LEVELS - 1 else mb.count
-                if not count or (materials is not None and k not in materials):
+                first = min((first_rows or {}).get(k, 0), count)
+                if count == first or (materials is not None and k not in materials):
                     continue
-                sel = s[(s >= mb.start) & (s < mb.start + count)]
+                sel = s[(s >= mb.start + first) & (s < mb.start + count)]
                 sel = sel[~done[sel]]
                 done[sel] = True
                 if len(sel):

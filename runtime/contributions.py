@@ -158,6 +158,15 @@ class LevelContributions:
             self._units[level] = entry
         return entry
 
+    def current_units(self, level: int, light: str) -> UnitContributions | None:
+        """The unit contributions held at ``level`` if they belong to ``light`` as it is
+        now (shaded with coarse or with full shadows); None otherwise."""
+        entry = self._units[level]
+        if entry is None or entry.key not in (self.unit_key(light, False),
+                                              self.unit_key(light, True)):
+            return None
+        return entry
+
     def unit_bases(self, level: int) -> dict[Factors, UnitContribution]:
         """The factor bases held at ``level`` (for inspection; no validity check)."""
         entry = self._units[level]

@@ -141,13 +141,15 @@ class GLBackendBase:
 
     def _dispatch(self, prog, kern: glsl.GlslKernel, count: int, out_offset: int,
                   light_count: int, vis_stride: int, emission: bool,
-                  first_index: int | None = None, use_index: bool = False) -> None:
-        """Run a material kernel over ``count`` samples (buffers already bound).
+                  first_index: int | None = None, use_index: bool = False,
+                  first_row: int = 0) -> None:
+        """Run a material kernel over rows ``first_row..count`` (buffers already bound).
 
-        ``first_index``: the bake index of the first sample (its light-sample rotation;
-        default ``out_offset``); ``use_index``: the indices are in the buffer bound at 5.
+        ``first_index``: the bake index of row 0 (its light-sample rotation; default
+        ``out_offset``); ``use_index``: the indices are in the buffer bound at 5.
         """
         self._set(prog, "u_n", count)
+        self._set(prog, "u_first_row", first_row)
         self._set(prog, "u_out_offset", out_offset)
         self._set(prog, "u_first_index", out_offset if first_index is None else first_index)
         self._set(prog, "u_use_index", 1 if use_index else 0)
@@ -158,7 +160,8 @@ class GLBackendBase:
         self._set(prog, "u_emission", 1 if emission else 0)
         self._set(prog, "u_use_base", 0)
         self._set(prog, "u_scale", 1.0)
-        prog.run(group_x=(count + kern.local_size - 1) // kern.local_size)
+        rows = max(count - first_row, 0)
+        prog.run(group_x=max((rows + kern.local_size - 1) // kern.local_size, 1))
 
     # ------------------------------------------------------------------ shadows
 
@@ -354,13 +357,15 @@ class GLBackend(GLBackendBase):
 
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
               vis: Sequence[np.ndarray | None], params: dict, emission: bool,
-              materials: set[int] | None = None, coarse_vis: bool = False) -> np.ndarray:
+              materials: set[int] | None = None, coarse_vis: bool = False,
+              first_rows: dict[int, int] | None = None) -> np.ndarray:
         """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples of
         ``materials`` (indices; None: every material).
 
         ``coarse_vis``: the visibility was traced for this level's prefix only (only
-        those rows are uploaded).  Samples outside the level's prefix of each shaded
-        material are 0.
+        those rows are uploaded).  ``first_rows``: per material, the rows below it are
+        not shaded (the caller has them).  Samples outside the level's prefix of each
+        shaded material, and below its first row, are 0.
         """
         lights = list(lights)
         programs = tuple(dict.fromkeys(li.program for li in lights))
@@ -376,7 +381,8 @@ class GLBackend(GLBackendBase):
             lbuf = None
             for k, mb in enumerate(self.bake.materials):
                 count = mb.prefix[level] if level < LEVELS - 1 else mb.count
-                if count == 0 or (materials is not None and k not in materials):
+                first = min(first_rows.get(k, 0), count) if first_rows else 0
+                if count == first or (materials is not None and k not in materials):
                     continue
                 prog, kern = self._kernel(k, programs)
                 self._set_params(prog, kern, params)
@@ -403,8 +409,9 @@ class GLBackend(GLBackendBase):
                     sbuf.bind_to_storage_buffer(3)
                     stride = count
                 self.base.bind_to_storage_buffer(4)
-                self._dispatch(prog, kern, count, mb.start, len(lights), stride, emission)
-                done.append((mb.start, count))
+                self._dispatch(prog, kern, count, mb.start, len(lights), stride, emission,
+                               first_row=first)
+                done.append((mb.start + first, count - first))
             for a, count in done:  # the first read waits for every dispatch
                 self.out.read_into(out, size=count * 12, offset=a * 12, write_offset=a * 12)
         finally:

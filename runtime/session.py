@@ -249,18 +249,19 @@ class Session:
         # had: the light cache reshades old configurations to subtract them (paper 5.3).
         self._configs: dict[tuple[str, int], tuple[nb.LightInstance, Any]] = {}
         self._prefix_mask = self._level_masks()
-        self._prefix_idx: dict[int, np.ndarray] = {}
+        self._prefix_idx: dict[int | tuple[int, int], np.ndarray] = {}
         self._subset_points: dict[int, tuple[np.ndarray, dict[str, np.ndarray]]] = {}
         # Per level: the unfrozen light's colours and unit contributions, the gathered
         # images, the display's image; keyed by the graph's versions.
         self.contributions = LevelContributions(self.graph, LEVELS, self.n)
         # Cumulative counters; shadow_rays / shadow_points: rays traced and the shading
         # points they left from, shadow_uncertain: points that needed more than the
-        # first light samples (adaptive sampling).
+        # first light samples (adaptive sampling); rows_reused: shading samples a level
+        # took from the level below instead of shading them again.
         self.stats: dict[str, Any] = {"shadow_passes": 0, "shading_passes": 0,
                                       "cache_updates": 0, "rebases": 0, "nonfinite_pixels": 0,
                                       "shadow_rays": 0, "shadow_points": 0,
-                                      "shadow_uncertain": 0}
+                                      "shadow_uncertain": 0, "rows_reused": 0}
         self._gl = None
         self._maps = None
         self.backend = backend
@@ -490,6 +491,14 @@ class Session:
             self._prefix_idx[key] = np.nonzero(~self._prefix_mask[level])[0]
         return self._prefix_idx[key]
 
+    def _between_index(self, below: int, level: int) -> np.ndarray:
+        """The shading samples coarse ``level`` reads and level ``below`` does not."""
+        key = (below, level)
+        if key not in self._prefix_idx:
+            self._prefix_idx[key] = np.nonzero(self._prefix_mask[level]
+                                               & ~self._prefix_mask[below])[0]
+        return self._prefix_idx[key]
+
     def _points_at(self, idx: np.ndarray) -> dict[str, np.ndarray]:
         """The shading points at ``idx`` (a coarse level's are kept: every move asks)."""
         key = id(idx)
@@ -520,12 +529,18 @@ class Session:
         (``shadow_sampling.adaptive_visibility``: every light sample only where the
         shadow is uncertain), which the reference applies too."""
         light = vis.light
-        if (not light.cast_shadow or self.shadow_mode == "maps"
-                or not adaptable(vis.instance, self.shadow_rule)):
+        if not light.cast_shadow or self.shadow_mode == "maps":
             return self._trace(vis, None)
+        total = vis.instance.samples
+        if not adaptable(vis.instance, self.shadow_rule):
+            # A coarse level that traced every light sample (a one-sample light's
+            # refinement loop): its rows are reused, the rest traced.
+            whole = self._traced_below(vis, LEVELS - 1, total)
+            if whole is None:
+                return self._trace(vis, None)
+            return self._trace_rest(vis, whole, self._outside_index(whole), None)
         if self._neighbours is None:
             self._neighbours = PixelNeighbours(self.bake.ifb, self.n)
-        total = vis.instance.samples
         first = self.shadow_rule.first(total)
         # A coarse level that traced the same first samples (the refinement loop's 2x2
         # and per-pixel levels): its rows are reused, the rest traced.
@@ -548,6 +563,33 @@ class Session:
         self.stats["shadow_uncertain"] += res.uncertain
         self.stats["shadow_points"] += self.n
         return res.visibility
+
+    @staticmethod
+    def _traced_below(vis: LevelVisibility, level: int, samples: int) -> int | None:
+        """The highest coarse level below ``level`` that traced ``vis``'s first
+        ``samples`` light samples (None: none did)."""
+        total = vis.instance.samples
+        return max((lv for lv, part in vis.partial.items() if lv < level and part is not None
+                    and coarse_shadow_samples(lv, total) == samples), default=None)
+
+    def _trace_rest(self, vis: LevelVisibility, below: int, rest: np.ndarray,
+                    light_samples: int | None) -> np.ndarray:
+        """Coarse level ``below``'s visibility with the rows ``rest`` traced too (a new
+        array: handed-out arrays never change)."""
+        out = np.array(vis.partial[below], np.float32)
+        if len(rest):
+            out[rest] = self._trace(vis, rest, light_samples)[rest]
+        return out
+
+    def _trace_prefix(self, vis: LevelVisibility, level: int) -> np.ndarray | None:
+        """Visibility of coarse ``level``'s prefix over its first
+        :func:`coarse_shadow_samples`: a lower level's rows of the same samples are
+        reused, the rest traced (a level's prefix holds the prefixes below it)."""
+        k = coarse_shadow_samples(level, vis.instance.samples)
+        below = self._traced_below(vis, level, k)
+        if below is None:
+            return self._trace(vis, self._prefix_index(level), k)
+        return self._trace_rest(vis, below, self._between_index(below, level), k)
 
     def _trace(self, vis: LevelVisibility, idx: np.ndarray | None,
                light_samples: int | None = None) -> np.ndarray | None:
@@ -659,12 +701,15 @@ class Session:
 
     def _shade_with(self, level: int, lights: list[nb.LightInstance],
                     vis: list[np.ndarray | None], emission: bool = False,
-                    materials: set[int] | None = None, coarse_vis: bool = False
-                    ) -> np.ndarray:
+                    materials: set[int] | None = None, coarse_vis: bool = False,
+                    first_rows: dict[int, int] | None = None) -> np.ndarray:
         """Colours (n, 3) of ``lights`` over the level's samples of ``materials`` (None:
-        all); zero elsewhere.  ``coarse_vis``: ``vis`` was traced for this level only."""
+        all); zero elsewhere.  ``coarse_vis``: ``vis`` was traced for this level only;
+        ``first_rows``: per material, the rows below it are left 0 (the caller has
+        them; never a material the translucency pass reads)."""
         self.stats["shading_passes"] += 1
-        out = self._shade_surfaces(level, lights, vis, emission, materials, coarse_vis)
+        out = self._shade_surfaces(level, lights, vis, emission, materials, coarse_vis,
+                                   first_rows)
         if self._translucency is not None:  # issue #16: subsurface materials only
             if self._shadow_ctx is None:
                 self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
@@ -677,21 +722,23 @@ class Session:
 
     def _shade_surfaces(self, level: int, lights: list[nb.LightInstance],
                         vis: list[np.ndarray | None], emission: bool,
-                        materials: set[int] | None, coarse_vis: bool) -> np.ndarray:
+                        materials: set[int] | None, coarse_vis: bool,
+                        first_rows: dict[int, int] | None = None) -> np.ndarray:
         if self._gl is not None:
             return self._gl.shade(level, lights, vis, self.material_params, emission,
-                                  materials, coarse_vis)
+                                  materials, coarse_vis, first_rows)
         out = np.zeros((self.n, 3), dtype=np.float32)
         for k, mb in enumerate(self.bake.materials):
             n = self._count(mb, level)
-            if n == 0 or (materials is not None and k not in materials):
+            f = min(first_rows.get(k, 0), n) if first_rows else 0
+            if n == f or (materials is not None and k not in materials):
                 continue
-            chans = mb.layout.unpack(mb.channels[:n].astype(np.float32))
-            env = nb.Env(n=n, channels=chans, params=self.material_params,
-                         sample_index=np.arange(mb.start, mb.start + n))
-            v = [None if x is None else x[mb.start:mb.start + n] for x in vis]
-            out[mb.start:mb.start + n] = nb.shade(mb.dynamic, env, lights, v,
-                                                  include_emission=emission)
+            a, b = mb.start + f, mb.start + n
+            chans = mb.layout.unpack(mb.channels[f:n].astype(np.float32))
+            env = nb.Env(n=n - f, channels=chans, params=self.material_params,
+                         sample_index=np.arange(a, b))
+            v = [None if x is None else x[a:b] for x in vis]
+            out[a:b] = nb.shade(mb.dynamic, env, lights, v, include_emission=emission)
         return out
 
     # ------------------------------------------------------------------ graph executors
@@ -802,11 +849,17 @@ class Session:
                 **plain.params, "color": (1.0, 1.0, 1.0), "energy": 1.0, "exposure": 0.0,
                 "diffuse_factor": basis[0], "specular_factor": basis[1]},
                 samples, plain.name)
-            c = self._shade_with(level, [unit], [shade_vis], False, todo, coarse)
+            have = self._rows_from_below(level, name, basis, todo)
+            c = self._shade_with(level, [unit], [shade_vis], False, todo, coarse,
+                                 {k: rows for k, (rows, _) in have.items()})
             for k in todo:
                 mb = self.bake.materials[k]
                 m = self._count(mb, level)  # the rest is never read at this level
                 unit_c.colors[mb.start:mb.start + m] = c[mb.start:mb.start + m]
+                if k in have:
+                    rows, held = have[k]
+                    unit_c.colors[mb.start:mb.start + rows] = held[mb.start:mb.start + rows]
+                    self.stats["rows_reused"] += rows
             unit_c.shaded.update(todo)
             shaded = True
         self.stats["rescaled"] = self.stats.get("rescaled", 0) + (not shaded)
@@ -825,6 +878,35 @@ class Session:
             for basis, w in weights:
                 out[a:b] += bases[basis].colors[a:b] * w
         return out, (entry, weights)
+
+    def _rows_from_below(self, level: int, name: str, basis: Any, mats: set[int]
+                    ) -> dict[int, tuple[int, np.ndarray]]:
+        """Per material of ``mats``, the rows the level below already shaded exactly as
+        ``level`` shades them, and the colours holding them: ``{k: (rows, colours)}``.
+
+        The refinement loop renders the levels in order, and a level's samples are a
+        prefix of the next one's; for a light whose coarse levels traced and shaded every
+        light sample (one-sample lights: point, spot, sun), the level below's unit
+        colours on its prefix are this level's, bit for bit (same kernel, light record,
+        visibility and sample rotation).  Materials the translucency pass adds
+        to are left out (its coarse levels shade point subsets).
+        """
+        below = level - 1
+        entry = self.contributions.current_units(below, name) if below >= 0 else None
+        unit = None if entry is None else entry.bases.get(basis)
+        if unit is None:
+            return {}
+        samples = self._lights[name].instance.samples
+        if not entry.key[-1] and (coarse_shading_samples(below, samples) != samples
+                                  or coarse_shadow_samples(below, samples) != samples):
+            return {}  # shaded with fewer light samples or coarse shadows
+        skip = self._translucency.materials if self._translucency is not None else ()
+        out = {}
+        for k in mats & unit.shaded:
+            rows = self.bake.materials[k].prefix[below]
+            if k not in skip and rows:
+                out[k] = (rows, unit.colors)
+        return out
 
     def _run_light_cache(self, nodes: list[NodeDesc], level: int) -> None:
         t0 = time.perf_counter()

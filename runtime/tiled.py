@@ -300,25 +300,30 @@ class TiledGLBackend(GLBackendBase):
 
     # ------------------------------------------------------------------ shading
 
-    def _segments(self, level: int, materials: set[int] | None
+    def _segments(self, level: int, materials: set[int] | None,
+                  first_rows: dict[int, int] | None = None
                   ) -> list[tuple[int, slice | np.ndarray]]:
         """What to shade: per material, samples (local to the material) of the level's
-        prefix, as a slice or an index array.  Here: each prefix, once, in order."""
+        prefix from its first row on, as a slice or an index array.  Here: each prefix,
+        once, in order."""
         out = []
         for k, mb in enumerate(self.bake.materials):
             count = mb.prefix[level] if level < LEVELS - 1 else mb.count
-            if count and (materials is None or k in materials):
-                out.append((k, slice(0, count)))
+            first = min(first_rows.get(k, 0), count) if first_rows else 0
+            if count > first and (materials is None or k in materials):
+                out.append((k, slice(first, count)))
         return out
 
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
               vis: Sequence[np.ndarray | None], params: dict, emission: bool,
-              materials: set[int] | None = None, coarse_vis: bool = False) -> np.ndarray:
+              materials: set[int] | None = None, coarse_vis: bool = False,
+              first_rows: dict[int, int] | None = None) -> np.ndarray:
         """Colours ``(n, 3)`` of ``lights`` (plus emission) over the level's samples of
         ``materials`` (indices; None: every material), streamed in arena-sized chunks
         (``coarse_vis`` changes nothing here: chunks upload only the rows they shade).
 
-        Samples outside the level's prefix of each shaded material are 0.
+        Samples outside the level's prefix of each shaded material, and below its
+        ``first_rows`` entry, are 0.
         """
         lights = list(lights)
         programs = tuple(dict.fromkeys(li.program for li in lights))
@@ -328,7 +333,7 @@ class TiledGLBackend(GLBackendBase):
         rows = sum(li.samples for li in lights) if shadowed else 1  # 1: a row of ones
         lbuf = None
         try:
-            for k, sel in self._segments(level, materials):
+            for k, sel in self._segments(level, materials, first_rows):
                 mb = self.bake.materials[k]
                 prog, kern = self._kernel(k, programs)
                 self._set_params(prog, kern, params)

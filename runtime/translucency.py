@@ -358,7 +358,8 @@ class GLIrradiance:
         n = len(index)
         if n == 0:
             return np.zeros((0, 3))
-        values = {"u_n": n, "u_out_offset": 0, "u_first_index": 0, "u_use_index": 1,
+        values = {"u_n": n, "u_first_row": 0, "u_out_offset": 0, "u_first_index": 0,
+                  "u_use_index": 1,
                   "u_light_first": 0, "u_light_count": 1, "u_vis_first": 0,
                   "u_vis_stride": n, "u_emission": 0, "u_use_base": 0, "u_scale": 1.0}
         for name, v in values.items():
@@ -434,6 +435,8 @@ class SessionTranslucency:
         self._params_done = np.zeros(0, bool)
         self._inputs_version = 0
         self._mats = {k for k, m in enumerate(bake.materials) if m.name in self.tr.programs}
+        #: The materials the pass adds to (indices into ``bake.materials``).
+        self.materials = frozenset(self._mats)
         self._geometry: dict[str, np.ndarray] | None = None
         self._subsets: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         self._levels: dict[int, np.ndarray] = {}

@@ -74,7 +74,5 @@ class LevelVisibility:
             self.partial.clear()
             return self.full
         if level not in self.partial:
-            idx = session._prefix_index(level)
-            k = coarse_shadow_samples(level, self.instance.samples)
-            self.partial[level] = session._trace(self, idx, k)
+            self.partial[level] = session._trace_prefix(self, level)
         return self.partial[level]

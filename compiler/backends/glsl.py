@@ -615,7 +615,8 @@ layout(std430, binding = 2) writeonly buffer Output {{ float out_rgb[]; }};
 {shadow_decl}layout(std430, binding = 4) readonly buffer Base {{ float base_rgb[]; }};
 layout(std430, binding = 5) readonly buffer Index {{ uint index_data[]; }};
 uniform uint u_n;
-uniform uint u_out_offset;  // first output (and base) sample this dispatch writes
+uniform uint u_first_row;   // rows below it are not this dispatch's (0: all of 0..u_n)
+uniform uint u_out_offset;  // output (and base) sample of row 0
 uniform uint u_first_index;  // the bake index of this dispatch's first shading sample
 uniform int u_use_index;     // 1: the bake index of sample i is index_data[i] instead
 uniform int u_light_first;
@@ -631,7 +632,7 @@ float ls_light(int k) {{ return light_data[k]; }}
 {''.join(m.source for m in lights)}
 {s.source}
 void main() {{
-    uint i = gl_GlobalInvocationID.x;
+    uint i = gl_GlobalInvocationID.x + u_first_row;
     if (i >= u_n) return;
     {s.struct} s = {s.prepare}(i);
     vec3 P = position_{s.name}(s);
@@ -741,6 +742,7 @@ class GlslRunner:
                 v = ir.string_id(v)
             self._set(u.glsl, tuple(float(x) for x in v) if ir.is_vector(u.type) else v)
         self._set("u_n", n)
+        self._set("u_first_row", 0)
         self._set("u_out_offset", 0)
         self._set("u_light_first", first)
         self._set("u_light_count", count)

@@ -75,3 +75,39 @@ def test_full_level_reuses_the_coarse_trace_of_the_first_samples(tmp_path, gl_ct
             s.release()
     assert np.array_equal(out["refined"], out["direct"])
     assert 0 < rays["refined"] < rays["direct"], rays
+
+
+def test_each_level_shades_and_traces_only_what_the_level_below_did_not(tmp_path, gl_ctx
+                                                                         ) -> None:
+    """A moved one-sample light (the point light "Key"): each level after the 4x4 one
+    traces and shades only the shading samples its prefix adds to the level below's,
+    and gives bit for bit the image of a session that went straight to that level."""
+    sc = scene_with_panel()
+    path = str(tmp_path / "c")
+    write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
+    for backend in ("numpy", "gl"):
+        ctx = gl_ctx if backend == "gl" else None
+        refined = Session(path, backend=backend, ctx=ctx)
+        try:
+            refined.render(3)
+            refined.set_light("Key", location=(0.6, -0.7, 2.6))
+            prefix = [sum(mb.prefix[lv] for mb in refined.bake.materials) for lv in range(3)]
+            prefix.append(refined.n)
+            for lv in range(4):
+                rays0 = refined.stats["shadow_rays"]
+                reused0 = refined.stats["rows_reused"]
+                image = refined.render(lv).image
+                rays = refined.stats["shadow_rays"] - rays0
+                reused = refined.stats["rows_reused"] - reused0
+                direct = Session(path, backend=backend, ctx=ctx)
+                try:
+                    direct.render(3)
+                    direct.set_light("Key", location=(0.6, -0.7, 2.6))
+                    assert np.array_equal(image, direct.render(lv).image), (backend, lv)
+                finally:
+                    direct.release()
+                below = prefix[lv - 1] if lv else 0
+                assert rays == prefix[lv] - below, (backend, lv, rays, prefix)
+                assert reused == below, (backend, lv, reused, prefix)
+        finally:
+            refined.release()
