@@ -409,7 +409,10 @@ def terminator_offset(result: BakeResult, view_ng: np.ndarray) -> np.ndarray:
     the lift in only for light directions within its ``shadow_terminator_geometry_offset``
     (0.1, the default) of grazing; the shadow rays here have one origin per shading
     sample for every light, so the full lift is used for all of them (elsewhere it moves
-    the origin by a small fraction of a facet's size, off a convex surface).
+    the origin by a small fraction of a facet's size, off a convex surface).  Cycles'
+    per-ray blend measured against this full lift (reference vs Cycles, mean / p99
+    8-bit %): basic 0.298 / 2.75 against 0.297 / 2.75, the demo 0.396 / 3.92 both (no
+    lift: basic 0.322 / 3.92), so one origin per sample is kept.
     """
     scene = result.scene
     out = np.zeros((len(result.sample_triangle), 3))

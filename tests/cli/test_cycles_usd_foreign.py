@@ -406,11 +406,15 @@ def _cli(*args: str) -> dict:
 KNOWN_MISSES = {
     "lights-yup-cm": "mean 0.63 %, p99 5.1-5.5 % at 96x54 against 256 spp: silhouette and "
                      "shadow edges of the cube against the spot and the bright dome",
-    "scenegraph-yup-cm": "mean 0.23 %, p99 3.14 % at 96x54 against 256 spp: the contact "
-                         "shadows of the point-instanced low-poly spheres (the in-house "
-                         "reference with full shadow sampling gives the same values there: "
-                         "not the USD reading; likely the shadow-terminator lift, which "
-                         "the baker applies for every light direction)",
+    "scenegraph-yup-cm": "mean 0.23-0.25 %, p99 3.2-3.5 % at 96x54 against 256 spp (3.14 % "
+                         "against 4096 spp): contact shadows on the ground under the "
+                         "point-instanced spheres and beside the crate and the block, too "
+                         "light. The shading rate's: shadows are shaded per micro-vertex "
+                         "of 1-pixel micro-polygons (--shading-rate 0.5: 1.57 %, 0: 1.18 % "
+                         "against 4096 spp). Not the shadow-terminator lift (no lift, the "
+                         "full lift and Cycles' direction-blended lift give the same "
+                         "image within 9e-5) nor light sampling (256 light samples: "
+                         "3.14 %)",
 }
 
 
