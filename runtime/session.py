@@ -715,10 +715,19 @@ class Session:
                 self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
             extra = self._translucency.colors(
                 level, lights, self.material_params, self._shadow_ctx, materials,
-                {n: st.light for n, st in self._lights.items()})
+                {n: st.light for n, st in self._lights.items()},
+                self._point_visibility if self._gl is not None else None)
             if extra is not None:
                 out = out + extra
         return out
+
+    def _point_visibility(self, light: Light, inst: nb.LightInstance, P: np.ndarray,
+                          Ng: np.ndarray, receive: np.ndarray | None, index: np.ndarray
+                          ) -> np.ndarray | None:
+        """Shadows at the translucency pass's irradiance points ``index``, traced as
+        the surfaces' are (GL-made rays through the CPU tracer, or the GPU tracer)."""
+        return self._gl.visibility(_LightState(light, inst), {"P": P, "Ng": Ng},
+                                   self._shadow_ctx, receive, subset=True, index=index)
 
     def _shade_surfaces(self, level: int, lights: list[nb.LightInstance],
                         vis: list[np.ndarray | None], emission: bool,

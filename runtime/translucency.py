@@ -479,10 +479,12 @@ class SessionTranslucency:
         return self._levels[level]
 
     def irradiance(self, level: int, lights: list, shadows: Any,
-                   light_objects: dict | None = None) -> np.ndarray:
+                   light_objects: dict | None = None, visibility: Any = None
+                   ) -> np.ndarray:
         """``E / pi`` (m, 3) at every point for ``lights`` at ``level`` (a coarse
         level's subset values spread over their patches), from the cache where the
-        light is unchanged."""
+        light is unchanged.  ``visibility``: the session's shadow tracer at points
+        (``point_irradiance``'s; None: rays made in numpy)."""
         from lightspeed.compiler.bake.translucency import (coarse_point_stride,
                                                            irradiance_geometry,
                                                            point_irradiance, point_subset)
@@ -501,7 +503,8 @@ class SessionTranslucency:
             e = self._irradiance.take(key)
             if e is None:
                 e = point_irradiance(self.bake, self.tr, [li], shadows, subset,
-                                     self._geometry, light_objects, self._gl_points)[0]
+                                     self._geometry, light_objects, self._gl_points,
+                                     visibility)[0]
                 self._irradiance.keep(key, e)
                 self.stats["translucency_points_shaded"] += len(subset)
             else:
@@ -520,11 +523,12 @@ class SessionTranslucency:
                 tuple(sorted((k, repr(v)) for k, v in li.params.items())))
 
     def colors(self, level: int, lights: list, params: dict, shadows: Any,
-               materials: set[int] | None = None, light_objects: dict | None = None
-               ) -> np.ndarray | None:
+               materials: set[int] | None = None, light_objects: dict | None = None,
+               visibility: Any = None) -> np.ndarray | None:
         """RGB ``(n, 3)`` the pass adds for ``lights`` over the level's samples (None
         when none of ``materials`` scatters below its surface); ``light_objects``: the
-        session's lights by name (cast flags, linking).  The last few results
+        session's lights by name (cast flags, linking); ``visibility``: the session's
+        shadow tracer at the points (:meth:`irradiance`).  The last few results
         are kept: the light cache re-basing the lights not being edited asks again for
         what it had (read-only arrays)."""
         import time
@@ -551,7 +555,7 @@ class SessionTranslucency:
         if hit is not None:
             self.stats["translucency_colors_reused"] += 1
             return hit
-        e = self.irradiance(level, lights, shadows, light_objects)
+        e = self.irradiance(level, lights, shadows, light_objects, visibility)
         if self._gl is not None:
             got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version)
         else:

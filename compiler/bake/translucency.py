@@ -527,6 +527,9 @@ def _irradiance_program() -> ir.Program:
 
 
 PointShader = Callable[[nb.LightInstance, "np.ndarray | None", np.ndarray], np.ndarray]
+#: (light, instance, P, Ng, receive, index) -> visibility (n, samples) or None.
+PointVisibility = Callable[[Any, nb.LightInstance, np.ndarray, np.ndarray,
+                            "np.ndarray | None", np.ndarray], "np.ndarray | None"]
 
 
 def irradiance_geometry(result: Any, tr: Translucency) -> dict[str, np.ndarray]:
@@ -573,7 +576,8 @@ def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightIns
                      shadows: Any = None, subset: np.ndarray | None = None,
                      geometry: Mapping[str, np.ndarray] | None = None,
                      light_objects: Mapping[str, Any] | None = None,
-                     shader: PointShader | None = None) -> list[np.ndarray]:
+                     shader: PointShader | None = None,
+                     visibility: PointVisibility | None = None) -> list[np.ndarray]:
     """Per light instance, ``E / pi`` (RGB) at every irradiance point (or at the points
     ``subset``, in its order), with the light's shadows through the CPU tracer
     ``shadows`` (a ``shade.ShadowContext``; None: none) and its light linking.  Linear
@@ -582,7 +586,9 @@ def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightIns
     lights by name whose cast flag and linking apply (a session's edited ones; None:
     the bake's).  ``shader(light, visibility, index)``: shades the points ``index``
     (None: the numpy backend, the definition; ``runtime/translucency.GLIrradiance`` is
-    its GL twin)."""
+    its GL twin).  ``visibility(light, instance, P, Ng, receive, index)``: the shadows
+    at the points (None: ``shade.light_visibility`` through ``shadows``, rays made in
+    numpy; a session passes its own tracer's, rays made by the GLSL light function)."""
     from . import shade
     from ..scene import Light
 
@@ -599,7 +605,10 @@ def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightIns
     for li in lights:
         lt = by_name.get(li.name, Light(li.name, type="SUN"))
         recv = shade.receiver_mask(scene, lt, result.instances, inst)
-        vis = shade.light_visibility(shadows, scene, lt, li, P, Ng, recv, index)
+        if visibility is None:
+            vis = shade.light_visibility(shadows, scene, lt, li, P, Ng, recv, index)
+        else:
+            vis = visibility(lt, li, P, Ng, recv, index)
         if shader is not None:
             out.append(np.asarray(shader(li, vis, index), np.float64))
             continue

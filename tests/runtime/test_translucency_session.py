@@ -157,3 +157,46 @@ def test_the_pass_uses_the_session_s_light_linking_and_cast_flags(gl_ctx, few_po
     no_shadow = dataclasses.replace(key, cast_shadow=False)
     k = SessionTranslucency._light_key
     assert k(li, {"Key": key}) != k(li, {"Key": no_shadow}) != k(li, {"Key": unlinked})
+
+
+def test_the_points_shadows_are_traced_as_the_surfaces_are(gl_ctx, tmp_path,
+                                                            few_points) -> None:
+    """A GL session traces the irradiance points' shadow rays as it traces the surfaces'
+    (rays made by the GLSL light function, then its shadow device), and they are the
+    numpy definition's rays: the same irradiance, at every light and a coarse subset."""
+    from lightspeed.compiler.bake.translucency import irradiance_geometry, point_irradiance
+
+    path, result, back = _bake(gl_ctx, tmp_path, sss_scene(), "sss")
+    s = Session(path, backend="gl", ctx=gl_ctx)
+    try:
+        s.render(0)
+        called = []
+
+        def traced(*args):
+            called.append(args[0].name)
+            return s._point_visibility(*args)
+
+        tr = s.bake.translucency
+        geo = irradiance_geometry(s.bake, tr)
+        lights = [st.instance for st in s._lights.values()]
+        objs = {n: st.light for n, st in s._lights.items()}
+        for subset in (None, point_subset(tr, coarse_point_stride(0))[0]):
+            want = point_irradiance(s.bake, tr, lights, s._shadow_ctx, subset, geo, objs)
+            got = point_irradiance(s.bake, tr, lights, s._shadow_ctx, subset, geo, objs,
+                                   visibility=traced)
+            for li, a, b in zip(lights, want, got):
+                assert np.abs(a - b).max() <= 1e-6 * max(np.abs(a).max(), 1e-12), li.name
+        assert sorted(set(called)) == sorted(li.name for li in lights)
+        # The session's pass goes through the same tracer.
+        s.set_light("Key", location=tuple(np.add(s.light("Key").location, (0.1, 0.0, 0.0))))
+        before = s._translucency.stats["translucency_points_shaded"]
+        real = Session._point_visibility
+        seen = []
+        try:
+            Session._point_visibility = lambda self, *a: seen.append(a[0].name) or real(self, *a)
+            s.render(0)
+        finally:
+            Session._point_visibility = real
+        assert "Key" in seen and s._translucency.stats["translucency_points_shaded"] > before
+    finally:
+        s.release()
