@@ -197,6 +197,10 @@ void main() {
 }
 """
 
+#: Node-value accumulations the GL twin keeps (12 bytes a node each: 5.5 MB on the
+#: bench's 458k nodes), one per light set and level: a scattering edit's levels reuse
+#: the last edit's, as the irradiance did not change.
+NODE_VALUE_BUFFERS = 6
 #: Largest lookup-weight cache the GL twin keeps (12 bytes a lookup); beyond it every
 #: gather evaluates the profile (the same result, slower).
 WEIGHT_CACHE_BYTES = 768 * 2 ** 20
@@ -226,7 +230,8 @@ class GLTranslucency:
             "offsets": i32(tr.offsets), "lookup_node": i32(tr.lookup_node),
             "lookup_dist": f32(tr.lookup_dist), "lookup_g": f32(tr.lookup_g)}
         self._point_val = ctx.buffer(reserve=max(12 * tr.points, 4))
-        self._node_val = ctx.buffer(reserve=max(12 * len(tr.node_lo), 4))
+        self._spare = ctx.buffer(reserve=max(12 * len(tr.node_lo), 4))  # unkeyed calls
+        self._node_vals: dict[Any, Any] = {}  # values key -> node values, oldest first
         self._params = ctx.buffer(reserve=max(24 * len(tr.samples), 4))
         self._out = ctx.buffer(reserve=max(12 * len(tr.samples), 4))
         self._rows = ctx.buffer(reserve=max(4 * len(tr.samples), 4))
@@ -238,7 +243,7 @@ class GLTranslucency:
             self._factors = ctx.buffer(reserve=max(24 * len(tr.samples), 4))
             self._weigh = ctx.compute_shader(_WEIGHTS)
             self._gather_cached = ctx.compute_shader(_GATHER_CACHED)
-        self.stats = {"rows_weighed": 0, "rows_gathered": 0}
+        self.stats = {"rows_weighed": 0, "rows_gathered": 0, "accumulations_reused": 0}
 
     def _run(self, prog: Any, buffers: tuple, n: int) -> None:
         for b, buf in enumerate(buffers):
@@ -249,25 +254,46 @@ class GLTranslucency:
         prog.run(max(1, -(-n // LOCAL_SIZE)))
         self.ctx.memory_barrier()
 
-    def colors(self, point_values: np.ndarray, weight: np.ndarray, radius: np.ndarray,
-               rows: np.ndarray | None = None, inputs_key: Any = None
-               ) -> np.ndarray:
-        """Per subsurface sample (or per sample of ``rows``, indices into
-        ``tr.samples``), the pass's RGB (as ``gather_samples(tr, node_values(tr,
-        point_values), weight, radius, rows)``).  ``inputs_key``: what identifies the
-        scattering inputs for the weight cache (None: ``weight`` and ``radius``
-        themselves; a caller that fills them row by row passes a version)."""
-        tr, s = self.tr, self._static
+    def _node_values(self, point_values: np.ndarray, values_key: Any) -> Any:
+        """The buffer of the hierarchy's node values for ``point_values``: accumulated
+        here, or kept from a call with the same ``values_key`` (None: never kept)."""
+        if values_key is not None and values_key in self._node_vals:
+            buf = self._node_vals.pop(values_key)
+            self._node_vals[values_key] = buf  # the most recent now
+            self.stats["accumulations_reused"] += 1
+            return buf
+        if values_key is None or len(self._node_vals) < NODE_VALUE_BUFFERS:
+            buf = self._spare if values_key is None else self.ctx.buffer(
+                reserve=max(12 * len(self.tr.node_lo), 4))
+        else:  # the least recent one's buffer
+            buf = self._node_vals.pop(next(iter(self._node_vals)))
+        s = self._static
         self._point_val.write(np.ascontiguousarray(point_values, np.float32).tobytes())
-        for b, buf in enumerate((s["node_lo"], s["node_left"], s["node_right"],
-                                 self._point_val, s["node_area"], self._node_val,
-                                 s["by_depth"])):
-            buf.bind_to_storage_buffer(b)
+        for b, obj in enumerate((s["node_lo"], s["node_left"], s["node_right"],
+                                 self._point_val, s["node_area"], buf, s["by_depth"])):
+            obj.bind_to_storage_buffer(b)
         for first, count in self._depths:  # each depth reads the one below it
             self._accumulate["first"] = first
             self._accumulate["count"] = count
             self._accumulate.run(max(1, -(-count // LOCAL_SIZE)))
             self.ctx.memory_barrier()
+        if values_key is not None:
+            self._node_vals[values_key] = buf
+        return buf
+
+    def colors(self, point_values: np.ndarray, weight: np.ndarray, radius: np.ndarray,
+               rows: np.ndarray | None = None, inputs_key: Any = None,
+               values_key: Any = None) -> np.ndarray:
+        """Per subsurface sample (or per sample of ``rows``, indices into
+        ``tr.samples``), the pass's RGB (as ``gather_samples(tr, node_values(tr,
+        point_values), weight, radius, rows)``).  ``inputs_key``: what identifies the
+        scattering inputs for the weight cache (None: ``weight`` and ``radius``
+        themselves; a caller that fills them row by row passes a version);
+        ``values_key``: what identifies ``point_values`` (the last
+        :data:`NODE_VALUE_BUFFERS` accumulations are kept by it; None: accumulate)."""
+        tr = self.tr
+        node_val = self._node_values(point_values, values_key)
+        s = self._static
         rows = np.arange(len(tr.samples)) if rows is None else np.asarray(rows, np.int64)
         n = len(rows)
         if n == 0:
@@ -284,7 +310,7 @@ class GLTranslucency:
         self.stats["rows_gathered"] += n
         if self._weights is None:
             self._rows.write(np.ascontiguousarray(rows, np.int32).tobytes())
-            self._run(self._gather, lists + (self._node_val, self._out), n)
+            self._run(self._gather, lists + (node_val, self._out), n)
         else:
             new = rows[~self._weighed[rows]]
             if len(new):
@@ -294,15 +320,16 @@ class GLTranslucency:
                 self.stats["rows_weighed"] += len(new)
             self._rows.write(np.ascontiguousarray(rows, np.int32).tobytes())
             self._run(self._gather_cached, (s["offsets"], s["lookup_node"], self._weights,
-                                            self._node_val, self._rows, self._out,
+                                            node_val, self._rows, self._out,
                                             s["lookup_g"], self._factors), n)
         return np.frombuffer(self._out.read(), np.float32)[:3 * n].reshape(n, 3).copy()
 
     def release(self) -> None:
         """Release the GL buffers and programs."""
-        for buf in (*self._static.values(), self._point_val, self._node_val, self._params,
-                    self._out, self._rows):
+        for buf in (*self._static.values(), self._point_val, self._spare,
+                    *self._node_vals.values(), self._params, self._out, self._rows):
             buf.release()
+        self._node_vals = {}
         self._accumulate.release()
         self._gather.release()
         if self._weights is not None:
@@ -385,6 +412,89 @@ class GLIrradiance:
         self._kernels = {}
 
 
+class ScatteringInputs:
+    """The pass's weight and radius per subsurface sample (rows of ``tr.samples``) for
+    a session's material inputs, evaluated as a material is shaded (paper 3.2).
+
+    Each material's subsurface terms are split once (``split_scattering_inputs``, for
+    the inputs the bake left editable); their static channels are evaluated once per
+    sample, when a level first shows it, and only the dynamic part after an edit of
+    the inputs it reads (:attr:`read`).  Equals ``sample_parameters``, the numpy
+    definition, which evaluates the whole terms from the geometry every time; a
+    material whose terms cannot be split is evaluated that way.
+    """
+
+    def __init__(self, bake: Any, tr: Translucency) -> None:
+        from lightspeed.compiler.bake.translucency import split_scattering_inputs
+        from lightspeed.compiler.passes.manager import CompileError
+
+        self.bake, self.tr = bake, tr
+        samples = np.asarray(tr.samples, np.int64)
+        self._parts: list[tuple[str, int, int, Any, dict, np.ndarray]] = []
+        read: set[str] = set()
+        for mb in bake.materials:
+            prog = tr.programs.get(mb.name)
+            if prog is None:
+                continue
+            r0, r1 = np.searchsorted(samples, (mb.start, mb.start + mb.count))
+            try:
+                res = split_scattering_inputs(prog, frozenset(mb.dynamic_params))
+                read |= set(res.dynamic.params())
+            except CompileError:
+                res = None  # the definition, every time
+                read |= set(prog.params())
+            self._parts.append((mb.name, int(r0), int(r1), res, {},
+                                np.zeros(int(r1 - r0), bool)))
+        #: The material inputs the weight and radius depend on.
+        self.read = frozenset(read)
+        self._images: dict = {}
+
+    def evaluate(self, params: dict, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Weight and radius ``(len(rows), 3)`` each at ``rows`` for ``params``."""
+        from lightspeed.compiler.backends import numpy_backend as nb
+        from lightspeed.compiler.bake.baker import _geom_names, _images, load_images
+        from lightspeed.compiler.bake.geometry import geometry_inputs
+        from lightspeed.compiler.bake.translucency import sample_parameters
+
+        rows = np.asarray(rows, np.int64)
+        w_out, r_out = np.zeros((len(rows), 3)), np.zeros((len(rows), 3))
+        b = self.bake
+        for name, r0, r1, res, chans, done in self._parts:
+            at = np.flatnonzero((rows >= r0) & (rows < r1))
+            if not len(at):
+                continue
+            local = rows[at] - r0
+            if res is None:
+                w, r = sample_parameters(b, {name: self.tr.programs[name]}, params,
+                                         self._images, local)
+                w_out[at], r_out[at] = w, r
+                continue
+            new = np.unique(local[~done[local]])
+            if len(new):
+                idx = self.tr.samples[r0 + new]
+                geom = geometry_inputs(b.scene, b.instances, b.sample_instance[idx],
+                                       b.sample_triangle[idx], b.sample_bary[idx],
+                                       _geom_names(res.static))
+                env = nb.Env(n=len(idx), geom=geom, images=load_images(
+                    b.scene, _images(res.static), self._images), sample_index=idx)
+                got = nb.evaluate(res.static, env, res.layout.names)
+                for c in res.layout.channels:
+                    if c.name not in chans:
+                        chans[c.name] = np.zeros((r1 - r0,) + np.shape(got[c.name])[1:],
+                                                 np.asarray(got[c.name]).dtype)
+                    chans[c.name][new] = got[c.name]
+                done[new] = True
+            idx = self.tr.samples[rows[at]]
+            env = nb.Env(n=len(at), channels={k: v[local] for k, v in chans.items()},
+                         params=dict(params), sample_index=idx)
+            got = nb.evaluate(res.dynamic, env)
+            w_out[at] = np.broadcast_to(np.asarray(got["sss_weight"], np.float64)
+                                        .reshape(-1, 3), (len(at), 3))
+            r_out[at] = np.broadcast_to(np.asarray(got["sss_radius"], np.float64)
+                                        .reshape(-1, 3), (len(at), 3))
+        return w_out, r_out
+
+
 class _Recent(dict):
     """At most ``limit`` entries, the least recently used dropped first."""
 
@@ -433,6 +543,7 @@ class SessionTranslucency:
         self._params_key: Any = None
         self._params: tuple[np.ndarray, np.ndarray] | None = None
         self._params_done = np.zeros(0, bool)
+        self._scattering: ScatteringInputs | None = None
         self._inputs_version = 0
         self._mats = {k for k, m in enumerate(bake.materials) if m.name in self.tr.programs}
         #: The materials the pass adds to (indices into ``bake.materials``).
@@ -449,9 +560,11 @@ class SessionTranslucency:
     def _inputs(self, params: dict, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Weight and radius per subsurface sample, evaluated for ``rows`` where not yet
         done since the inputs last changed (the other rows hold stale values)."""
-        from lightspeed.compiler.bake.translucency import sample_parameters
-
-        key = tuple(sorted((k, repr(v)) for k, v in params.items()))
+        if self._scattering is None:
+            self._scattering = ScatteringInputs(self.bake, self.tr)
+        # Only the inputs the terms read: another material's edit changes nothing here.
+        key = tuple(sorted((k, repr(v)) for k, v in params.items()
+                           if k in self._scattering.read))
         n = len(self.tr.samples)
         if self._params is None or key != self._params_key:
             self._params = (np.zeros((n, 3)), np.zeros((n, 3)))
@@ -460,7 +573,7 @@ class SessionTranslucency:
             self._inputs_version += 1
         todo = rows[~self._params_done[rows]]
         if len(todo):
-            w, r = sample_parameters(self.bake, self.tr.programs, params, rows=todo)
+            w, r = self._scattering.evaluate(params, todo)
             self._params[0][todo] = w
             self._params[1][todo] = r
             self._params_done[todo] = True
@@ -533,7 +646,8 @@ class SessionTranslucency:
         what it had (read-only arrays)."""
         import time
 
-        from lightspeed.compiler.bake.translucency import gather_samples, node_values
+        from lightspeed.compiler.bake.translucency import (coarse_point_stride,
+                                                           gather_samples, node_values)
 
         if materials is not None and not (materials & self._mats):
             return None
@@ -557,7 +671,10 @@ class SessionTranslucency:
             return hit
         e = self.irradiance(level, lights, shadows, light_objects, visibility)
         if self._gl is not None:
-            got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version)
+            vkey = (tuple(self._light_key(li, light_objects) for li in lights),
+                    coarse_point_stride(level))
+            got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version,
+                                  values_key=vkey)
         else:
             got = gather_samples(self.tr, node_values(self.tr, e), w, r, rows)
         out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)

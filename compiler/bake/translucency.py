@@ -398,6 +398,24 @@ def sample_parameters(result: Any, programs: Mapping[str, ir.Program],
     return w_out, r_out
 
 
+def split_scattering_inputs(program: ir.Program, dynamic: frozenset[str]) -> Any:
+    """A material's subsurface terms (:func:`subsurface_terms`) specialized as a
+    material is (paper 3.2; ``program.specialize_passes`` then ``passes.split``): a
+    static program of the channels and a dynamic one that reads them and the
+    editable inputs ``dynamic``, with outputs ``sss_weight`` and ``sss_radius``.  A
+    session evaluates the static part once per sample and only the dynamic part after
+    an edit (a Subsurface Scale edit: one multiply per sample).  Raises
+    ``passes.manager.CompileError`` where the terms cannot be split."""
+    from ..closures import SUBSURFACE_OUTPUTS
+    from ..passes.manager import PassContext, PassManager
+    from ..passes.split import split
+    from ..program import specialize_passes
+
+    ctx = PassContext(dynamic=set(dynamic))
+    optimized = PassManager(specialize_passes()).run(program, ctx)
+    return split(optimized, ctx.analysis["dependence"], ctx, SUBSURFACE_OUTPUTS)
+
+
 def subsurface_samples(result: Any, programs: Mapping[str, ir.Program]) -> np.ndarray:
     """The ordered shading samples of the materials with subsurface terms."""
     parts = [np.arange(mb.start, mb.start + mb.count) for mb in result.materials

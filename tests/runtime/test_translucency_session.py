@@ -200,3 +200,48 @@ def test_the_points_shadows_are_traced_as_the_surfaces_are(gl_ctx, tmp_path,
         assert "Key" in seen and s._translucency.stats["translucency_points_shaded"] > before
     finally:
         s.release()
+
+
+def test_scattering_edits_reuse_the_accumulation_and_split_inputs(gl_ctx, tmp_path,
+                                                                  few_points) -> None:
+    """A scattering edit leaves the irradiance as it was: the GL twin keeps the node
+    values of each light set and level and gathers from them, and the inputs'
+    static part is evaluated once per sample (``ScatteringInputs``); every level
+    equals a session that made its node values and inputs afresh (to rounding: the
+    light cache sums the lights in another order there), and the inputs
+    equal ``sample_parameters``, the definition."""
+    from lightspeed.compiler.bake.translucency import sample_parameters
+    from lightspeed.runtime.translucency import ScatteringInputs
+
+    path, result, back = _bake(gl_ctx, tmp_path, sss_scene(), "sss", dynamic=(SCALE,))
+    tr = back.translucency
+    inputs = ScatteringInputs(back, tr)
+    assert SCALE in inputs.read
+    rows = np.arange(0, len(tr.samples), 3)
+    for scale in (0.2, 0.05):
+        got, want = inputs.evaluate({SCALE: scale}, rows), sample_parameters(
+            back, tr.programs, {SCALE: scale}, rows=rows)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1])
+    s = Session(path, backend="gl", ctx=gl_ctx)
+    try:
+        for level in range(4):
+            s.render(level)
+        gl = s._translucency._gl
+        strides = len({coarse_point_stride(level) for level in range(4)})
+        for k, scale in enumerate((0.2, 0.1, 0.15)):
+            reused = gl.stats["accumulations_reused"]
+            s.set_material_input(SCALE, scale)
+            images = [s.render(level).image for level in range(4)]
+            if k:  # the first edit accumulated the re-summed light set once per stride
+                assert gl.stats["accumulations_reused"] >= reused + strides, gl.stats
+            fresh = Session(path, backend="gl", ctx=gl_ctx)
+            try:
+                fresh.set_material_input(SCALE, scale)
+                for level in range(4):  # the light cache sums in another order there
+                    other = fresh.render(level).image
+                    err = np.abs(images[level] - other).max()
+                    assert err <= 1e-6 * np.abs(other).max(), (level, err)
+            finally:
+                fresh.release()
+    finally:
+        s.release()
