@@ -127,10 +127,7 @@ class GLBackendBase:
         prog = self._kernels[key]
         return prog, prog._ls_kernel
 
-    @staticmethod
-    def _set(prog, name: str, value: Any) -> None:
-        if name in prog:
-            prog[name].value = value
+    _set = staticmethod(glsl.set_uniform)
 
     def _set_params(self, prog, kern: glsl.GlslKernel, params: dict) -> None:
         """The material's editable inputs (their baked defaults where not edited)."""

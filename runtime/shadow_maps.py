@@ -102,7 +102,7 @@ from typing import Any
 import numpy as np
 
 from lightspeed.compiler.backends.glsl import (GlslLightModule, float_literal,
-                                               generate_light_glsl)
+                                               generate_light_glsl, set_uniform)
 from lightspeed.compiler.backends.numpy_backend import R2_STEP
 
 from . import shader_files
@@ -737,12 +737,12 @@ class ShadowMaps:
         _set(prog, "u_use_receivers", 1 if use_receivers else 0)
         _set(prog, "u_origin", view.origin)
         basis = np.asarray(view.basis, np.float32)
-        if "u_basis" in prog:
+        if prog.get("u_basis", None) is not None:
             prog["u_basis"].write(np.ascontiguousarray(basis.T).tobytes())
-        if "u_rot" in prog:
+        if prog.get("u_rot", None) is not None:
             rots = np.stack([np.asarray(r, np.float32).T for r in view.rotations])
             prog["u_rot"].write(np.ascontiguousarray(rots).tobytes())
-        if "u_slot" in prog:
+        if prog.get("u_slot", None) is not None:
             prog["u_slot"].write(np.asarray(view.slots, np.int32).tobytes())
         _set(prog, "u_res", view.resolution)
         _set(prog, "u_near", view.near)
@@ -762,6 +762,4 @@ class ShadowMaps:
         _set(prog, "u_max_slope", self.bias["max_slope"])
 
 
-def _set(prog, name: str, value: Any) -> None:
-    if name in prog:  # unused uniforms are optimised away
-        prog[name].value = value
+_set = set_uniform  # unused uniforms are optimised away

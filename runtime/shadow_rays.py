@@ -39,7 +39,7 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from lightspeed.compiler.backends.glsl import GlslLightModule, float_literal
+from lightspeed.compiler.backends.glsl import GlslLightModule, float_literal, set_uniform
 from lightspeed.compiler.bake.shade import RAY_SHORTEN, RAY_TNEAR
 
 from . import shader_files
@@ -602,9 +602,7 @@ class GpuLightRays:
             self._unused = None
 
 
-def _set(prog: Any, name: str, value: Any) -> None:
-    if name in prog:  # unused uniforms are optimised away
-        prog[name].value = value
+_set = set_uniform  # unused uniforms are optimised away
 
 
 def _dispatch(prog: Any, count: int, local_size: int) -> None:

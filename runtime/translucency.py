@@ -378,7 +378,7 @@ class GLIrradiance:
     def __call__(self, li: Any, vis: np.ndarray | None, index: np.ndarray) -> np.ndarray:
         """``E / pi`` (n, 3) at the points ``index`` for light ``li`` with visibility
         ``vis`` ((n, samples), None: all visible)."""
-        from lightspeed.compiler.backends.glsl import visibility_rows
+        from lightspeed.compiler.backends.glsl import set_uniform, visibility_rows
 
         kernel, prog = self._kernel(li.program)
         index = np.asarray(index, np.int64)
@@ -390,8 +390,7 @@ class GLIrradiance:
                   "u_light_first": 0, "u_light_count": 1, "u_vis_first": 0,
                   "u_vis_stride": n, "u_emission": 0, "u_use_base": 0, "u_scale": 1.0}
         for name, v in values.items():
-            if name in prog:
-                prog[name].value = v
+            set_uniform(prog, name, v)
         data = [self._channels[index], kernel.pack_lights([li]), np.zeros(3 * n, np.float32),
                 visibility_rows([li], [vis], n), np.zeros(3, np.float32),
                 index.astype(np.uint32)]

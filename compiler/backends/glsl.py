@@ -693,6 +693,15 @@ def visibility_rows(lights: Sequence[LightInstance],
 
 
 
+def set_uniform(prog: Any, name: str, value: Any) -> None:
+    """Set uniform ``name`` of a moderngl program if the program has it (the GLSL
+    compiler drops unused ones).  One dictionary look-up: ``name in prog`` walks every
+    member, which at a dozen uniforms a dispatch was a tenth of a small edit's time."""
+    member = prog.get(name, None)
+    if member is not None:
+        member.value = value
+
+
 @dataclass
 class GlslRunner:
     """Compiles a :class:`GlslKernel` with moderngl and runs it; call :meth:`release`.
@@ -721,8 +730,7 @@ class GlslRunner:
             self._program = None
 
     def _set(self, name: str, value: Any) -> None:
-        if name in self._program:  # unused uniforms are optimised away
-            self._program[name].value = value
+        set_uniform(self._program, name, value)
 
     def run(self, channels: np.ndarray, n: int, lights: Sequence[LightInstance],
             params: Mapping[str, Any] | None = None,
