@@ -544,9 +544,7 @@ class Session:
         first = self.shadow_rule.first(total)
         # A coarse level that traced the same first samples (the refinement loop's 2x2
         # and per-pixel levels): its rows are reused, the rest traced.
-        reuse = max((lv for lv, part in vis.partial.items()
-                     if part is not None and coarse_shadow_samples(lv, total) == first),
-                    default=None)
+        reuse = self._traced_below(vis, LEVELS - 1, first)
 
         def trace(idx: np.ndarray | None, k: int) -> np.ndarray | None:
             if idx is not None or k != first or reuse is None:
