@@ -24,6 +24,7 @@ from .common import (MM_PER_TENTH_METRE, NS, SUN_ANGLE_SCALE, SUN_INTENSITY_SCAL
                      as_rgb, check_geometry, from_gf, unique_key)
 from .implicit import IMPLICIT_TYPES, ImplicitError, tessellate, vertex_normals
 from .materials import PreviewSurfaceReader
+from .tangents import add_needed_tangents
 
 __all__ = ["read_foreign", "ForeignReader", "StageCamera", "stage_camera"]
 
@@ -248,6 +249,8 @@ class ForeignReader(PreviewSurfaceReader):
             self.read_instance(prim)
         for prim in found["instancers"]:
             self.read_point_instancer(prim)
+        # MikkTSpace for the UV maps the normal maps read, as Cycles computes them.
+        add_needed_tangents(self.snap, self.diag)
         for prim in lights:
             lt = self.read_light(prim)
             if lt is not None:

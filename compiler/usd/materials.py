@@ -1,8 +1,8 @@
 """UsdPreviewSurface materials and their UsdUVTexture / UsdPrimvarReader /
 UsdTransform2d inputs, read as Blender's importer builds them (a Principled BSDF node
-tree with Image Texture, UV Map, Mapping, Vector Math and Separate Color nodes): the
-material half of :class:`~lightspeed.compiler.usd.foreign.ForeignReader`, which mixes
-:class:`PreviewSurfaceReader` in."""
+tree with Image Texture, UV Map, Mapping, Vector Math, Separate Color and Normal Map
+nodes): the material half of :class:`~lightspeed.compiler.usd.foreign.ForeignReader`,
+which mixes :class:`PreviewSurfaceReader` in."""
 
 from __future__ import annotations
 
@@ -64,6 +64,14 @@ def _mapping_node(name: str, location: tuple[float, ...], rotation: tuple[float,
                         _sock("Scale", "VECTOR", tuple(scale))],
                 outputs=[_sock("Vector", "VECTOR", (0.0, 0.0, 0.0))],
                 settings={"vector_type": "POINT"})
+
+
+def _normal_map_node(name: str) -> Node:
+    return Node(name=name, type="ShaderNodeNormalMap",
+                inputs=[_sock("Strength", "VALUE", 1.0),
+                        _sock("Color", "RGBA", (0.5, 0.5, 1.0, 1.0))],
+                outputs=[_sock("Normal", "VECTOR", (0.0, 0.0, 0.0))],
+                settings={"space": "TANGENT", "uv_map": ""})
 
 
 def _set_input(node: Node, key: str, value: Any) -> None:
@@ -172,10 +180,7 @@ class PreviewSurfaceReader:
             feed(tex, out_name, False, "Alpha")
         _, tex, _ = source("normal", None)
         if tex is not None:
-            # Blender builds a tangent-space Normal Map node here; its tangents (MikkTSpace
-            # of the UV map) are not computed for foreign meshes yet.
-            self.diag.append(f"material <{prim.GetPath()}>: normal map <{tex.GetPath()}> "
-                             f"ignored (tangents of USD meshes are not computed)")
+            self.read_normal_map(prim, tree, tex)
         if int(as_float(source("useSpecularWorkflow", 0)[0], 0)):
             self.diag.append(f"material <{prim.GetPath()}>: specular workflow read as "
                              f"metallic/roughness")
@@ -185,13 +190,40 @@ class PreviewSurfaceReader:
         self.snap.materials[name] = out
         return name
 
+    def read_normal_map(self, mat_prim: Usd.Prim, tree: NodeTree, tex: UsdShade.Shader) -> None:
+        """The nodes Blender's importer makes of a UsdUVTexture on ``normal`` (measured
+        with bpy 5.0.1): a tangent-space Normal Map node (the mesh's render UV map,
+        strength 1) into the Principled BSDF's Normal, fed by the image (Non-Color
+        unless ``sRGB``).  Blender reads the usual encoding (rgb scale 2 and bias -1,
+        or scale and bias at their fallbacks 1 and 0) as the Normal Map node's own;
+        any other scale or bias (an alpha off its fallback counts too) becomes a
+        Multiply Add of their rgb and a second one of 0.5 and 0.5, which turns the
+        decoded vector back into the node's [0, 1] encoding."""
+        nm = unique_key("Normal Map", {n.name for n in tree.nodes})
+        tree.nodes.append(_normal_map_node(nm))
+        _link(tree, nm, "Normal", "Principled BSDF", "Normal")
+        scale, bias = (self.vec4(tex, k, fb) for k, fb in (("scale", 1.0), ("bias", 0.0)))
+        into = (nm, "Color")
+        if (scale != (1.0,) * 4 or bias != (0.0,) * 4) and \
+                (scale[:3] != (2.0,) * 3 or bias[:3] != (-1.0,) * 3):
+            vm = unique_key("Vector Math", {n.name for n in tree.nodes})
+            tree.nodes.append(_vector_math_node(vm, "MULTIPLY_ADD", scale[:3], bias[:3]))
+            back = unique_key("Vector Math", {n.name for n in tree.nodes})
+            tree.nodes.append(_vector_math_node(back, "MULTIPLY_ADD", (0.5,) * 3, (0.5,) * 3))
+            _link(tree, vm, "Vector", back, "Vector")
+            _link(tree, back, "Vector", nm, "Color")
+            into = (vm, "Vector")
+        img, _ = self.read_texture(mat_prim, tree, tex, False, scale_bias=False)
+        _link(tree, img, "Color", *into)
+
     def read_texture(self, mat_prim: Usd.Prim, tree: NodeTree, tex: UsdShade.Shader,
-                     color: bool) -> tuple[str, tuple[str, str]]:
+                     color: bool, scale_bias: bool = True) -> tuple[str, tuple[str, str]]:
         """Add the nodes Blender's importer makes of a UsdUVTexture: an Image Texture
         (wrapS as its extension, sourceColorSpace as the image's colour space), a Vector
         Math multiply-add after it when scale or bias is authored, and before it a UV Map
         and a Mapping node for a UsdTransform2d.  Returns the Image Texture node's name
-        and the (node, socket) its rgb comes out of."""
+        and the (node, socket) its rgb comes out of (``scale_bias=False``: the caller
+        applies scale and bias, as for normal maps)."""
         where = f"material <{mat_prim.GetPath()}>"
         f = tex.GetInput("file")
         asset = f.Get(self.time) if f else None
@@ -236,7 +268,7 @@ class PreviewSurfaceReader:
         tree.nodes.append(_image_node(node_name, img_key, _WRAP_TO_EXTENSION.get(wrap, "REPEAT")))
         rgb = (node_name, "Color")
         scale, bias = (self.vec4(tex, k, fb) for k, fb in (("scale", 1.0), ("bias", 0.0)))
-        if scale != (1.0,) * 4 or bias != (0.0,) * 4:
+        if scale_bias and (scale != (1.0,) * 4 or bias != (0.0,) * 4):
             # Blender: Color * scale.rgb + bias.rgb in a Vector Math node; alpha untouched.
             vm = unique_key("Vector Math", {n.name for n in tree.nodes})
             tree.nodes.append(_vector_math_node(vm, "MULTIPLY_ADD", scale[:3], bias[:3]))

@@ -251,6 +251,108 @@ def textured_stage(path: str, variant: str = "zup-m") -> None:
     st.GetRootLayer().Save()
 
 
+def normal_image(path: str, size: int = 64, cells: int = 4) -> None:
+    """A tangent-space normal map (8-bit PNG, ``n * 0.5 + 0.5``): ``cells`` x ``cells``
+    round bumps per tile, the normals of the height field ``h = 0.5 - 0.5 cos(2 pi r)``
+    in each cell (x along u, y along v, z out)."""
+    import OpenImageIO as oiio
+
+    y, x = (np.mgrid[0:size, 0:size] + 0.5) / size * cells
+    fx, fy = x % 1.0 - 0.5, y % 1.0 - 0.5
+    r = np.hypot(fx, fy)
+    slope = np.where(r < 0.5, 0.35 * np.pi * np.sin(2.0 * np.pi * r), 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        gx, gy = (np.where(r > 0, slope * f / r, 0.0) for f in (fx, fy))
+    n = np.stack([-gx, -gy, np.ones_like(gx)], axis=-1)
+    n /= np.linalg.norm(n, axis=-1, keepdims=True)
+    # image rows run top to bottom, v bottom to top
+    buf = oiio.ImageBuf(np.ascontiguousarray(n[::-1] * 0.5 + 0.5, dtype=np.float32))
+    buf.set_write_format(oiio.UINT8)
+    buf.write(path)
+
+
+def _normal_mapped(st: Usd.Stage, path: str, image: str, color: tuple[float, float, float],
+                   scale: tuple | None = None, bias: tuple | None = None,
+                   tiles: float = 1.0) -> UsdShade.Material:
+    """A UsdPreviewSurface whose ``normal`` is a UsdUVTexture of ``image`` (raw), with
+    ``tiles`` repeats of it over the st square (a UsdTransform2d)."""
+    mat = _material(st, path, color, 0.35)
+    surf = UsdShade.Shader(st.GetPrimAtPath(path + "/Surface"))
+    reader = UsdShade.Shader.Define(st, path + "/St")
+    reader.CreateIdAttr("UsdPrimvarReader_float2")
+    reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+    st_out = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    if tiles != 1.0:
+        xf = UsdShade.Shader.Define(st, path + "/Place")
+        xf.CreateIdAttr("UsdTransform2d")
+        xf.CreateInput("in", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
+        xf.CreateInput("scale", Sdf.ValueTypeNames.Float2).Set(Gf.Vec2f(tiles, tiles))
+        st_out = xf.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+    tex = UsdShade.Shader.Define(st, path + "/Bumps")
+    tex.CreateIdAttr("UsdUVTexture")
+    tex.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(image)
+    tex.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(st_out)
+    tex.CreateInput("wrapS", Sdf.ValueTypeNames.Token).Set("repeat")
+    tex.CreateInput("wrapT", Sdf.ValueTypeNames.Token).Set("repeat")
+    tex.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set("raw")
+    if scale is not None:
+        tex.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*scale))
+        tex.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*bias))
+    surf.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(
+        tex.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+    return mat
+
+
+def normalmap_stage(path: str, variant: str = "zup-m", grazing: bool = False) -> None:
+    """Tangent-space normal maps, Z up in metres: a ground quad of round bumps (the
+    usual encoding: scale 2 and bias -1 authored), and a turned box with UV seams and
+    face normals whose bumps are written with green flipped (scale (2, -2, 2), bias
+    (-1, 1, -1): Blender's Multiply Add pair); a rect light raking from the left (about
+    70 degrees up) and a sun.  Under a grazing key (``grazing=True``: 10 degrees up)
+    Cycles is darker (brightness -10 %, mean 1.44 %, p99 7.8 %; the in-house reference
+    at shading rate 0 gives the preview's image), most likely by its bump-map
+    correction of bumped diffuse, which the baker does not model (docs/usd.md), so the
+    set lights the bumps from higher."""
+    normal_image(os.path.join(os.path.dirname(os.path.abspath(path)), "bumps.png"))
+    st = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
+    UsdGeom.SetStageMetersPerUnit(st, 1.0)
+    world = UsdGeom.Xform.Define(st, "/World")
+    st.SetDefaultPrim(world.GetPrim())
+    ground = _quad(st, "/World/Ground", [(-3, -2, 0), (3, -2, 0), (3, 4, 0), (-3, 4, 0)],
+                   [(0, 0), (1, 0), (1, 1), (0, 1)])
+    floor = _normal_mapped(st, "/World/Looks/Floor", "bumps.png", (0.6, 0.55, 0.5),
+                           scale=(2, 2, 2, 2), bias=(-1, -1, -1, -1), tiles=3.0)
+    box = _box_mesh(st, "/World/Box", (1.0, 1.0, 1.0), hard=True)
+    box.AddTranslateOp().Set(Gf.Vec3d(0.9, 0.6, 0.5))
+    box.AddRotateZOp().Set(35.0)
+    UsdGeom.PrimvarsAPI(box).CreatePrimvar(
+        "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.faceVarying).Set(
+        [Gf.Vec2f(*t) for i in range(6) for t in
+         ((i / 6, 0), ((i + 1) / 6, 0), ((i + 1) / 6, 1), (i / 6, 1))])
+    crate = _normal_mapped(st, "/World/Looks/Crate", "bumps.png", (0.2, 0.35, 0.6),
+                           scale=(2, -2, 2, 1), bias=(-1, 1, -1, 0))
+    for prim, mat in ((ground, floor), (box, crate)):
+        UsdShade.MaterialBindingAPI.Apply(prim.GetPrim()).Bind(mat)
+    key = UsdLux.RectLight.Define(st, "/World/Key")
+    key.CreateIntensityAttr(12.0)
+    key.CreateWidthAttr(1.5)
+    key.CreateHeightAttr(1.0)
+    key.AddTranslateOp().Set(Gf.Vec3d(-3.5, 1.0, 0.8) if grazing else Gf.Vec3d(-1.0, 0.5, 3.0))
+    key.AddRotateXYZOp().Set(Gf.Vec3d(0, -75 if grazing else -20, 0))
+    sun = UsdLux.DistantLight.Define(st, "/World/Sun")
+    sun.CreateIntensityAttr(0.5)
+    sun.AddRotateXYZOp().Set(Gf.Vec3d(40, 30, 0))
+    cam = UsdGeom.Camera.Define(st, "/World/Cam")
+    cam.CreateFocalLengthAttr(0.35)
+    cam.CreateHorizontalApertureAttr(0.36)
+    cam.CreateVerticalApertureAttr(0.2025)
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 1000))
+    cam.AddTranslateOp().Set(Gf.Vec3d(0, -3.5, 2.2))
+    cam.AddRotateXOp().Set(62)
+    st.GetRootLayer().Save()
+
+
 def _box_mesh(st: Usd.Stage, path: str, size: tuple[float, float, float],
               hard: bool = False) -> UsdGeom.Mesh:
     """An explicit box mesh centred on its origin: without normals (Blender shades it
@@ -392,7 +494,8 @@ def motion_stage(path: str, variant: str = "zup-m") -> None:
 STAGES = {"issue-yup-cm": (foreign_stage, "yup-cm"), "issue-zup-m": (foreign_stage, "zup-m"),
           "lights-yup-cm": (lights_stage, "yup-cm"), "textures-zup-m": (textured_stage, "zup-m"),
           "scenegraph-yup-cm": (scenegraph_stage, "yup-cm"),
-          "motion-zup-m": (motion_stage, "zup-m")}
+          "motion-zup-m": (motion_stage, "zup-m"),
+          "normalmap-zup-m": (normalmap_stage, "zup-m")}
 
 
 def _cli(*args: str) -> dict:

@@ -19,9 +19,10 @@ TOL = 1e-6
 #: What is compared on each node kind: Blender property names, and input identifiers.
 SETTINGS = {"ShaderNodeTexImage": ("extension", "interpolation"),
             "ShaderNodeVectorMath": ("operation",), "ShaderNodeMapping": ("vector_type",),
-            "ShaderNodeUVMap": ("uv_map",)}
+            "ShaderNodeUVMap": ("uv_map",), "ShaderNodeNormalMap": ("space", "uv_map")}
 INPUTS = {"ShaderNodeVectorMath": ("Vector_001", "Vector_002"),
-          "ShaderNodeMapping": ("Location", "Rotation", "Scale")}
+          "ShaderNodeMapping": ("Location", "Rotation", "Scale"),
+          "ShaderNodeNormalMap": ("Strength",)}
 
 
 def _values(v) -> tuple[float, ...]:
@@ -219,3 +220,102 @@ def test_float_input_textures_are_blenders(tmp_path) -> None:
              if (c := _blender_chain(mat, "Principled BSDF", s))}
     assert {"ShaderNodeSeparateColor", "ShaderNodeTexImage", "ShaderNodeVectorMath"} <= kinds
     assert bpy.data.images["third.png"].colorspace_settings.name == "Non-Color"
+
+
+# --------------------------------------------------------------------------- normal maps
+
+#: Normal-map materials: (scale, bias) of the normal texture (None: not authored), its
+#: colour space, whether a diffuse texture with its own scale and bias comes first.
+NORMAL_CASES = {"Plain": (None, "auto", False), "Usual": (((2,) * 4, (-1,) * 4), "raw", False),
+                "Flipped": (((2, -2, 2, 1), (-1, 1, -1, 0)), "auto", True),
+                "AlphaOnly": (((1,) * 4, (0, 0, 0, 0.5)), "sRGB", False),
+                "Unit": (((1,) * 4, (0,) * 4), "raw", True)}
+
+
+def _normal_stage(path: str) -> None:
+    st = Usd.Stage.CreateNew(path)
+    UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
+    for i, (name, (sb, space, diffuse)) in enumerate(NORMAL_CASES.items()):
+        mesh = UsdGeom.Mesh.Define(st, f"/W/Q{i}")
+        mesh.CreatePointsAttr([(2 * i, 0, 0), (2 * i + 1, 0, 0), (2 * i + 1, 1, 0),
+                               (2 * i, 1, 0)])
+        mesh.CreateFaceVertexCountsAttr([4])
+        mesh.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+        UsdGeom.PrimvarsAPI(mesh).CreatePrimvar(
+            "st", Sdf.ValueTypeNames.TexCoord2fArray, UsdGeom.Tokens.vertex).Set(
+            [(0, 0), (1, 0), (1, 1), (0, 1)])
+        mat = UsdShade.Material.Define(st, f"/W/{name}")
+        surf = UsdShade.Shader.Define(st, f"/W/{name}/S")
+        surf.CreateIdAttr("UsdPreviewSurface")
+        reader = UsdShade.Shader.Define(st, f"/W/{name}/R")
+        reader.CreateIdAttr("UsdPrimvarReader_float2")
+        reader.CreateInput("varname", Sdf.ValueTypeNames.Token).Set("st")
+        uv = reader.CreateOutput("result", Sdf.ValueTypeNames.Float2)
+
+        def tex(tname: str, file: str, space_: str, sb_) -> UsdShade.Shader:
+            t = UsdShade.Shader.Define(st, f"/W/{name}/{tname}")
+            t.CreateIdAttr("UsdUVTexture")
+            t.CreateInput("file", Sdf.ValueTypeNames.Asset).Set(file)
+            t.CreateInput("st", Sdf.ValueTypeNames.Float2).ConnectToSource(uv)
+            t.CreateInput("sourceColorSpace", Sdf.ValueTypeNames.Token).Set(space_)
+            if sb_:
+                t.CreateInput("scale", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*sb_[0]))
+                t.CreateInput("bias", Sdf.ValueTypeNames.Float4).Set(Gf.Vec4f(*sb_[1]))
+            return t
+
+        if diffuse:
+            d = tex("D", "d.png", "sRGB", ((0.5,) * 4, (0.1,) * 4))
+            surf.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).ConnectToSource(
+                d.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+        n = tex("N", f"n{i}.png", space, sb)
+        surf.CreateInput("normal", Sdf.ValueTypeNames.Normal3f).ConnectToSource(
+            n.CreateOutput("rgb", Sdf.ValueTypeNames.Float3))
+        mat.CreateSurfaceOutput().ConnectToSource(surf.ConnectableAPI(), "surface")
+        UsdShade.MaterialBindingAPI.Apply(mesh.GetPrim()).Bind(mat)
+    st.GetRootLayer().Save()
+
+
+@pytest.fixture(scope="module")
+def normal_trees(tmp_path_factory) -> dict:
+    import OpenImageIO as oiio
+    import numpy as np
+
+    d = tmp_path_factory.mktemp("normals")
+    for name in ["d.png"] + [f"n{i}.png" for i in range(len(NORMAL_CASES))]:
+        buf = oiio.ImageBuf(np.full((4, 4, 3), (0.5, 0.5, 1.0), np.float32))
+        buf.set_write_format(oiio.UINT8)
+        buf.write(str(d / name))
+    path = str(d / "normals.usda")
+    _normal_stage(path)
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.wm.usd_import(filepath=path)
+    snap = read_usd(path)
+    return {"snap": snap, "trees": {m.name: (_blender_tree(m), _our_tree(snap, m.name))
+                                    for m in bpy.data.materials}}
+
+
+@pytest.mark.parametrize("material", sorted(NORMAL_CASES))
+def test_normal_map_nodes_are_blenders(normal_trees, material) -> None:
+    theirs, ours = normal_trees["trees"][material]
+    assert ours["links"] == theirs["links"]
+    assert set(ours["nodes"]) == set(theirs["nodes"])
+    for name, (kind, d) in theirs["nodes"].items():
+        our_kind, od = ours["nodes"][name]
+        assert our_kind == kind, name
+        assert od["settings"] == d["settings"], name
+        assert od.get("colorspace") == d.get("colorspace"), name
+        for key, want in d["inputs"].items():
+            assert od["inputs"][key] == pytest.approx(want, abs=TOL), (name, key)
+
+
+def test_normal_maps_cover_both_forms_and_get_tangents(normal_trees) -> None:
+    """Blender's pair appears exactly where scale/bias are neither absent nor the usual
+    (2, -1); every normal-mapped mesh gets tangents of its render UV map, and no
+    diagnostic says a normal map was ignored."""
+    pairs = {m: sum(lk[2:] == ("Normal Map", "Color") and
+                    t[0]["nodes"][lk[0]][0] == "ShaderNodeVectorMath" for lk in t[0]["links"])
+             for m, t in normal_trees["trees"].items()}
+    assert pairs == {"Plain": 0, "Usual": 0, "Flipped": 1, "AlphaOnly": 1, "Unit": 0}
+    snap = normal_trees["snap"]
+    assert all(set(m.tangents) == {"st"} for m in snap.meshes.values())
+    assert not [d for d in snap.diagnostics if "normal map" in d]
