@@ -312,6 +312,44 @@ def eval_sheen(lobe: Node, sh: Shading) -> Node:
     return ir.select(ir.and_(ir.gt(nl, 0.0), ir.gt(nv, 0.0)), value, _zero_color())
 
 
+# --------------------------------------------------------------------------- bump shadowing
+
+
+#: Lobes Cycles counts as diffuse (``CLOSURE_IS_BSDF_DIFFUSE``: diffuse, Oren-Nayar,
+#: sheen, translucent): the bump shadowing term also softens their terminator.
+BUMP_SOFTENED = ("bsdf_diffuse", "bsdf_oren_nayar", "bsdf_sheen", "bsdf_translucent")
+#: Cycles' GGX roughness of the softening per ``tan^2`` of the normal's deviation.
+BUMP_ALPHA2_PER_TAN2 = 0.125
+
+
+def bump_shadowing(n: Node, ns: Node, L: Node, softened: bool) -> Node:
+    """Cycles' ``bump_shadowing_term`` for a lobe whose normal ``n`` is not the smooth
+    shading normal ``ns`` (a bump or normal map), toward the light ``L``; Blender's
+    default, bump map correction on (after Conty Estevez et al., "A Microfacet-Based
+    Shadowing Function to Solve the Bump Terminator Problem").
+
+    A light on the other side of the smooth surface than the bumped normal sees
+    (``dot(ns, L) dot(ns, n) dot(n, L) < 0``) is cut: otherwise a bumped lobe lights
+    the back of opaque geometry.  For :data:`BUMP_SOFTENED` lobes the rest is scaled by
+    the GGX shadowing ``G1(alpha2, |dot(ns, L)|)``, ``alpha2 = saturate(0.125 tan^2)`` of
+    the normal's deviation: a bumped diffuse surface darkens toward the smooth
+    terminator instead of ending in a hard line.
+    """
+    cos_si = ir.dot(ns, L)
+    cos_sn = ir.dot(ns, n)
+    cut = ir.lt(cos_si * cos_sn * ir.dot(n, L), 0.0)
+    if not softened:
+        return ir.select(cut, 0.0, 1.0)
+    cos_i = ir.abs_(cos_si)
+    cos_d = ir.abs_(cos_sn)
+    alpha2 = ir.saturate(BUMP_ALPHA2_PER_TAN2 * (1.0 / (cos_d * cos_d) - 1.0))
+    tan2_i = ir.maximum(1.0 / (cos_i * cos_i) - 1.0, 0.0)
+    g1 = 1.0 / (1.0 + 0.5 * (ir.sqrt(1.0 + alpha2 * tan2_i) - 1.0))
+    g1 = ir.select(ir.lt(cos_i, 1e-6), 0.0, g1)
+    g1 = ir.select(ir.or_(ir.ge(cos_d, 1.0), ir.ge(cos_i, 1.0)), 1.0, g1)
+    return ir.select(cut, 0.0, g1)
+
+
 #: Lobe evaluators: op -> (class, model building ``BSDF * cos`` as IR, without weight).
 LOBES: dict[str, tuple[str, Callable[[Node, Shading], Node] | None]] = {
     "bsdf_diffuse": (DIFFUSE, eval_diffuse),
@@ -411,10 +449,13 @@ def _sum(terms: list[Node]) -> Node:
     return total
 
 
-def lower_closure(closure: Node) -> dict[str, Node]:
+def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str, Node]:
     """The lowered outputs (``direct``, ``emission``, ``transparency``, ``holdout``) of one
-    closure tree, evaluated against ``light_input(...)``."""
+    closure tree, evaluated against ``light_input(...)``.  ``shading_normal``: the
+    normal every node sees as N (Cycles' ``sd->N``; default ``geom("N")``): a lobe with
+    another normal gets :func:`bump_shadowing`."""
     sh = Shading(V=ir.geom("I"), L=ir.light_input("L"))
+    ns = ir.geom("N") if shading_normal is None else shading_normal
     by_class: dict[str, list[Node]] = {k: [] for k in (DIFFUSE, GLOSSY, EMISSIVE,
                                                          TRANSPARENT, HOLDOUT)}
     for w, lobe in flatten(closure):
@@ -424,6 +465,9 @@ def lower_closure(closure: Node) -> dict[str, Node]:
         with ir.origin_scope(lobe.origin or ir.Origin()):
             if model is not None:
                 value = model(lobe, sh)
+                n = _arg(lobe, "N")
+                if n != ns:  # Cycles skips the term where the normals are equal
+                    value = value * bump_shadowing(n, ns, sh.L, lobe.op in BUMP_SOFTENED)
             elif lobe.op == "holdout":
                 value = ir.const((1.0, 1.0, 1.0), COLOR)
             else:
@@ -473,14 +517,21 @@ def subsurface_terms(program: Program) -> Program | None:
 SHADING_OUTPUTS = ("direct", "emission", "P")
 
 
+#: An optional output of a surface program: the normal its nodes see as N when it is
+#: not ``geom("N")`` (Cycles' displacement as bump replaces ``sd->N`` itself); consumed
+#: by :func:`lower_surface`.
+SHADING_NORMAL = "shading_normal"
+
+
 def lower_surface(program: Program) -> Program:
     """A material program (``surface`` closure, ...) as a lowered program (see module doc)."""
     if program.kind not in (ir.SURFACE, "generic"):
         raise ir.IRError(f"lower_surface expects a surface program, got '{program.kind}'")
-    outs = dict(lower_closure(program.output("surface")))
+    ns = program.output(SHADING_NORMAL) if program.has_output(SHADING_NORMAL) else None
+    outs = dict(lower_closure(program.output("surface"), ns))
     outs["P"] = ir.geom("P")
     for name, node in program.outputs:
-        if name != "surface":
+        if name not in ("surface", SHADING_NORMAL):
             if node.type == ir.CLOSURE:
                 raise ir.IRError(f"output '{name}' of '{program.name}' is a closure")
             outs[name] = node

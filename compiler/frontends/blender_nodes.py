@@ -59,6 +59,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping
 
 from .. import ir, nodelib
+from ..closures import SHADING_NORMAL
 from ..default_nodes import default_material
 from ..ir import CLOSURE, COLOR, FLOAT, VEC3, Program
 from ..ir import Node as IRNode
@@ -717,7 +718,8 @@ def lower_material(snapshot: SceneSnapshot, material_name: str,
         lw.diagnostics.append(Diagnostic(material_name, "", "no Material Output node: the "
                                                             "surface is black"))
         surface = ir.closure_none()
-    else:
+    bumped = None
+    if out is not None:
         with ir.origin_scope(material_name, out.name):
             surface = lw.shader(scope, out, "Surface")
             for key, what in (("Volume", "volume shaders"), ("Thickness", "thickness")):
@@ -734,6 +736,9 @@ def lower_material(snapshot: SceneSnapshot, material_name: str,
                 prog = ir.Program("s", (("s", surface),))
                 surface = ir.substitute(prog, {ir.geom("N"): bumped}).output("s")
     program = ir.surface_program(material_name, surface)
+    if bumped is not None:  # sd->N itself is bumped: no bump shadowing against it
+        program = Program(program.name, program.outputs + ((SHADING_NORMAL, bumped),),
+                          program.kind, program.meta)
     _warn_unused_editable(lw, material_name, tree, program)
     return program, lw.diagnostics
 

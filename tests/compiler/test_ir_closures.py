@@ -211,3 +211,76 @@ def test_sheen_is_finite_and_non_negative() -> None:
         out = direct(ir.bsdf_sheen(ir.color(1, 1, 1), N_GEOM, r), Z, unit([0.7, 0, 0.3]), d)
         assert np.all(np.isfinite(out)) and np.all(out >= 0)
         assert (out[:, 0] * dw).sum() < 1.0
+
+
+def _cycles_bump_shadowing(ns, n, L, diffuse: bool) -> np.ndarray:
+    """Cycles' bump_shadowing_term transcribed per direction (float64, the definition
+    this test holds the IR to)."""
+    out = np.empty(len(L))
+    for k in range(len(L)):
+        cos_si, cos_sn, cos_ni = ns[k] @ L[k], ns[k] @ n[k], n[k] @ L[k]
+        if cos_si * cos_sn * cos_ni < 0.0:
+            out[k] = 0.0
+            continue
+        if not diffuse:
+            out[k] = 1.0
+            continue
+        cos_i, cos_d = abs(cos_si), abs(cos_sn)
+        if cos_d >= 1.0 or cos_i >= 1.0:
+            out[k] = 1.0
+        elif cos_i < 1e-6:
+            out[k] = 0.0
+        else:
+            alpha2 = min(max(0.125 * (1.0 / cos_d ** 2 - 1.0), 0.0), 1.0)
+            lam = 0.5 * (math.sqrt(1.0 + alpha2 * max(1.0 / cos_i ** 2 - 1.0, 0.0)) - 1.0)
+            out[k] = 1.0 / (1.0 + lam)
+    return out
+
+
+def test_bump_shadowing_matches_cycles_and_only_bumped_lobes_pay() -> None:
+    """A lobe whose normal is not the smooth shading normal (a bump or normal map) is
+    cut where the light is below the smooth surface and, for diffuse lobes, softened
+    toward the smooth terminator, as Cycles' bump_shadowing_term; an unbumped lobe
+    and a displacement-as-bump surface (whose N is the bumped one) get no term."""
+    rng = np.random.default_rng(7)
+    k = 4000
+    ns = unit(rng.normal(size=(k, 3)) * [0.2, 0.2, 1.0] + [0, 0, 1.0])
+    n = unit(ns + rng.normal(size=(k, 3)) * 0.4)  # up to ~40 degrees off
+    L = unit(rng.normal(size=(k, 3)))
+    V = unit(ns + [0.3, 0.0, 0.5])
+    # A bumped normal: normalize(N + P), with P carrying the bump (n - ns).
+    bumped_n = ir.normalize(N_GEOM + ir.geom("P"))
+    for op, diffuse in (("bsdf_diffuse", True), ("bsdf_ggx", False)):
+        lobe = (ir.bsdf_diffuse(color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=bumped_n)
+                if diffuse else ir.bsdf_ggx(color=ir.const((1.0, 1.0, 1.0), ir.COLOR),
+                                            N=bumped_n, alpha_x=ir.const(0.3)))
+        flat = (ir.bsdf_diffuse(color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=N_GEOM)
+                if diffuse else ir.bsdf_ggx(color=ir.const((1.0, 1.0, 1.0), ir.COLOR),
+                                            N=N_GEOM, alpha_x=ir.const(0.3)))
+        low = closures.lower_surface(ir.surface_program("T", lobe))
+        env = nb.Env(n=k, geom={"N": ns, "I": V, "P": n - ns},
+                     light={"L": L, "radiance": np.ones((k, 3)), "visibility": np.ones(k),
+                            "diffuse_factor": np.ones(k), "specular_factor": np.ones(k)})
+        got = nb.evaluate(low, env)["direct"][:, 0].astype(np.float64)
+        # The lobe alone, with the geometry normal replaced by the bumped one.
+        env_plain = nb.Env(n=k, geom={"N": n, "I": V, "P": np.zeros((k, 3))},
+                           light=env.light)
+        plain = nb.evaluate(closures.lower_surface(ir.surface_program("T", flat)),
+                            env_plain)["direct"][:, 0].astype(np.float64)
+        want = plain * _cycles_bump_shadowing(ns, n, L, diffuse)
+        assert np.allclose(got, want, rtol=2e-5, atol=1e-6), (op, np.abs(got - want).max())
+        term = _cycles_bump_shadowing(ns, n, L, diffuse)
+        lit = plain > 0
+        assert (term[lit] == 0).any(), op  # light below the smooth surface is cut
+        if diffuse:
+            assert ((term[lit] > 0) & (term[lit] < 0.999)).any()  # and softened
+        # Unbumped: the lowered program has no term (nothing a scene does not need).
+        flat_low = closures.lower_surface(ir.surface_program("T", flat))
+        assert "abs" not in {m.op for m in flat_low.nodes}, op
+    # Displacement as bump: every node sees the bumped normal as N, Cycles' sd->N.
+    lobe = ir.bsdf_diffuse(color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=bumped_n)
+    prog = ir.Program("T", (("surface", lobe), (closures.SHADING_NORMAL, bumped_n)),
+                      ir.SURFACE)
+    low = closures.lower_surface(prog)
+    assert not low.has_output(closures.SHADING_NORMAL)
+    assert "abs" not in {m.op for m in low.nodes}
