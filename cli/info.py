@@ -27,9 +27,10 @@ def cmd_info(args: argparse.Namespace) -> int:
              f"{st.get('shading_samples_kept')}",
              "  material                 samples  dynamic  varying  unique  ops(static/dyn)"]
     detail = st.get("detail") or {}  # content-adaptive dicing (issue #14)
-    refined = {name: f"  refined {100 * dm['refined_static']:.0f}% static, "
-                     f"{100 * dm['refined_glossy']:.0f}% glossy of {dm['micro_polygons']} "
-                     f"micro-polygons" for name, dm in detail.get("materials", {}).items()}
+    refined = {name: "  refined " + ", ".join(
+        f"{100 * dm.get(f'refined_{r}', 0.0):.0f}% {r}" for r in ("static", "glossy", "contact"))
+        + f" of {dm['micro_polygons']} micro-polygons"
+        for name, dm in detail.get("materials", {}).items()}
     for name, ms in st.get("materials", {}).items():
         lines.append(f"  {name[:24]:24} {ms['samples']:8d} {ms['channels_dynamic']:8d} "
                      f"{ms['channels_varying']:8d} {ms['channels_unique']:7d}  "
@@ -38,6 +39,10 @@ def cmd_info(args: argparse.Namespace) -> int:
         lines.append(f"  detail tolerance {detail['tolerance']:g}: {detail['hits_refined']} of "
                      f"{detail['hits']} hits refined, {detail['hits_finer']} on finer "
                      f"micro-vertices, {detail['evaluated_points']} points evaluated")
+        if "refined" in detail:  # micro-triangles per reason (caches before: none)
+            lines.append("  micro-polygons refined: " + ", ".join(
+                f"{n} {r}" for r, n in detail["refined"].items())
+                + f" ({detail.get('probe_rays', 0)} contact probe rays)")
     needs = m.get("needs", {})
     lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in needs.items() if k != "report"))
     if "report" in needs:  # what the scene needed, pass by pass, and what it cost

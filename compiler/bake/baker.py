@@ -431,15 +431,22 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
                 return out
 
         detail = None  # content-adaptive dicing (issue #14): only where diced
+        contact, shadows = None, None
         if options.detail_tolerance > 0 and options.shading_rate > 0:
             from .detail import material_values
 
             detail = material_values(scene, instances, names, compiled, image_cache)
-        vis: Visibility = run_hider(ctx, scene, HiderOptions(
-            spp=options.spp, shading_rate=options.shading_rate, max_layers=options.max_layers,
-            opacity_threshold=options.opacity_threshold, seed=options.seed,
-            detail_tolerance=options.detail_tolerance), opacity=opacity,
-            meter=meter, detail=detail, detail_groups=names)
+            contact, shadows = _contact_probe(scene)
+        try:
+            vis: Visibility = run_hider(ctx, scene, HiderOptions(
+                spp=options.spp, shading_rate=options.shading_rate,
+                max_layers=options.max_layers, opacity_threshold=options.opacity_threshold,
+                seed=options.seed, detail_tolerance=options.detail_tolerance),
+                opacity=opacity, meter=meter, detail=detail, detail_groups=names,
+                contact=contact)
+        finally:
+            if shadows is not None:
+                shadows.release()  # the render builds its own from the cache
     timings["visibility_s"] = time.perf_counter() - t1
     if len(vis.sample_triangle) == 0:
         # Nothing to relight: say so instead of failing inside the IFB or channel packing.
@@ -533,6 +540,26 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
     progress("done", 1.0)
     result.profile = meter.to_dict()
     return result
+
+
+def _contact_probe(scene: SceneSnapshot) -> tuple[Callable | None, Any]:
+    """The contact criterion's ray probe (``detail.ContactFn``) over the scene's shadow
+    casters through the CPU tracer (one shadow context, built here: the bake has no
+    other), and that context, to release after the hider; (None, None) when there is no
+    shadow geometry.  The probe ignores lights (they move after the bake) and treats
+    transparent casters as opaque."""
+    from . import shade
+
+    shadows = shade.shadow_context(scene, world=True)
+    if shadows is None or shadows.geometry.triangle_count == 0:
+        return None, None
+
+    def contact(P: np.ndarray, Ng: np.ndarray, D: np.ndarray, distance: np.ndarray
+                ) -> np.ndarray:
+        o, d, tmax = shade.shadow_rays(P, Ng, D, distance)
+        return shadows.rays().transmittance(o, d, tmax) < 0.5
+
+    return contact, shadows
 
 
 #: Shading samples a static program evaluates at once: its intermediate arrays are the

@@ -17,19 +17,30 @@ whether that interpolation is good enough, and otherwise refines it down to the 
   interpolation would smear or miss it.  Such a micro-triangle is diced finer (by a
   power of two up to :data:`GLOSSY_MAX_SPLIT`) and each hit takes the nearest finer
   micro-vertex alone: a highlight is point-sampled, not smeared, and the finer vertices
-  are shared by its hits in every pass.
+  are shared by its hits in every pass;
+* *contact*: other geometry lies close above it -- a ray from its centre, on the side
+  of the surface that faces the viewer, in one of :data:`CONTACT_DIRECTIONS` (low
+  elevations all around the normal) meets a shadow caster within
+  :data:`CONTACT_REACH` times the micro-triangle's own world-space size (its longest
+  edge, from its corners' positions).  Shadows are computed per micro-vertex and
+  interpolated, so a contact shadow a micro-polygon or two wide (an object resting on a
+  floor, a crate beside a wall) would be blurred and too light.  Such a micro-triangle
+  is diced :data:`CONTACT_SPLIT` times finer and each hit takes the nearest finer
+  micro-vertex, as a glossy one does.  The probe is the baker's CPU ray tracer (a
+  :data:`ContactFn`); a scene with nothing close to anything pays only its rays.
 
-Neither holds on flat walls and smooth diffuse objects, which keep the floor rate.  In
-a micro-triangle refined for static detail each hit is evaluated too and *coalesced*
-(the paper's visibility compression): a hit whose static values agree with a corner (or
-the centre) within the tolerance uses that micro-vertex alone, the corner its
-interpolation weight favours; only a hit that agrees with none takes the nearest
-micro-vertex of its triangle diced :data:`STATIC_SPLIT` times finer.  Every reference
+None holds on flat walls and smooth diffuse objects away from others, which keep the
+floor rate.  In a micro-triangle refined for static detail each hit is evaluated too
+and *coalesced* (the paper's visibility compression): a hit whose static values agree
+with a corner (or the centre) within the tolerance uses that micro-vertex alone, the
+corner its interpolation weight favours; only a hit that agrees with none takes the
+nearest micro-vertex of its triangle diced :data:`STATIC_SPLIT` times finer.  Every reference
 is a point of the dice grid (the hider's keys), so refined hits are shading samples like
 any other: each hit's weights still sum to one, a pixel's entries to its coverage, and
 the same keys give the same samples in every pass (deterministic; the reference renders
 the same samples).  The decision is made once per micro-triangle (cached with its
-centre), so all its hits, in every pass, agree.
+centre), so all its hits, in every pass, agree; a micro-triangle with several reasons
+is counted under the first of :data:`REASONS`.
 """
 
 from __future__ import annotations
@@ -40,7 +51,7 @@ from typing import Callable
 import numpy as np
 
 #: Why a micro-triangle was refined (the order of the codes stored per centre).
-REASONS = ("static", "glossy")
+REASONS = ("static", "glossy", "contact")
 #: The glossy criterion refines where the highlight (the wider of the GGX alpha and the
 #: smallest light's angular radius, radians) is narrower than this share of the
 #: reflection directions' spread over the micro-triangle.
@@ -64,6 +75,49 @@ STATIC_SPLIT = 4
 #: 0.55 / 8.2; 4 only where the spread is over 5.7 highlight widths (below): 43.7k,
 #: 0.57 / 8.2.
 GLOSSY_MAX_SPLIT = 4
+#: The contact criterion looks this many micro-triangle sizes (longest edge, world
+#: space) away from the centre for other geometry.  Measured on the USD stages of
+#: ``tests/cli/test_cycles_usd_foreign.py`` (96x54, against 4096 spp; split 2, the
+#: directions below): scenegraph (fixed rate 6119 samples, 0.232 / 3.14): reach 2:
+#: 8001, 0.178 / 1.96; 3: 9089, 0.163 / 1.57; 4: 9997, 0.164 / 1.57.  lights (5124,
+#: 0.633 / 5.49): reach 2: 5793, 0.602 / 4.71; 3: 6270, 0.581 / 4.31; 4: 6749, 0.551 /
+#: 4.31.  On the bundled scenes (``bench/detail_bench.py``, 160x90, default bake's
+#: samples as a multiple of the fixed rate's, against Cycles 2048 spp): reach 3: basic
+#: 1.46x, 0.40 / 3.53, textured 2.13x, 0.95 / 5.49, transparency 1.38x, 0.37 / 2.75,
+#: demo 1.77x, 0.51 / 4.71; reach 2: 1.40x, 0.40 / 3.53; 2.08x, 0.97 / 5.88; 1.32x,
+#: 0.38 / 3.14; 1.67x, 0.53 / 5.10 (without the criterion: 1.27x, 0.44 / 4.31; 2.02x,
+#: 0.98 / 5.88; 1.25x, 0.38 / 2.75; 1.44x, 0.55 / 5.10).
+CONTACT_REACH = 3.0
+#: A contact micro-triangle is diced this many times finer, each hit taking its
+#: nearest finer micro-vertex.  Measured as :data:`CONTACT_REACH` (reach 3): split 4
+#: (the static criterion's finer vertex): scenegraph 15787 samples, 0.155 / 1.57;
+#: lights 8599, 0.564 / 4.31; split 2: 9089, 0.163 / 1.57 and 6270, 0.581 / 4.31 (reach
+#: 2, split 4: 12039, 0.164 / 1.57 and 7089, 0.594 / 4.31).
+CONTACT_SPLIT = 2
+
+
+def _contact_directions(elevations: tuple[float, ...], azimuths: int) -> np.ndarray:
+    """Unit directions in the frame (tangent, bitangent, normal): ``azimuths`` evenly
+    spaced around the normal at each elevation (radians above the surface)."""
+    out = [(np.cos(a) * np.cos(e), np.sin(a) * np.cos(e), np.sin(e))
+           for e in elevations
+           for a in np.linspace(0.0, 2.0 * np.pi, azimuths, endpoint=False)]
+    return np.array(out)
+
+
+#: The contact probe's directions, (k, 3) in the frame (tangent, bitangent, normal) of
+#: the micro-triangle's viewer-facing geometric normal: low elevations all around,
+#: where geometry resting on or standing beside the surface is (a shadow straight
+#: above is wide, and interpolates).  Measured as :data:`CONTACT_REACH` (reach 3,
+#: split 2; scenegraph, lights): 8 at 0.1 rad: 8896 samples, 0.167 / 1.57; 6040, 0.614
+#: / 4.71; 8 at 0.2: 8979, 0.169 / 1.96; 6185, 0.585 / 4.31; 16 at 0.1: 9144, 0.159 /
+#: 1.57; 6137, 0.568 / 4.31; 8 each at 0.1, 0.35 and 0.8: 9109, 0.161 / 1.57; 6323,
+#: 0.551 / 4.31; 8 each at 0.1 and 0.35 (these): 9089, 0.163 / 1.57; 6270, 0.581 /
+#: 4.31.  16 rays per new micro-triangle that no other reason refines.
+CONTACT_DIRECTIONS = _contact_directions((0.1, 0.35), 8)
+#: Micro-triangles probed at once (their rays' arrays are the probe's memory: 16 rays
+#: each; all of the demo's at 960x540 at once added 0.55 GB to the bake's peak).
+CONTACT_CHUNK = 1 << 15
 
 
 @dataclass
@@ -73,19 +127,27 @@ class PointValues:
     ``signature``: (n, C) display-space static values (:func:`display_signature`),
     zero-padded to the scene's widest material; ``group``: (n,) material index;
     ``alpha``: (n,) the narrowest static glossy lobe there (GGX alpha; inf: none);
-    ``reflect``: (n, 3) the mirror direction of the view ray about the shading normal.
+    ``reflect``: (n, 3) the mirror direction of the view ray about the shading normal;
+    ``position``, ``normal``: (n, 3) the world-space point and its geometric normal
+    facing the viewer (for the contact criterion; None: no contact criterion).
     """
 
     signature: np.ndarray
     group: np.ndarray
     alpha: np.ndarray
     reflect: np.ndarray
+    position: np.ndarray | None = None
+    normal: np.ndarray | None = None
 
 
 # values(instance index, triangle, barycentrics) -> PointValues
 ValuesFn = Callable[[np.ndarray, np.ndarray, np.ndarray], PointValues]
 # points(keys) -> (instance index, triangle, barycentrics) of dice-grid keys
 PointsFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+# contact(P, Ng, D, distance) -> (n,) bool: whether a ray from the surface point P
+# (geometric normal Ng, on D's side) along the unit direction D meets a shadow caster
+# within distance (the baker's CPU tracer, ``shade.shadow_rays`` origins)
+ContactFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 def display_signature(values: dict[str, np.ndarray], channels: list[tuple[str, str]],
@@ -159,15 +221,19 @@ class DetailRefiner:
 
     ``tolerance``: display-space tolerance (sRGB units of colour, plain units of
     scalars); ``values``: the static values at points; ``points``: grid keys to points;
-    ``groups``: number of materials (for the statistics).
+    ``groups``: number of materials (for the statistics); ``contact``: the ray probe of
+    the contact criterion (None: no contact criterion; it also needs the points'
+    ``position`` and ``normal`` from ``values``).
     """
 
     def __init__(self, tolerance: float, values: ValuesFn, points: PointsFn,
-                 groups: int) -> None:
+                 groups: int, contact: ContactFn | None = None) -> None:
         self.tolerance = float(tolerance)
         self.values = values
         self.points = points
         self.groups = max(int(groups), 1)
+        self.contact = contact
+        self.probe_rays = 0
         self._corners = _KeyTable()
         self._centres = _KeyTable()
         self.hits_seen = 0
@@ -185,7 +251,7 @@ class DetailRefiner:
         dices its micro-triangle finer.  Static-detail hits refer to one key alone (in
         all three slots, weight 1 on the first); glossy ones keep their keys here: the
         hider dices them ``split`` times finer and gives each its nearest finer
-        micro-vertex."""
+        micro-vertex, and so are contact ones (``split`` :data:`CONTACT_SPLIT`)."""
         h = len(ii)
         self.hits_seen += h
         ones = np.ones(h, np.int64)
@@ -204,8 +270,11 @@ class DetailRefiner:
             pv = self.values(inst, tri, bary)
             self.evaluated += len(tri)
             k = len(new_c)
+            probe = self.contact is not None and pv.position is not None \
+                and pv.normal is not None
             self._corners.insert(new_c, {"sig": pv.signature[:k], "alpha": pv.alpha[:k],
-                                         "reflect": pv.reflect[:k]})
+                                         "reflect": pv.reflect[:k],
+                                         **({"P": pv.position[:k]} if probe else {})})
             # Decided once, from the corners and the centre.
             corners = self._corners.get(corner_keys[at].reshape(-1))
             m = len(at)
@@ -225,8 +294,16 @@ class DetailRefiner:
             split = 2 ** np.clip(np.rint(np.log2(np.maximum(ratio, 1.0)) - 1.0), 1,
                                  np.log2(GLOSSY_MAX_SPLIT)).astype(np.int64)
             why = np.where(static, 1, np.where(glossy, 2, 0))
+            split = np.where(why == 2, split, 1)
+            if probe:
+                # Only what no other reason refines is probed (one reason each).
+                free = np.flatnonzero(why == 0)
+                near = self._near(pv.position[k:][free], pv.normal[k:][free],
+                                  corners["P"].reshape(m, 3, 3)[free])
+                why[free[near]] = 3
+                split[free[near]] = CONTACT_SPLIT
             self._centres.insert(new_m, {"sig": msig, "group": pv.group[k:].astype(np.int64),
-                                         "why": why, "split": np.where(why == 2, split, 1)})
+                                         "why": why, "split": split})
         centre = self._centres.get(centre_keys, ("why", "split"))
         split = centre["split"]
         ref = np.flatnonzero(centre["why"] == 1)
@@ -255,9 +332,41 @@ class DetailRefiner:
         wts[ref] = np.array([1.0, 0.0, 0.0])
         return keys, wts, split
 
+    def _near(self, centre: np.ndarray, normal: np.ndarray, corners: np.ndarray
+              ) -> np.ndarray:
+        """Per micro-triangle (``centre`` (m, 3), viewer-facing geometric ``normal``,
+        ``corners`` (m, 3, 3) world space): whether a probe ray in one of
+        :data:`CONTACT_DIRECTIONS` meets other geometry within :data:`CONTACT_REACH`
+        times its longest edge."""
+        m = len(centre)
+        if m > CONTACT_CHUNK:  # the rays' arrays are the memory: a chunk at a time
+            return np.concatenate([self._near(centre[a:a + CONTACT_CHUNK],
+                                              normal[a:a + CONTACT_CHUNK],
+                                              corners[a:a + CONTACT_CHUNK])
+                                   for a in range(0, m, CONTACT_CHUNK)])
+        if not m:
+            return np.zeros(0, bool)
+        edge = np.max([np.linalg.norm(corners[:, a] - corners[:, b], axis=1)
+                       for a, b in ((0, 1), (1, 2), (2, 0))], axis=0)
+        reach = CONTACT_REACH * edge
+        n = normal / np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+        # A tangent frame fixed by the normal alone (deterministic).
+        helper = np.where(np.abs(n[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+        t = np.cross(n, helper)
+        t /= np.linalg.norm(t, axis=1, keepdims=True)
+        b = np.cross(n, t)
+        d = (CONTACT_DIRECTIONS[None, :, :1] * t[:, None] + CONTACT_DIRECTIONS[None, :, 1:2]
+             * b[:, None] + CONTACT_DIRECTIONS[None, :, 2:] * n[:, None])  # (m, k, 3)
+        kd = len(CONTACT_DIRECTIONS)
+        self.probe_rays += m * kd
+        hit = self.contact(np.repeat(centre, kd, axis=0), np.repeat(n, kd, axis=0),
+                           d.reshape(-1, 3), np.repeat(reach, kd))
+        return np.asarray(hit, bool).reshape(m, kd).any(axis=1)
+
     def stats(self, names: list[str] | None = None) -> dict:
         """Per material: micro-triangles seen and the share refined, by reason; and the
-        totals (hits refined, hits that took a finer micro-vertex, points evaluated)."""
+        totals (hits refined, hits that took a finer micro-vertex, points evaluated,
+        contact probe rays traced, micro-triangles refined by each reason)."""
         why = self._centres.rows.get("why", np.zeros(0, np.int64))
         grp = self._centres.rows.get("group", np.zeros(0, np.int64))
         per: dict[str, dict] = {}
@@ -272,7 +381,9 @@ class DetailRefiner:
                 for k, r in enumerate(REASONS)}}
         return {"tolerance": self.tolerance, "hits": self.hits_seen,
                 "hits_refined": self.hits_refined, "hits_finer": self.hits_finer,
-                "evaluated_points": self.evaluated, "materials": per}
+                "evaluated_points": self.evaluated, "probe_rays": self.probe_rays,
+                "refined": {r: int(np.sum(why == k + 1)) for k, r in enumerate(REASONS)},
+                "materials": per}
 
 
 def _static(node, dynamic: frozenset[str]) -> bool:
@@ -364,14 +475,14 @@ def material_values(scene, instances: tuple[str, ...], names: list[str], compile
         if len(parts) == 1:
             return parts[0]
         return PointValues(*(np.concatenate([getattr(p, f) for p in parts]) for f in (
-            "signature", "group", "alpha", "reflect")))
+            "signature", "group", "alpha", "reflect", "position", "normal")))
 
     def chunk(inst: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> PointValues:
         k = len(tri)
         mat = sample_materials(scene, instances, inst, tri, names)
         sig = np.zeros((k, width))
         alpha = np.full(k, np.inf)
-        geo = geometry_inputs(scene, instances, inst, tri, bary, {"N", "I", "P"})
+        geo = geometry_inputs(scene, instances, inst, tri, bary, {"N", "I", "P", "Ng"})
         nrm = np.asarray(geo["N"], np.float64)
         for g in np.unique(mat).tolist():
             name = names[g]
@@ -394,6 +505,8 @@ def material_values(scene, instances: tuple[str, ...], names: list[str], compile
         # A highlight is as wide as the lobe or the light, whichever is wider.
         wide = np.where(np.isfinite(alpha), np.maximum(alpha, light_angles(
             scene, np.asarray(geo["P"], np.float64))), np.inf)
-        return PointValues(signature=sig, group=mat, alpha=wide, reflect=refl)
+        return PointValues(signature=sig, group=mat, alpha=wide, reflect=refl,
+                           position=np.asarray(geo["P"], np.float64),
+                           normal=np.asarray(geo["Ng"], np.float64))
 
     return values

@@ -37,7 +37,7 @@ from ..scene import SceneSnapshot
 from ..stats import StageMeter
 from .camera import projection_matrix
 from .filters import pixel_filter
-from .detail import STATIC_SPLIT, DetailRefiner, ValuesFn
+from .detail import STATIC_SPLIT, ContactFn, DetailRefiner, ValuesFn
 from .raster import PassSample, Rasterizer
 
 # opacity(instance_index, triangle, bary) -> (N,) or (N, 3) opacity in [0, 1]
@@ -434,7 +434,8 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
               passes: list[PassSample] | None = None,
               meter: StageMeter | None = None,
               detail: ValuesFn | None = None,
-              detail_groups: list[str] | None = None) -> Visibility:
+              detail_groups: list[str] | None = None,
+              contact: ContactFn | None = None) -> Visibility:
     """Compute visibility for a scene: shading samples, filter-weighted entries, alpha.
 
     ``opacity`` gives the static opacity of hits; ``None`` means an opaque scene, which
@@ -442,7 +443,8 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     (raster, opacity, dice, detail, splat, coalesce, samples) nested in its open stage.
     ``detail`` gives the static values at points for content-adaptive dicing
     (:mod:`.detail`; used when diced with ``options.detail_tolerance`` > 0);
-    ``detail_groups`` names its material indices in the statistics.
+    ``detail_groups`` names its material indices in the statistics; ``contact`` is the
+    ray probe of its contact criterion (None: none).
     """
     from .sampling import pass_samples, plan_for
 
@@ -476,7 +478,7 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     if diced and detail is not None and options.detail_tolerance > 0:
         refiner = DetailRefiner(options.detail_tolerance, detail,
                                 lambda keys: _key_points(keys, tri_ids),
-                                len(detail_groups or ()) or 1)
+                                len(detail_groups or ()) or 1, contact=contact)
     pending: list[tuple] = []  # layers waiting for the refiner (detail on)
     n_pending = 0
 
@@ -508,8 +510,9 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 ii, tt, bb, keys, iw,
                 _pack_key(dense, gi.sum(axis=1) // 3, gj.sum(axis=1) // 3),
                 _nearest_finer(bb, n, dense, STATIC_SPLIT))
-            # Glossy micro-triangles: diced finer, each hit taking its nearest finer
-            # micro-vertex (a highlight is point-sampled, not smeared).
+            # Glossy and contact micro-triangles: diced finer, each hit taking its
+            # nearest finer micro-vertex (a highlight or a contact shadow is
+            # point-sampled, not smeared).
             fine = np.flatnonzero(split > 1)
             if len(fine):
                 keys[fine] = _nearest_finer(bb[fine], n[fine], dense[fine],

@@ -157,14 +157,15 @@ def _detail(result: Any) -> dict[str, Any]:
         why = ("detail tolerance 0: fixed shading rate" if result.options.shading_rate > 0
                else "shading rate 0: every hit is a shading sample already")
         return entry(False, why)
+    from .detail import REASONS
+
     shares = [(m, s) for m, s in d["materials"].items()
-              if s["refined_static"] or s["refined_glossy"]]
+              if any(s.get(f"refined_{r}") for r in REASONS)]
     if not shares:
-        return entry(False, "no micro-polygon has static detail or a narrow glossy lobe: "
-                            "every one at the floor rate")
+        return entry(False, "no micro-polygon has static detail, a narrow glossy lobe or "
+                            "geometry close above it: every one at the floor rate")
     text = "; ".join(f"'{m}' " + " + ".join(f"{100 * s[f'refined_{r}']:.0f}% {r}"
-                                           for r in ("static", "glossy")
-                                           if s[f"refined_{r}"])
+                                           for r in REASONS if s.get(f"refined_{r}"))
                      for m, s in shares)
     return entry(True, f"micro-polygons refined to their hits: {text}",
                  hits_refined=d["hits_refined"], hits_finer=d["hits_finer"],

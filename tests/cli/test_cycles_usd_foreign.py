@@ -507,17 +507,9 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "lights-yup-cm": "mean 0.63 %, p99 5.1-5.5 % at 96x54 against 256 spp: silhouette and "
-                     "shadow edges of the cube against the spot and the bright dome",
-    "scenegraph-yup-cm": "mean 0.23-0.25 %, p99 3.2-3.5 % at 96x54 against 256 spp (3.14 % "
-                         "against 4096 spp): contact shadows on the ground under the "
-                         "point-instanced spheres and beside the crate and the block, too "
-                         "light. The shading rate's: shadows are shaded per micro-vertex "
-                         "of 1-pixel micro-polygons (--shading-rate 0.5: 1.57 %, 0: 1.18 % "
-                         "against 4096 spp). Not the shadow-terminator lift (no lift, the "
-                         "full lift and Cycles' direction-blended lift give the same "
-                         "image within 9e-5) nor light sampling (256 light samples: "
-                         "3.14 %)",
+    "lights-yup-cm": "mean 0.60 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
+                     "before the contact criterion of content-adaptive dicing): silhouette "
+                     "and shadow edges of the cube against the spot and the bright dome",
 }
 
 

@@ -3,10 +3,13 @@
 The synthetic floor carries a 4 x 4 ``Closest`` checker image, the box a plain colour:
 the default bake refines the floor's texel edges and not the box's flat faces, reports
 the shares per material in the stats and the needs report, and a tolerance of 0 is the
-fixed shading rate (nothing refined, nothing reported as done).
+fixed shading rate (nothing refined, nothing reported as done).  A box resting on the
+floor gets its contact band refined; a floor alone does not.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -69,3 +72,42 @@ def test_info_prints_the_shares_per_material(bakes, tmp_path, capsys) -> None:
     floor = next(line for line in out.splitlines() if line.strip().startswith("Floor"))
     assert "% static" in floor and "micro-polygons" in floor
     assert "detail tolerance 0.1" in out and "detail_refinement" in out
+
+
+def _block_scene(block: bool):
+    """The synthetic floor (grey) under the camera, with a plain box resting on it."""
+    from lightspeed.compiler.scene import Instance
+
+    from tests.support.stresslib import box_mesh, translation
+
+    scene = synthetic_scene()
+    scene.instances = [i for i in scene.instances if i.name == "Floor"]
+    if block:
+        scene.meshes["block"] = box_mesh("block")
+        scene.instances.append(Instance("Block", "Block", "block", 2,
+                                        matrix_world=translation(0.0, 0.0, 0.4, 0.4),
+                                        materials=["Box"]))
+    return scene
+
+
+@pytest.mark.parametrize("block", [True, False])
+def test_contact_bands_are_refined_and_a_lone_floor_is_not(gl_ctx, block: bool) -> None:
+    """A box resting on a floor: the floor around its foot and its sides just above the
+    floor are refined for contact (a shadow there is narrower than a micro-polygon);
+    the rest of the floor and a floor alone are not."""
+    opts = BakeOptions(resolution=RES, spp=4)
+    st = bake(_block_scene(block), opts, ctx=gl_ctx).stats()
+    fixed = bake(_block_scene(block), replace(opts, detail_tolerance=0.0), ctx=gl_ctx).stats()
+    detail = st["detail"]
+    floor = detail["materials"]["Floor"]
+    assert detail["probe_rays"] > 0  # the probe ran
+    if not block:
+        assert floor["refined_contact"] == 0.0 and detail["refined"]["contact"] == 0
+        assert st["shading_samples_kept"] == fixed["shading_samples_kept"]
+        return
+    box = detail["materials"]["Box"]
+    # A band around the foot only (measured: 6.5 % of the floor's, 15 % of the box's
+    # micro-polygons; 3386 samples, 2997 at the fixed rate).
+    assert 0.0 < floor["refined_contact"] < 0.15
+    assert 0.0 < box["refined_contact"] < 0.4
+    assert st["shading_samples_kept"] > fixed["shading_samples_kept"]

@@ -16,7 +16,8 @@ Cycles renders in child processes on one worker thread, started for every select
 scene when the first case asks (the session fixture :func:`cycles_references`), so it
 runs while the bakes do; a reference is rendered once per session and never committed.
 
-Measured at 160x90 (the tree of 2026-12-20, ``python bench/detail_bench.py SCENE...``:
+Measured at 160x90 (the tree of 2026-12-21, with the contact criterion of the dicing,
+``python bench/detail_bench.py SCENE...``:
 one process per run, both tolerances baked and their full levels timed in turns, so the
 ratios are one run's) against one 2048-spp Cycles render.  "fixed" is the fixed shading
 rate 1 (``--detail-tolerance 0``, the default before #14), "default" content-adaptive
@@ -25,7 +26,13 @@ dicing at 0.1 (0.02 is closer to Cycles on textured, 0.59 / 4.31, and detail_tex
 the time); "x" is the default's shading samples and full-level time (every light
 shaded and gathered) as a multiple of the fixed rate's; "rate 0" is one shading sample
 per hit (the best dicing can reach at 16 spp), "Cycles noise" seed 0 against seed 1 at
-1024 spp (about twice what one 2048-spp render has against the truth).  What is left at
+1024 spp (about twice what one 2048-spp render has against the truth).  Before the
+contact criterion (``compiler.bake.detail``: micro-triangles with other geometry close
+above them diced finer) the default measured basic 0.43 / 4.31 at 1.27x, textured 0.98
+/ 5.88 at 2.02x, transparency 0.38 / 2.75 at 1.25x, motion_dof 0.43 / 3.92 at 1.46x,
+many_lights 0.39 / 3.53 at 1.22x, fine_geometry 1.48 / 8.24 at 0.92x, demo 0.55 / 5.10
+at 1.44x, detail_textures 0.82 / 5.49 at 1.34x, small_lights 0.55 / 8.63 at 1.90x and
+subsurface 0.34 / 2.75 at 1.06x the fixed rate's samples.  What is left at
 rate 0 is the 16-spp visibility: on detail_textures rate 0 at 64 spp gives 0.34 / 1.96
 (16 spp: 0.60 / 3.92); 64 light samples per light at rate 0 change small_lights only
 from 0.46 / 7.45 to 0.42 / 6.67, so light sampling is not it; its p99 is Cycles' own
@@ -36,16 +43,16 @@ which a bake-time criterion cannot see: lights move) and on fine_geometry's stra
 scene            fixed         samples  default       samples full level   rate 0      Cycles
                  mean / p99             mean / p99    x       x            mean / p99  noise
 ===============  ============  =======  ============  ======  ===========  ==========  ==========
-basic            0.51 / 5.49    17,892  0.43 / 4.31   1.27    1.09         0.30 / 2.75 0.21 / 1.96
-textured         1.87 / 15.7    18,133  0.98 / 5.88   2.02    1.99         0.43 / 3.92 0.25 / 1.57
-transparency     1.20 / 13.0    27,352  0.38 / 2.75   1.25    1.20         0.30 / 2.75 0.13 / 0.78
-motion_dof       0.58 / 7.45    18,827  0.43 / 3.92   1.46    1.27         0.38 / 3.53 0.22 / 2.35
-many_lights      0.55 / 9.02    22,346  0.39 / 3.53   1.22    1.24         0.32 / 2.75 0.45 / 4.71
-fine_geometry    1.49 / 8.63    83,936  1.48 / 8.24   0.92    0.82         1.12 / 5.88 0.30 / 1.18
-demo             0.75 / 7.45    22,764  0.55 / 5.10   1.44    1.53         0.36 / 2.75 0.19 / 1.57
-detail_textures  4.04 / 25.1    21,802  0.82 / 5.49   1.34    1.39         0.60 / 3.92 0.41 / 2.35
-small_lights     1.05 / 27.1    22,616  0.55 / 8.63   1.90    1.85         0.46 / 7.45 0.59 / 8.24
-subsurface       0.36 / 3.14    18,232  0.34 / 2.75   1.06    1.01         --          --
+basic            0.51 / 5.49    17,892  0.40 / 3.53   1.46    1.20         0.30 / 2.75 0.21 / 1.96
+textured         1.87 / 15.7    18,133  0.95 / 5.49   2.13    2.04         0.43 / 3.92 0.25 / 1.57
+transparency     1.20 / 13.0    27,352  0.37 / 2.75   1.38    1.40         0.30 / 2.75 0.13 / 0.78
+motion_dof       0.58 / 7.45    18,827  0.43 / 3.92   1.54    1.43         0.38 / 3.53 0.22 / 2.35
+many_lights      0.55 / 9.02    22,346  0.38 / 3.14   1.48    1.47         0.32 / 2.75 0.45 / 4.71
+fine_geometry    1.49 / 8.63    83,936  1.38 / 7.45   0.90    0.88         1.12 / 5.88 0.30 / 1.18
+demo             0.75 / 7.45    22,764  0.51 / 4.71   1.77    1.87         0.36 / 2.75 0.19 / 1.57
+detail_textures  4.04 / 25.1    21,802  0.80 / 5.10   1.46    1.49         0.60 / 3.92 0.41 / 2.35
+small_lights     1.05 / 27.1    22,616  0.51 / 7.84   1.98    1.85         0.46 / 7.45 0.59 / 8.24
+subsurface       0.36 / 3.14    18,232  0.34 / 2.75   1.11    1.18         --          --
 ===============  ============  =======  ============  ======  ===========  ==========  ==========
 
 Which scenes run here: :data:`TESTED`, the two of issue #14, so that the file stays
@@ -93,11 +100,12 @@ TESTED: tuple[str, ...] = ("detail_textures", "small_lights")
 #: Why each tested scene misses the bar today (measured mean / p99 8-bit %, see the
 #: table); a scene absent from here meets it.
 MISSES: dict[str, str] = {
-    "detail_textures": "default 0.82 / 5.49 (tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
+    "detail_textures": "default 0.80 / 5.10 (tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
                        "4.04 / 25.1; shading rate 0: 0.60 / 3.92; rate 0 at 64 spp: "
                        "0.34 / 1.96): the 16-spp visibility "
                        "and spot/shadow edges interpolated at rate 1 are left",
-    "small_lights": "default 0.55 / 8.63 (fixed rate 1: 1.05 / 27.1; shading rate 0: "
+    "small_lights": "default 0.51 / 7.84, 0.55 / 9.02 against another 2048-spp render "
+                    "(fixed rate 1: 1.05 / 27.1; shading rate 0: "
                     "0.46 / 7.45): Cycles' own noise at 2048 spp is 0.59 / 8.24",
 }
 
