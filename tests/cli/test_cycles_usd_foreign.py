@@ -308,11 +308,9 @@ def normalmap_stage(path: str, variant: str = "zup-m", grazing: bool = False) ->
     usual encoding: scale 2 and bias -1 authored), and a turned box with UV seams and
     face normals whose bumps are written with green flipped (scale (2, -2, 2), bias
     (-1, 1, -1): Blender's Multiply Add pair); a rect light raking from the left (about
-    70 degrees up) and a sun.  Under a grazing key (``grazing=True``: 10 degrees up)
-    Cycles is darker (brightness -10 %, mean 1.44 %, p99 7.8 %; the in-house reference
-    at shading rate 0 gives the preview's image), most likely by its bump-map
-    correction of bumped diffuse, which the baker does not model (docs/usd.md), so the
-    set lights the bumps from higher."""
+    70 degrees up) and a sun.  ``grazing=True``: the key 10 degrees up, where Cycles'
+    bump-map correction darkens the bumped diffuse (``closures.bump_shadowing``; without
+    it Cycles was 10 % darker there, mean 1.44 %, p99 7.8 %)."""
     normal_image(os.path.join(os.path.dirname(os.path.abspath(path)), "bumps.png"))
     st = Usd.Stage.CreateNew(path)
     UsdGeom.SetStageUpAxis(st, UsdGeom.Tokens.z)
@@ -490,12 +488,18 @@ def motion_stage(path: str, variant: str = "zup-m") -> None:
     st.GetRootLayer().Save()
 
 
+def grazing_normalmap_stage(path: str, variant: str = "zup-m") -> None:
+    """:func:`normalmap_stage` under a key 10 degrees up: Cycles' bump-map correction."""
+    normalmap_stage(path, variant, grazing=True)
+
+
 #: The stages of the set: builder and variant.
 STAGES = {"issue-yup-cm": (foreign_stage, "yup-cm"), "issue-zup-m": (foreign_stage, "zup-m"),
           "lights-yup-cm": (lights_stage, "yup-cm"), "textures-zup-m": (textured_stage, "zup-m"),
           "scenegraph-yup-cm": (scenegraph_stage, "yup-cm"),
           "motion-zup-m": (motion_stage, "zup-m"),
-          "normalmap-zup-m": (normalmap_stage, "zup-m")}
+          "normalmap-zup-m": (normalmap_stage, "zup-m"),
+          "normalmap-grazing-zup-m": (grazing_normalmap_stage, "zup-m")}
 
 
 def _cli(*args: str) -> dict:
@@ -507,6 +511,9 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
+    "normalmap-grazing-zup-m": "mean 0.55 %, p99 3.20 % at 96x54 against 256 spp "
+                               "(brightness within 0.1 %; before the bump shadowing "
+                               "term 1.44 % / 7.8 %, 11 % brighter than Cycles)",
     "lights-yup-cm": "mean 0.60 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
                      "before the contact criterion of content-adaptive dicing): silhouette "
                      "and shadow edges of the cube against the spot and the bright dome",
