@@ -322,6 +322,27 @@ BUMP_SOFTENED = ("bsdf_diffuse", "bsdf_oren_nayar", "bsdf_sheen", "bsdf_transluc
 BUMP_ALPHA2_PER_TAN2 = 0.125
 
 
+#: Geometry a lobe's normal may be made of and still be the smooth shading normal
+#: (Cycles' ``maybe_ensure_valid_specular_reflection`` tilts N toward Ng only at
+#: grazing views, where the bump term's tests then hold anyway).
+_SMOOTH_NORMAL_INPUTS = frozenset({"N", "Ng", "I"})
+
+
+def is_bumped(n: Node, ns: Node) -> bool:
+    """Whether a lobe's normal ``n`` leaves the shading normal ``ns`` by surface detail:
+    it is not ``ns`` and reads something besides constants and the geometry's N, Ng
+    and I (a texture, a UV map, an editable input: a bump or normal map).  Only such
+    lobes get :func:`bump_shadowing`; a Principled lobe's reflection-corrected normal
+    does not, and a scene without bump pays nothing."""
+    if n == ns:
+        return False
+    for m in ir.topo_order([n]):
+        if not m.args and not (m.op == "const" or (
+                m.op == "geom" and m.attr("name") in _SMOOTH_NORMAL_INPUTS)):
+            return True
+    return False
+
+
 def bump_shadowing(n: Node, ns: Node, L: Node, softened: bool) -> Node:
     """Cycles' ``bump_shadowing_term`` for a lobe whose normal ``n`` is not the smooth
     shading normal ``ns`` (a bump or normal map), toward the light ``L``; Blender's
@@ -466,7 +487,7 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
             if model is not None:
                 value = model(lobe, sh)
                 n = _arg(lobe, "N")
-                if n != ns:  # Cycles skips the term where the normals are equal
+                if is_bumped(n, ns):  # Cycles' term is 1 where the normals are equal
                     value = value * bump_shadowing(n, ns, sh.L, lobe.op in BUMP_SOFTENED)
             elif lobe.op == "holdout":
                 value = ir.const((1.0, 1.0, 1.0), COLOR)

@@ -277,6 +277,12 @@ def test_bump_shadowing_matches_cycles_and_only_bumped_lobes_pay() -> None:
         # Unbumped: the lowered program has no term (nothing a scene does not need).
         flat_low = closures.lower_surface(ir.surface_program("T", flat))
         assert "abs" not in {m.op for m in flat_low.nodes}, op
+    # A normal made of the geometry's N, Ng and I alone (Principled's reflection
+    # correction toward Ng) is the smooth one: no term, nothing paid.
+    tilted = ir.normalize(N_GEOM + 0.1 * ir.geom("Ng") - 0.05 * ir.geom("I"))
+    low = closures.lower_surface(ir.surface_program("T", ir.bsdf_ggx(
+        color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=tilted, alpha_x=ir.const(0.3))))
+    assert "abs" not in {m.op for m in low.nodes} and not closures.is_bumped(tilted, N_GEOM)
     # Displacement as bump: every node sees the bumped normal as N, Cycles' sd->N.
     lobe = ir.bsdf_diffuse(color=ir.const((1.0, 1.0, 1.0), ir.COLOR), N=bumped_n)
     prog = ir.Program("T", (("surface", lobe), (closures.SHADING_NORMAL, bumped_n)),
