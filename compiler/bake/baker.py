@@ -542,6 +542,14 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
     return result
 
 
+#: A contact probe resolves contact only where its rays' origins are lifted off the
+#: surface by less than this share of its reach (1/CONTACT_LIFT_SHARE): at 1e5 m the
+#: lift (``shade.ray_offset``: 1e-6 |P|) is 0.1 m, beyond a centimetre micro-triangle's
+#: reach, and refining there by noise made the far stress scene differ from the one at
+#: the origin by 2.1 % (bound 2 %).
+CONTACT_LIFT_SHARE = 4.0
+
+
 def _contact_probe(scene: SceneSnapshot) -> tuple[Callable | None, Any]:
     """The contact criterion's ray probe (``detail.ContactFn``) over the scene's shadow
     casters through the CPU tracer (one shadow context, built here: the bake has no
@@ -550,14 +558,23 @@ def _contact_probe(scene: SceneSnapshot) -> tuple[Callable | None, Any]:
     transparent casters as opaque."""
     from . import shade
 
-    shadows = shade.shadow_context(scene, world=True)
+    # Relative to the camera: probes reach a few micro-polygons, which float32 world
+    # coordinates far from the origin cannot resolve (the image must not depend on
+    # where the scene sits).
+    origin = np.asarray(scene.camera.matrix_world, np.float64)[:3, 3]
+    shadows = shade.shadow_context(scene, world=True, origin=origin)
     if shadows is None or shadows.geometry.triangle_count == 0:
         return None, None
 
     def contact(P: np.ndarray, Ng: np.ndarray, D: np.ndarray, distance: np.ndarray
                 ) -> np.ndarray:
+        P = np.asarray(P, np.float64) - origin
         o, d, tmax = shade.shadow_rays(P, Ng, D, distance)
-        return shadows.rays().transmittance(o, d, tmax) < 0.5
+        # Far from the origin the rays' lift (float32 precision of P) outgrows the
+        # reach: such a probe cannot tell contact, and does not refine.
+        lift = np.linalg.norm(o.astype(np.float64) - P, axis=1)
+        resolved = lift * CONTACT_LIFT_SHARE < distance
+        return resolved & (shadows.rays().transmittance(o, d, tmax) < 0.5)
 
     return contact, shadows
 

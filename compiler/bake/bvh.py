@@ -60,8 +60,10 @@ class BVH:
         return int(len(self.left))
 
 
-def shadow_geometry(scene: SceneSnapshot) -> ShadowGeometry:
-    """Collect the triangles of every shadow-casting instance, in world space."""
+def shadow_geometry(scene: SceneSnapshot, origin: np.ndarray | None = None
+                    ) -> ShadowGeometry:
+    """Collect the triangles of every shadow-casting instance, in world space (relative
+    to ``origin`` when given: float32 then keeps its precision near that point)."""
     v0s, e1s, e2s, ids, insts, tris = [], [], [], [], [], []
     names: dict[int, str] = {}
     for k, inst in enumerate(scene.instances):
@@ -73,6 +75,8 @@ def shadow_geometry(scene: SceneSnapshot) -> ShadowGeometry:
             continue
         m = np.asarray(inst.matrix_world, dtype=np.float64)
         p = mesh.positions.astype(np.float64) @ m[:3, :3].T + m[:3, 3]
+        if origin is not None:
+            p = p - np.asarray(origin, np.float64)
         t = p[mesh.triangles]
         v0s.append(t[:, 0])
         e1s.append(t[:, 1] - t[:, 0])

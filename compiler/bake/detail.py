@@ -482,7 +482,8 @@ def material_values(scene, instances: tuple[str, ...], names: list[str], compile
         mat = sample_materials(scene, instances, inst, tri, names)
         sig = np.zeros((k, width))
         alpha = np.full(k, np.inf)
-        geo = geometry_inputs(scene, instances, inst, tri, bary, {"N", "I", "P", "Ng"})
+        geo = geometry_inputs(scene, instances, inst, tri, bary, {"N", "I", "P", "Ng"},
+                              float64=True)  # the contact probe's origins
         nrm = np.asarray(geo["N"], np.float64)
         for g in np.unique(mat).tolist():
             name = names[g]

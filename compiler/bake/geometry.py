@@ -33,8 +33,11 @@ def _normalize(v: np.ndarray) -> np.ndarray:
 
 def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
                     sample_instance: np.ndarray, sample_triangle: np.ndarray,
-                    sample_bary: np.ndarray, names: set[str] | list[str]) -> dict[str, np.ndarray]:
-    """Evaluate the named geometry inputs at every shading sample (see module docstring)."""
+                    sample_bary: np.ndarray, names: set[str] | list[str],
+                    float64: bool = False) -> dict[str, np.ndarray]:
+    """Evaluate the named geometry inputs at every shading sample (see module docstring).
+    ``float64``: ``P`` in float64 (world positions far from the origin keep their
+    precision; the shading programs read float32)."""
     n = len(sample_triangle)
     names = set(names)
     out: dict[str, np.ndarray] = {}
@@ -76,7 +79,7 @@ def geometry_inputs(scene: SceneSnapshot, instances: tuple[str, ...],
         for name in names:
             kind, _, arg = name.partition(":")
             if name == "P":
-                slot(name, 3)[sel] = p_world
+                slot(name, 3, np.float64 if float64 else np.float32)[sel] = p_world
             elif name == "object":
                 slot(name, 3)[sel] = p_obj
             elif name == "Ng":

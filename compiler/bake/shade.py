@@ -151,20 +151,21 @@ class ShadowContext:
 
 
 def shadow_context(scene: SceneSnapshot, result: BakeResult | None = None,
-                   world: bool = False, cpu_tracer: str | None = None
-                   ) -> ShadowContext | None:
+                   world: bool = False, cpu_tracer: str | None = None,
+                   origin: np.ndarray | None = None) -> ShadowContext | None:
     """The shadow BVH, or None when no light casts shadows (nothing to build).
 
     With a bake ``result``, triangles of its transparent materials let light through,
     attenuated by the material's transparency at the hit (Cycles' transparent shadows;
     the mean over RGB, since visibility is one number per light sample).
     ``cpu_tracer``: which CPU tracer :func:`trace_light` uses (:data:`CPU_TRACERS`;
-    None: :data:`CPU_TRACER_ENV`, else Embree when available).
+    None: :data:`CPU_TRACER_ENV`, else Embree when available).  ``origin``: the
+    triangles are stored relative to it (rays must be too; None: world space).
     """
     tracer = resolve_cpu_tracer(cpu_tracer)
     if not world and not any(lt.cast_shadow for lt in scene.lights):
         return None
-    geom = shadow_geometry(scene)
+    geom = shadow_geometry(scene, origin)
     ids = {i.object_name: i.object_id for i in scene.instances}
     ctx = ShadowContext(geom, ids, max((i.object_id for i in scene.instances), default=0),
                         cpu_tracer=tracer)
