@@ -79,7 +79,9 @@ class Case:
 # Measured when set (mean / p99 8-bit %; the bounds are about 1.3x, p99 rounded up to
 # whole 1/255 steps): basic 0.372 / 3.14, textured 0.456 / 3.14, transparency 0.914 /
 # 10.2, motion_dof 0.384 / 3.14, many_lights 0.581 / 5.88, fine_geometry 0.785 / 3.92,
-# demo 0.508 / 5.49, detail_textures 0.730 / 2.75, small_lights 1.63 / 43.1.
+# demo 0.508 / 5.49, detail_textures 0.730 / 2.75, small_lights 1.63 / 43.1.  Textured's
+# bumped tiles with Cycles' bump shadowing term (2026-12-21): 0.416 / 2.75 (0.445 / 3.14
+# without it, the same run).
 CASES: dict[str, Case] = {
     "basic": Case((64, 36), 32, 64, 64, 2048, 0.5, 4.1),
     "textured": Case((64, 36), 32, 64, 64, 2048, 0.6, 4.1),
