@@ -573,10 +573,14 @@ class Session:
     def _trace_rest(self, vis: LevelVisibility, below: int, rest: np.ndarray,
                     light_samples: int | None) -> np.ndarray:
         """Coarse level ``below``'s visibility with the rows ``rest`` traced too (a new
-        array: handed-out arrays never change)."""
-        out = np.array(vis.partial[below], np.float32)
-        if len(rest):
-            out[rest] = self._trace(vis, rest, light_samples)[rest]
+        array: handed-out arrays never change).  Only the rows in use are written: the
+        rest of an (n, samples) array stays untouched zero pages, as :meth:`_trace`'s."""
+        held = vis.partial[below]
+        out = self._trace(vis, rest, light_samples) if len(rest) else None
+        if out is None:
+            out = np.zeros(held.shape, np.float32)
+        done = self._prefix_index(below)
+        out[done] = held[done]
         return out
 
     def _trace_prefix(self, vis: LevelVisibility, level: int) -> np.ndarray | None:
