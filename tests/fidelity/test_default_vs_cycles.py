@@ -16,8 +16,12 @@ Cycles renders in child processes on one worker thread, started for every select
 scene when the first case asks (the session fixture :func:`cycles_references`), so it
 runs while the bakes do; a reference is rendered once per session and never committed.
 
-Measured at 160x90 (the tree of 2026-12-21, with the contact criterion of the dicing,
-``python bench/detail_bench.py SCENE...``:
+Measured at 160x90 (the tree of 2026-12-21, with the contact criterion of the dicing
+and Cycles' bump shadowing term: ``python bench/detail_bench.py SCENE... --tolerances
+0,0.1 --repeats 3``, re-run on 629eb8f: every scene's mean / p99 and samples as in
+the first run (within 0.01) but textured's, 0.95 / 5.49 -> 0.92 / 5.88 with the term
+on its bumped tiles; the full-level ratios moved by up to 0.3 between the runs (timing
+noise on the shared machine);
 one process per run, both tolerances baked and their full levels timed in turns, so the
 ratios are one run's) against one 2048-spp Cycles render.  "fixed" is the fixed shading
 rate 1 (``--detail-tolerance 0``, the default before #14), "default" content-adaptive
@@ -44,7 +48,7 @@ scene            fixed         samples  default       samples full level   rate 
                  mean / p99             mean / p99    x       x            mean / p99  noise
 ===============  ============  =======  ============  ======  ===========  ==========  ==========
 basic            0.51 / 5.49    17,892  0.40 / 3.53   1.46    1.20         0.30 / 2.75 0.21 / 1.96
-textured         1.87 / 15.7    18,133  0.95 / 5.49   2.13    2.04         0.43 / 3.92 0.25 / 1.57
+textured         1.88 / 15.7    18,133  0.92 / 5.88   2.13    1.95         0.43 / 3.92 0.25 / 1.57
 transparency     1.20 / 13.0    27,352  0.37 / 2.75   1.38    1.40         0.30 / 2.75 0.13 / 0.78
 motion_dof       0.58 / 7.45    18,827  0.43 / 3.92   1.54    1.43         0.38 / 3.53 0.22 / 2.35
 many_lights      0.55 / 9.02    22,346  0.38 / 3.14   1.48    1.47         0.32 / 2.75 0.45 / 4.71
