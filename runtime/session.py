@@ -47,7 +47,6 @@ why.
 from __future__ import annotations
 
 import copy
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Iterator
@@ -62,7 +61,7 @@ from lightspeed.compiler.bake.ifb import LEVELS
 from lightspeed.compiler.bake.shadow_sampling import (DEFAULT_RULE, FULL_RULE, PixelNeighbours,
                                                       adaptable, adaptive_visibility)
 from lightspeed.compiler.lights import emitted_color, light_instance
-from lightspeed.compiler.scene import AREA_SHAPES, LIGHT_TYPES, Light
+from lightspeed.compiler.scene import LIGHT_TYPES, Light
 
 from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT,
                             LevelContributions, Scaled, UnitContribution, factor_terms,
@@ -70,35 +69,15 @@ from .contributions import (RESCALE_ASPECT, SHADING_ASPECT, UNFREEZE_ASPECT,
 from .gl_device import SHADOW_DEVICES, cpu_tracer_is_fast, cpu_tracer_name
 from .graph import ALL, Graph, GraphDesc, GraphError, NodeDesc
 from .light_cache import LightCache
+from .light_edits import (FACTOR_PROPS, LIGHT_PROPS, SCALE_PROPS, SHAPE_PROPS,  # noqa: F401
+                          SessionError, _as_float, _as_vec, apply_light_props)
 from .visibility import LevelVisibility, coarse_shading_samples, coarse_shadow_samples
 
 BACKENDS = ("auto", "gl", "numpy")
 SHADOW_MODES = ("rays", "maps")
 
-#: Light properties an edit may set, in Blender's names and units.
-LIGHT_PROPS = ("color", "energy", "exposure", "location", "rotation", "matrix_world",
-               "radius", "spot_size", "spot_blend", "size", "size_y", "shape", "angle",
-               "cast_shadow", "use_soft_falloff", "diffuse_factor", "specular_factor",
-               "normalize")
-#: Properties a light's contribution is linear in (colour x energy x 2^exposure): an edit
-#: of only these rescales the unfrozen light's cached unit contribution, no shading.
-SCALE_PROPS = ("color", "energy", "exposure")
-#: The light's factors: the contribution is ``diffuse_factor * D + specular_factor * S``
-#: (``compiler.closures.lower_closure``: diffuse lobes, translucent and sheen included,
-#: read the diffuse factor, glossy lobes the specular one), so an edit of only these
-#: and SCALE_PROPS recombines cached contributions (:func:`factor_terms`), no shading.
-FACTOR_PROPS = ("diffuse_factor", "specular_factor")
-#: Properties that move or reshape a light (its shadows must be traced again).
-SHAPE_PROPS = ("location", "rotation", "matrix_world", "radius", "size", "size_y", "shape",
-               "angle", "use_soft_falloff", "cast_shadow")
-
-
 class NeedsRebake(RuntimeError):
     """The edit changes something the cache was baked for; bake again to see it."""
-
-
-class SessionError(ValueError):
-    """A bad edit (unknown light, property or value); the message says which."""
 
 
 @dataclass
@@ -115,73 +94,6 @@ class _LightState:
     # Its versions are its graph node's (LevelContributions.shape_key, config_key).
     light: Light
     instance: nb.LightInstance
-
-
-def _euler_to_matrix(rx: float, ry: float, rz: float) -> np.ndarray:
-    cx, sx, cy, sy, cz, sz = (math.cos(rx), math.sin(rx), math.cos(ry), math.sin(ry),
-                              math.cos(rz), math.sin(rz))
-    rxm = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
-    rym = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
-    rzm = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
-    return rzm @ rym @ rxm  # Blender's XYZ Euler
-
-
-def _as_vec(value: Any, n: int, what: str) -> tuple[float, ...]:
-    v = tuple(float(x) for x in (value if isinstance(value, (list, tuple, np.ndarray))
-                                 else str(value).split(",")))
-    if len(v) != n or not all(math.isfinite(x) for x in v):
-        raise SessionError(f"{what}: expected {n} finite numbers, got {value!r}")
-    return v
-
-
-def _as_float(value: Any, what: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise SessionError(f"{what}: expected a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise SessionError(f"{what}: {v} is not finite")
-    return v
-
-
-def apply_light_props(light: Light, props: dict[str, Any]) -> bool:
-    """Set Blender light properties on a snapshot light; returns whether it moved/reshaped."""
-    moved = False
-    for key, value in props.items():
-        what = f"light '{light.name}'.{key}"
-        if key not in LIGHT_PROPS:
-            raise SessionError(f"{what}: unknown light property (known: "
-                               f"{', '.join(LIGHT_PROPS)})")
-        if key == "color":
-            light.color = _as_vec(value, 3, what)
-        elif key == "location":
-            m = np.array(light.matrix_world, dtype=np.float64)
-            m[:3, 3] = _as_vec(value, 3, what)
-            light.matrix_world = m
-        elif key == "rotation":
-            m = np.array(light.matrix_world, dtype=np.float64)
-            scale = np.linalg.norm(m[:3, :3], axis=0)
-            m[:3, :3] = _euler_to_matrix(*_as_vec(value, 3, what)) * scale
-            light.matrix_world = m
-        elif key == "matrix_world":
-            m = np.asarray(value, dtype=np.float64).reshape(4, 4)
-            if not np.all(np.isfinite(m)):
-                raise SessionError(f"{what}: not finite")
-            light.matrix_world = m
-        elif key == "shape":
-            if value not in AREA_SHAPES:
-                raise SessionError(f"{what}: expected one of {AREA_SHAPES}")
-            light.shape = str(value)
-        elif key in ("cast_shadow", "use_soft_falloff", "normalize"):
-            setattr(light, key, str(value).lower() in ("1", "true", "yes", "on")
-                    if isinstance(value, str) else bool(value))
-        else:
-            v = _as_float(value, what)
-            if key in ("energy", "radius", "size", "size_y", "angle", "spot_blend") and v < 0:
-                raise SessionError(f"{what}: must not be negative")
-            setattr(light, key, v)
-        moved |= key in SHAPE_PROPS
-    return moved
 
 
 class Session:
