@@ -26,9 +26,11 @@ def cmd_info(args: argparse.Namespace) -> int:
              f"  shading samples diced {st.get('shading_samples_diced')} -> kept "
              f"{st.get('shading_samples_kept')}",
              "  material                 samples  dynamic  varying  unique  ops(static/dyn)"]
+    from lightspeed.compiler.bake.detail import REASONS
+
     detail = st.get("detail") or {}  # content-adaptive dicing (issue #14)
     refined = {name: "  refined " + ", ".join(
-        f"{100 * dm.get(f'refined_{r}', 0.0):.0f}% {r}" for r in ("static", "glossy", "contact"))
+        f"{100 * dm.get(f'refined_{r}', 0.0):.0f}% {r}" for r in REASONS)
         + f" of {dm['micro_polygons']} micro-polygons"
         for name, dm in detail.get("materials", {}).items()}
     for name, ms in st.get("materials", {}).items():

@@ -27,7 +27,15 @@ whether that interpolation is good enough, and otherwise refines it down to the 
   floor, a crate beside a wall) would be blurred and too light.  Such a micro-triangle
   is diced :data:`CONTACT_SPLIT` times finer and each hit takes the nearest finer
   micro-vertex, as a glossy one does.  The probe is the baker's CPU ray tracer (a
-  :data:`ContactFn`); a scene with nothing close to anything pays only its rays.
+  :data:`ContactFn`); a scene with nothing close to anything pays only its rays;
+* *light*: one of the bake's lights, on a white diffuse surface with its shadow (its
+  first sample, :data:`LightFn`), is not linear across it in display space: a shadow edge, a spot's cone
+  edge, a terminator.  The runtime shades and shadows per shading sample, so a hard
+  edge between micro-vertices is blurred over a micro-polygon where Cycles resolves it
+  per path.  Lights move after the bake: the criterion refines the edges the bake's
+  lighting has (what F12 and the first look show), and a moved light's edges fall back
+  to the floor rate; it never decides what a sample is worth, only where samples are.
+  Such a micro-triangle is diced :data:`LIGHT_SPLIT` times finer, nearest vertex.
 
 None holds on flat walls and smooth diffuse objects away from others, which keep the
 floor rate.  In a micro-triangle refined for static detail each hit is evaluated too
@@ -51,7 +59,7 @@ from typing import Callable
 import numpy as np
 
 #: Why a micro-triangle was refined (the order of the codes stored per centre).
-REASONS = ("static", "glossy", "contact")
+REASONS = ("static", "glossy", "contact", "light")
 #: The glossy criterion refines where the highlight (the wider of the GGX alpha and the
 #: smallest light's angular radius, radians) is narrower than this share of the
 #: reflection directions' spread over the micro-triangle.
@@ -118,6 +126,15 @@ CONTACT_DIRECTIONS = _contact_directions((0.1, 0.35), 8)
 #: Micro-triangles probed at once (their rays' arrays are the probe's memory: 16 rays
 #: each; all of the demo's at 960x540 at once added 0.55 GB to the bake's peak).
 CONTACT_CHUNK = 1 << 15
+#: The light criterion refines a micro-triangle where one of the bake's lights, on a
+#: white diffuse surface in display space (:data:`LightFn`), is not linear across it:
+#: its centre is more than this away from the corners' mean, or its shadow changes
+#: between the four points and the lit points show more than this.  Finer than the
+#: static tolerance: a light's edge is the sharpest thing in most frames.
+LIGHT_TOLERANCE = 0.02
+#: A light micro-triangle is diced this many times finer, each hit taking its nearest
+#: finer micro-vertex (a shadow or cone edge then steps by a quarter micro-polygon).
+LIGHT_SPLIT = 2
 
 
 @dataclass
@@ -129,7 +146,10 @@ class PointValues:
     ``alpha``: (n,) the narrowest static glossy lobe there (GGX alpha; inf: none);
     ``reflect``: (n, 3) the mirror direction of the view ray about the shading normal;
     ``position``, ``normal``: (n, 3) the world-space point and its geometric normal
-    facing the viewer (for the contact criterion; None: no contact criterion).
+    facing the viewer (for the contact criterion; None: no contact criterion);
+    ``light``, ``lit``: (n, K) each of the bake's K lights on a white diffuse surface
+    there (linear), and whether its first sample reaches the point (for the light
+    criterion: :data:`LightFn`; None: no light criterion).
     """
 
     signature: np.ndarray
@@ -138,6 +158,8 @@ class PointValues:
     reflect: np.ndarray
     position: np.ndarray | None = None
     normal: np.ndarray | None = None
+    light: np.ndarray | None = None
+    lit: np.ndarray | None = None
 
 
 # values(instance index, triangle, barycentrics) -> PointValues
@@ -148,6 +170,10 @@ PointsFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 # (geometric normal Ng, on D's side) along the unit direction D meets a shadow caster
 # within distance (the baker's CPU tracer, ``shade.shadow_rays`` origins)
 ContactFn = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+# light(P, N, Ng) -> ((n, K) linear shade of each of the bake's K lights on a white
+# diffuse surface at P (shading normal N, geometric normal Ng facing the viewer), first
+# light sample, shadowed; (n, K) bool: that sample is unoccluded)
+LightFn = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 
 
 def display_signature(values: dict[str, np.ndarray], channels: list[tuple[str, str]],
@@ -216,6 +242,34 @@ class _KeyTable:
         return {k: v[pos] for k, v in self.rows.items() if names is None or k in names}
 
 
+def _srgb_slope(x: np.ndarray) -> np.ndarray:
+    """The sRGB transfer function's derivative at linear ``x`` (clamped to [0, 1])."""
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92,
+                    (1.055 / 2.4) * np.power(np.maximum(x, 0.0031308), 1.0 / 2.4 - 1.0))
+
+
+def _light_edges(centre: np.ndarray, centre_lit: np.ndarray, corners: np.ndarray,
+                 corners_lit: np.ndarray) -> np.ndarray:
+    """Per micro-triangle (``centre`` (m, K) and ``corners`` (m, 3, K) linear shades of
+    K lights on a white diffuse surface, ``*_lit`` whether each is unoccluded): whether
+    a light is not linear across it (the centre more than :data:`LIGHT_TOLERANCE` from
+    the corners' mean: a cone edge, a terminator) or its shadow changes between the
+    four points by more than that (an edge crossing near a corner moves the centre by
+    only a third of its step).  Differences are measured in display space at the
+    micro-triangle's total light (the sRGB slope there): a dim light beside a bright
+    one shows little of its edges."""
+    if not len(centre):
+        return np.zeros(0, bool)
+    shade = np.concatenate([corners, centre[:, None]], axis=1)  # (m, 4, K)
+    slope = _srgb_slope(shade.sum(axis=2).mean(axis=1))[:, None]  # (m, 1)
+    bent = np.abs(centre - corners.mean(axis=1)) * slope > LIGHT_TOLERANCE
+    lit = np.concatenate([corners_lit, centre_lit[:, None]], axis=1)
+    changes = lit.any(axis=1) & ~lit.all(axis=1)
+    step = (shade.max(axis=1) - shade.min(axis=1)) * slope > LIGHT_TOLERANCE
+    return (bent | (changes & step)).any(axis=1)
+
+
 class DetailRefiner:
     """Per-hit refinement of the hider's micro-triangles (see the module docstring).
 
@@ -251,7 +305,8 @@ class DetailRefiner:
         dices its micro-triangle finer.  Static-detail hits refer to one key alone (in
         all three slots, weight 1 on the first); glossy ones keep their keys here: the
         hider dices them ``split`` times finer and gives each its nearest finer
-        micro-vertex, and so are contact ones (``split`` :data:`CONTACT_SPLIT`)."""
+        micro-vertex, and so are contact ones (``split`` :data:`CONTACT_SPLIT`) and
+        light ones (:data:`LIGHT_SPLIT`)."""
         h = len(ii)
         self.hits_seen += h
         ones = np.ones(h, np.int64)
@@ -272,9 +327,12 @@ class DetailRefiner:
             k = len(new_c)
             probe = self.contact is not None and pv.position is not None \
                 and pv.normal is not None
+            lights = pv.light is not None and pv.lit is not None and pv.light.shape[1] > 0
             self._corners.insert(new_c, {"sig": pv.signature[:k], "alpha": pv.alpha[:k],
                                          "reflect": pv.reflect[:k],
-                                         **({"P": pv.position[:k]} if probe else {})})
+                                         **({"P": pv.position[:k]} if probe else {}),
+                                         **({"light": pv.light[:k], "lit": pv.lit[:k]}
+                                            if lights else {})})
             # Decided once, from the corners and the centre.
             corners = self._corners.get(corner_keys[at].reshape(-1))
             m = len(at)
@@ -302,6 +360,13 @@ class DetailRefiner:
                                   corners["P"].reshape(m, 3, 3)[free])
                 why[free[near]] = 3
                 split[free[near]] = CONTACT_SPLIT
+            if lights:
+                free = np.flatnonzero(why == 0)
+                edge = _light_edges(pv.light[k:][free], pv.lit[k:][free],
+                                    corners["light"].reshape(m, 3, -1)[free],
+                                    corners["lit"].reshape(m, 3, -1)[free])
+                why[free[edge]] = 4
+                split[free[edge]] = LIGHT_SPLIT
             self._centres.insert(new_m, {"sig": msig, "group": pv.group[k:].astype(np.int64),
                                          "why": why, "split": split})
         centre = self._centres.get(centre_keys, ("why", "split"))
@@ -442,10 +507,11 @@ def light_angles(scene, P: np.ndarray) -> np.ndarray:
 
 
 def material_values(scene, instances: tuple[str, ...], names: list[str], compiled: dict,
-                    image_cache: dict) -> ValuesFn:
+                    image_cache: dict, light: LightFn | None = None) -> ValuesFn:
     """The baker's :data:`ValuesFn`: each point's material's static program (its cached
     channels, as :func:`display_signature`), its static GGX lobes and the mirror
-    direction of the view about their shading normal."""
+    direction of the view about their shading normal; with ``light``, the bake's lights
+    at each point (the light criterion)."""
     from .. import ir
     from ..backends.numpy_backend import Env, full, run
     from .baker import STATIC_CHUNK, _geom_names, _images, load_images, sample_materials
@@ -474,8 +540,9 @@ def material_values(scene, instances: tuple[str, ...], names: list[str], compile
                        bary[a:a + STATIC_CHUNK]) for a in range(0, len(tri), STATIC_CHUNK)]
         if len(parts) == 1:
             return parts[0]
-        return PointValues(*(np.concatenate([getattr(p, f) for p in parts]) for f in (
-            "signature", "group", "alpha", "reflect", "position", "normal")))
+        return PointValues(*(None if getattr(parts[0], f) is None else
+                             np.concatenate([getattr(p, f) for p in parts]) for f in (
+            "signature", "group", "alpha", "reflect", "position", "normal", "light", "lit")))
 
     def chunk(inst: np.ndarray, tri: np.ndarray, bary: np.ndarray) -> PointValues:
         k = len(tri)
@@ -506,8 +573,10 @@ def material_values(scene, instances: tuple[str, ...], names: list[str], compile
         # A highlight is as wide as the lobe or the light, whichever is wider.
         wide = np.where(np.isfinite(alpha), np.maximum(alpha, light_angles(
             scene, np.asarray(geo["P"], np.float64))), np.inf)
+        P, Ng = np.asarray(geo["P"], np.float64), np.asarray(geo["Ng"], np.float64)
+        shade, lit = light(P, np.asarray(geo["N"], np.float64), Ng) if light is not None \
+            else (None, None)
         return PointValues(signature=sig, group=mat, alpha=wide, reflect=refl,
-                           position=np.asarray(geo["P"], np.float64),
-                           normal=np.asarray(geo["Ng"], np.float64))
+                           position=P, normal=Ng, light=shade, lit=lit)
 
     return values

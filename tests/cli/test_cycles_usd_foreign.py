@@ -511,12 +511,14 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "normalmap-grazing-zup-m": "mean 0.55 %, p99 3.20 % at 96x54 against 256 spp "
-                               "(brightness within 0.1 %; before the bump shadowing "
-                               "term 1.44 % / 7.8 %, 11 % brighter than Cycles)",
-    "lights-yup-cm": "mean 0.60 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
-                     "before the contact criterion of content-adaptive dicing): silhouette "
-                     "and shadow edges of the cube against the spot and the bright dome",
+    "normalmap-grazing-zup-m": "mean 0.55 %, p99 3.53 % at 96x54 against 256 spp (3.20 "
+                               "before the light criterion of the dicing; brightness "
+                               "within 0.2 %; before the bump shadowing term 1.44 % / "
+                               "7.8 %, 11 % brighter than Cycles)",
+    "lights-yup-cm": "mean 0.58 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
+                     "before the contact criterion of content-adaptive dicing): the "
+                     "dome's noise (16 world samples over the sphere; 0.35 % mean with "
+                     "256), silhouettes at 16 spp and the spot's cone edge",
 }
 
 

@@ -4,7 +4,7 @@ The synthetic floor carries a 4 x 4 ``Closest`` checker image, the box a plain c
 the default bake refines the floor's texel edges and not the box's flat faces, reports
 the shares per material in the stats and the needs report, and a tolerance of 0 is the
 fixed shading rate (nothing refined, nothing reported as done).  A box resting on the
-floor gets its contact band refined; a floor alone does not.
+floor gets its contact band and its shadow's edges refined; a floor alone does not.
 """
 
 from __future__ import annotations
@@ -93,8 +93,9 @@ def _block_scene(block: bool):
 @pytest.mark.parametrize("block", [True, False])
 def test_contact_bands_are_refined_and_a_lone_floor_is_not(gl_ctx, block: bool) -> None:
     """A box resting on a floor: the floor around its foot and its sides just above the
-    floor are refined for contact (a shadow there is narrower than a micro-polygon);
-    the rest of the floor and a floor alone are not."""
+    floor are refined for contact (a shadow there is narrower than a micro-polygon),
+    the edges of its shadow for light; the rest of the floor and a floor alone are
+    not."""
     opts = BakeOptions(resolution=RES, spp=4)
     st = bake(_block_scene(block), opts, ctx=gl_ctx).stats()
     fixed = bake(_block_scene(block), replace(opts, detail_tolerance=0.0), ctx=gl_ctx).stats()
@@ -102,7 +103,8 @@ def test_contact_bands_are_refined_and_a_lone_floor_is_not(gl_ctx, block: bool) 
     floor = detail["materials"]["Floor"]
     assert detail["probe_rays"] > 0  # the probe ran
     if not block:
-        assert floor["refined_contact"] == 0.0 and detail["refined"]["contact"] == 0
+        # Nor for light: the key's falloff and the sun are smooth on a bare floor.
+        assert detail["refined"]["contact"] == 0 and detail["refined"]["light"] == 0
         assert st["shading_samples_kept"] == fixed["shading_samples_kept"]
         return
     box = detail["materials"]["Box"]
@@ -110,4 +112,7 @@ def test_contact_bands_are_refined_and_a_lone_floor_is_not(gl_ctx, block: bool) 
     # micro-polygons; 3386 samples, 2997 at the fixed rate).
     assert 0.0 < floor["refined_contact"] < 0.15
     assert 0.0 < box["refined_contact"] < 0.4
+    # The box's shadow edges beyond the contact band, for the light criterion
+    # (measured: 1.0 % of the floor's micro-polygons).
+    assert 0.0 < floor["refined_light"] < 0.05
     assert st["shading_samples_kept"] > fixed["shading_samples_kept"]

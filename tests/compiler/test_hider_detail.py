@@ -128,3 +128,56 @@ def test_narrow_glossy_lobes_are_refined(gl_ctx, alpha: float, refined: bool) ->
     else:
         assert v.stats["shading_samples"] == fixed
     np.testing.assert_allclose(_sums(v), 1.0, atol=1e-9)
+
+
+def _light_field(kind: str):
+    """Flat static values under a light whose shade on the quad is a shadow edge at
+    EDGE_X ('shadow': 0.8 lit, 0 beyond), a linear falloff ('falloff') or too dim to
+    show ('dim': a shadow edge of 5e-4 linear, 1.6 8-bit levels)."""
+    scene = _scene()
+
+    def values(inst, tri, bary) -> PointValues:
+        p = geometry_inputs(scene, ("Quad",), inst, tri, bary, {"P"})["P"].astype(float)
+        n = len(p)
+        lit = p[:, 0] <= EDGE_X if kind != "falloff" else np.ones(n, bool)
+        shade = {"shadow": 0.8, "dim": 5e-4}.get(kind, 0.0) * lit if kind != "falloff" \
+            else 0.5 + 0.2 * p[:, 0]
+        refl = np.tile([0.0, 0.0, 1.0], (n, 1))
+        return PointValues(signature=np.full((n, 1), 0.5), group=np.zeros(n, np.int64),
+                           alpha=np.full(n, np.inf), reflect=refl,
+                           light=np.asarray(shade, float)[:, None], lit=lit[:, None])
+    return scene, values
+
+
+def _light_image(v, field_fn) -> np.ndarray:
+    ifb = build_ifb(v.width, v.height, v.entry_pixel, v.entry_sample, v.entry_weight,
+                    v.background_weight, len(v.sample_triangle))
+    val = field_fn(v.sample_instance.astype(np.int64), v.sample_triangle.astype(np.int64),
+                   v.sample_bary).light[:, 0]
+    return resolve(ifb, np.repeat(val[ifb.order][:, None], 3, 1), np.zeros(3))[..., 0]
+
+
+def test_a_shadow_edge_of_the_bakes_light_is_refined(gl_ctx) -> None:
+    """The light criterion: a hard shadow edge across flat static values is diced
+    finer along the edge (each hit its nearest finer micro-vertex), so the shadow, which
+    the runtime computes per shading sample, is close to rate 0's there."""
+    scene, values = _light_field("shadow")
+    exact = _light_image(_run(gl_ctx, scene, values, rate=0.0), values)
+    fixed = _light_image(_run(gl_ctx, scene, values, tol=0.0), values)
+    v = _run(gl_ctx, scene, values)
+    refined = _light_image(v, values)
+    st = v.stats["detail"]
+    assert 0 < st["materials"]["M"]["refined_light"] < 0.2  # along the edge only
+    assert st["refined"]["static"] == 0
+    # Measured (rate 4, split 4): summed error against rate 0 38.5 fixed, 13.8 refined.
+    err_fixed, err_refined = (np.abs(x - exact).sum() for x in (fixed, refined))
+    assert err_refined < 0.4 * err_fixed
+
+
+@pytest.mark.parametrize("kind", ["falloff", "dim"])
+def test_smooth_or_dim_light_stays_at_the_floor_rate(gl_ctx, kind: str) -> None:
+    scene, values = _light_field(kind)
+    v = _run(gl_ctx, scene, values)
+    fixed = _run(gl_ctx, scene, values, tol=0.0)
+    assert v.stats["detail"]["hits_refined"] == 0
+    np.testing.assert_array_equal(v.entry_sample, fixed.entry_sample)
