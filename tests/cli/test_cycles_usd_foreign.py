@@ -2,7 +2,7 @@
 prims, every UsdLux light type, textured preview surfaces; Y up in centimetres, and Z up
 in metres), baked by the CLI and compared with `lightspeed cycles` of Blender's import
 (issue 17), at the issue's bar (mean 0.5 %, p99 3 % 8-bit, level 3 against Cycles at 256
-spp, direct light).
+spp, 2048 where 256 is not converged: ``STAGE_SPP``; direct light).
 
 Before issue 17 the issue's stage differed by 44 % mean 8-bit (implicit prims skipped,
 light units read by the UsdLux spec rather than as Blender's importer builds them), then
@@ -511,15 +511,21 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "normalmap-grazing-zup-m": "mean 0.55 %, p99 3.53 % at 96x54 against 256 spp (3.20 "
-                               "before the light criterion of the dicing; brightness "
-                               "within 0.2 %; before the bump shadowing term 1.44 % / "
-                               "7.8 %, 11 % brighter than Cycles)",
     "lights-yup-cm": "mean 0.58 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
-                     "before the contact criterion of content-adaptive dicing): the "
-                     "dome's noise (16 world samples over the sphere; 0.35 % mean with "
-                     "256), silhouettes at 16 spp and the spot's cone edge",
+                     "before the contact criterion of content-adaptive dicing; 0.58 % / "
+                     "4.3 % against 2048 spp too): the dome's noise (16 world samples "
+                     "over the sphere; 0.35 % mean with 256), silhouettes at 16 spp and "
+                     "the spot's cone edge",
 }
+
+#: Cycles' samples per stage (default :data:`CYCLES_SPP`): where 256 is not converged.
+#: The grazing normal-map stage at 96x54: 256 spp against 2048 differ by 0.39 % / 2.75 %
+#: (1024: 0.23 % / 1.57 %), so against 256 the stage measured 0.55 % / 3.53 % and against
+#: 2048 0.42 % / 1.96 % (1024: 0.44 % / 2.35 %; at 160x90 against 2048: 0.39 % / 2.35 %).
+#: The other stages' 256 spp are within 0.17 % / 1.57 % of 2048 (lights; normalmap 0.15 %
+#: / 1.18 %, the issue's 0.05 % / 0.78 %).
+CYCLES_SPP = 256
+STAGE_SPP = {"normalmap-grazing-zup-m": 2048}
 
 
 def _stage_params(with_misses: bool) -> list:
@@ -535,13 +541,14 @@ def figures(request, tmp_path_factory) -> dict:
     build(stage, variant)
     _cli("bake", stage, "-o", str(d / "cache"), "--res", RES)
     _cli("render", str(d / "cache"), "-o", str(d / "ls.exr"), "--level", "3")
-    cycles = _cli("cycles", stage, "-o", str(d / "cy.exr"), "--res", RES, "--spp", "256")
+    spp = STAGE_SPP.get(request.param, CYCLES_SPP)
+    cycles = _cli("cycles", stage, "-o", str(d / "cy.exr"), "--res", RES, "--spp", str(spp))
     assert cycles["camera"] == "/World/Cam"
     report = _cli("compare", str(d / "ls.exr"), str(d / "cy.exr"))
     ours, theirs = (read_image(str(d / n))[..., :3] for n in ("ls.exr", "cy.exr"))
     report["brightness_ratio"] = float(ours.mean() / theirs.mean())
     report["dir"] = str(d)
-    print(f"foreign stage {request.param}, level 3 vs Cycles 256 spp at {RES}: mean "
+    print(f"foreign stage {request.param}, level 3 vs Cycles {spp} spp at {RES}: mean "
           f"{report['mean_8bit_pct']:.3f} %, p99 {report['p99_8bit_pct']:.3f} %, "
           f"brightness ratio {report['brightness_ratio']:.4f}")
     return report
