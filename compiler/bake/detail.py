@@ -134,7 +134,7 @@ CONTACT_CHUNK = 1 << 15
 LIGHT_TOLERANCE = 0.02
 #: A light micro-triangle is diced this many times finer, each hit taking its nearest
 #: finer micro-vertex (a shadow or cone edge then steps by a quarter micro-polygon).
-LIGHT_SPLIT = 2
+LIGHT_SPLIT = 4
 
 
 @dataclass

@@ -511,7 +511,7 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "lights-yup-cm": "mean 0.58 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
+    "lights-yup-cm": "mean 0.57 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
                      "before the contact criterion of content-adaptive dicing; 0.58 % / "
                      "4.3 % against 2048 spp too): the dome's noise (16 world samples "
                      "over the sphere; 0.35 % mean with 256), silhouettes at 16 spp and "
@@ -521,7 +521,8 @@ KNOWN_MISSES = {
 #: Cycles' samples per stage (default :data:`CYCLES_SPP`): where 256 is not converged.
 #: The grazing normal-map stage at 96x54: 256 spp against 2048 differ by 0.39 % / 2.75 %
 #: (1024: 0.23 % / 1.57 %), so against 256 the stage measured 0.55 % / 3.53 % and against
-#: 2048 0.42 % / 1.96 % (1024: 0.44 % / 2.35 %; at 160x90 against 2048: 0.39 % / 2.35 %).
+#: 2048 0.42 % / 1.96-2.35 % (1024: 0.44 % / 2.35 %; at 160x90 against 2048: 0.39 % /
+#: 2.35 %).
 #: The other stages' 256 spp are within 0.17 % / 1.57 % of 2048 (lights; normalmap 0.15 %
 #: / 1.18 %, the issue's 0.05 % / 0.78 %).
 CYCLES_SPP = 256

@@ -169,9 +169,10 @@ def test_a_shadow_edge_of_the_bakes_light_is_refined(gl_ctx) -> None:
     st = v.stats["detail"]
     assert 0 < st["materials"]["M"]["refined_light"] < 0.2  # along the edge only
     assert st["refined"]["static"] == 0
-    # Measured (rate 4, split 4): summed error against rate 0 38.5 fixed, 13.8 refined.
+    # Measured (rate 4): summed error against rate 0 38.5 fixed, 2.25 refined at split 4
+    # (13.8 at split 2).
     err_fixed, err_refined = (np.abs(x - exact).sum() for x in (fixed, refined))
-    assert err_refined < 0.4 * err_fixed
+    assert err_refined < 0.15 * err_fixed
 
 
 @pytest.mark.parametrize("kind", ["falloff", "dim"])
