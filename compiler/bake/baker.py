@@ -583,21 +583,27 @@ def _contact_probe(scene: SceneSnapshot) -> tuple[Callable | None, Any]:
 def _light_probe(scene: SceneSnapshot, shadows: Any) -> Callable | None:
     """The light criterion's probe (``detail.LightFn``): each of the bake's lights (not
     the world: it has no edge) at its first, unrotated sample on a white diffuse
-    surface, linear, shadowed through the contact probe's tracer
-    (``shadows``, camera-relative; None: nothing casts, every light reaches).  Light
-    linking and transparency are ignored: the criterion only says where to shade
-    finer, never what a sample is worth.  None when the scene has no lights."""
+    surface, linear, shadowed through the contact probe's tracer (``shadows``; None:
+    nothing casts, every light reaches), all relative to the camera.  Light linking
+    and transparency are ignored: the criterion only says where to shade finer, never
+    what a sample is worth.  None when the scene has no lights."""
     from ..backends import numpy_backend as nb
     from . import shade
 
-    lights = shade.scene_lights(scene)
+    # Relative to the camera, as the contact probe: a light evaluated in float32 at
+    # world positions far from the origin would decide differently there.
+    origin = np.asarray(scene.camera.matrix_world, np.float64)[:3, 3]
+    lights = [li if "location" not in li.params else nb.LightInstance(
+        li.program, {**li.params, "location": tuple(
+            np.asarray(li.params["location"], np.float64) - origin)}, li.samples, li.name)
+        for li in shade.scene_lights(scene)]
     if not lights:
         return None
-    origin = np.asarray(scene.camera.matrix_world, np.float64)[:3, 3]
     casts = {lt.name: bool(getattr(lt, "cast_shadow", True)) for lt in scene.lights}
 
     def light(P: np.ndarray, N: np.ndarray, Ng: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         n = len(P)
+        P = np.asarray(P, np.float64) - origin
         out = np.zeros((n, len(lights)))
         lit = np.ones((n, len(lights)), bool)
         nn = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
@@ -608,12 +614,11 @@ def _light_probe(scene: SceneSnapshot, shadows: Any) -> Callable | None:
             cos = np.maximum(np.einsum("ij,ij->i", nn, L), 0.0)
             e = rad @ np.array([0.2126, 0.7152, 0.0722]) * cos / np.pi
             e = np.nan_to_num(e, nan=0.0, posinf=1.0)
-            lights_it = np.flatnonzero(e > 1e-4)  # dark points have no edge to find
-            if shadows is not None and casts.get(li.name, True) and len(lights_it):
+            seen = np.flatnonzero(e > 1e-4)  # dark points have no edge to find
+            if shadows is not None and casts.get(li.name, True) and len(seen):
                 dist = np.asarray(nb.full(lo["distance"], n), np.float64).reshape(n)
-                s = lights_it
-                o, d, tmax = shade.shadow_rays(P[s] - origin, Ng[s], L[s], dist[s])
-                lit[s, k] = shadows.rays().transmittance(o, d, tmax) >= 0.5
+                o, d, tmax = shade.shadow_rays(P[seen], Ng[seen], L[seen], dist[seen])
+                lit[seen, k] = shadows.rays().transmittance(o, d, tmax) >= 0.5
             out[:, k] = np.where(lit[:, k], e, 0.0)
         return out, lit
 

@@ -85,9 +85,12 @@ SOFT = ("point_soft", "spot_soft", "area", "area_disk", "sun_soft")
 @pytest.fixture(scope="module")
 def baked(gl_ctx):
     # Shading rate 0.7 and the exact IFB: about two points per pixel, the point set and
-    # spacing that EDGE_BAND and HARD_AGREEMENT are stated for.
+    # spacing that EDGE_BAND and HARD_AGREEMENT are stated for (a fixed rate: the
+    # dicing's light criterion would put extra points on exactly the shadow edges whose
+    # share of disagreeing points these bounds count).
     result = bake(_scene(), BakeOptions(spp=4, resolution=(96, 64), shading_rate=0.7,
-                                        ifb_min_weight=0.0), ctx=gl_ctx)
+                                        ifb_min_weight=0.0, detail_tolerance=0.0),
+                  ctx=gl_ctx)
     pts = shade.shading_points(result)
     sctx = shade.shadow_context(result.scene, result, world=True)
     return result, pts, sctx
