@@ -276,17 +276,57 @@ def sun_light() -> Program:
                             **_factors())
 
 
+#: Share of a world light's samples spread uniformly over the sphere; the rest are
+#: cosine-distributed about the shading sample's geometric normal (facing the viewer).
+#: Uniform alone wastes half the samples below a surface and weighs the rest by cos.
+#: The uniform share keeps every direction sampled (translucent and refractive lobes,
+#: bumped normals past the geometric horizon: they get 1.2 of 16 samples, 8 before),
+#: and the estimate stays unbiased (one-sample mixture: the radiance is divided by the
+#: mixture's pdf).  A white Lambertian's 16-sample estimate under a white world
+#: (``test_world_light_samples_about_the_normal_without_bias``), standard deviation
+#: over its mean, facing up / down / +x / tilted: 0.088 / 0.092 / 0.054 / 0.074 at
+#: 0.15, 0.066 / 0.072 / 0.057 / 0.062 at 0.1, 0.108 / 0.098 / 0.039 / 0.084 at 0.2,
+#: 0.117 / 0.075 / 0.067 / 0.083 at 0.3; uniform 0.207 / 0.207 / 0.068 / 0.171.
+WORLD_UNIFORM_SHARE = 0.15
+#: The frame of the cosine-distributed directions is built from the normal and this
+#: fixed direction: it turns with the normal everywhere except near this axis (no
+#: modelled surface faces it; Duff's basis flips between hemispheres at z = 0, on every
+#: wall), where :data:`WORLD_FRAME_SPARE` takes over.
+WORLD_FRAME_AXIS = (0.2672612419124244, 0.5345224838248488, 0.8017837257372732)
+WORLD_FRAME_SPARE = (0.8017837257372732, -0.2672612419124244, -0.5345224838248488)
+
+
 @lru_cache(maxsize=None)
 def world_light() -> Program:
-    """A uniform world (Cycles' background light) of radiance ``color``, sampled uniformly
-    over the sphere (pdf ``1 / 4 pi``); directions below a surface add nothing through
-    the closures' cosine."""
+    """A uniform world (Cycles' background light) of radiance ``color``.
+
+    Directions: with probability :data:`WORLD_UNIFORM_SHARE` uniform over the sphere,
+    else cosine-distributed about ``geom('Ng')`` (the shading sample's geometric normal
+    facing the viewer; the runtime, the reference and the shadow rays pass the same
+    one); ``radiance`` is the colour over the mixture's pdf.  Directions below a
+    surface add nothing through the closures' cosine."""
     u = ir.light_sample()
-    z = 1.0 - 2.0 * ir.component(u, 0)
+    n = ir.normalize(ir.geom("Ng"))
+    share = WORLD_UNIFORM_SHARE
+    u0, u1 = ir.component(u, 0), ir.component(u, 1)
+    phi = (2.0 * PI) * u1
+    cphi, sphi = ir.cos(phi), ir.sin(phi)
+    uniform = ir.lt(u0, share)
+    # Uniform over the sphere from u0 / share.
+    z = 1.0 - 2.0 * (u0 * (1.0 / share))
     r = ir.sqrt(ir.maximum(1.0 - z * z, 0.0))
-    phi = (2.0 * PI) * ir.component(u, 1)
-    L = ir.vec3(r * ir.cos(phi), r * ir.sin(phi), z)
-    radiance = _p("color", COLOR, (0.0, 0.0, 0.0)) * (4.0 * PI)
+    Lu = ir.vec3(r * cphi, r * sphi, z)
+    # Cosine-distributed about n from (u0 - share) / (1 - share).
+    c = ir.maximum((u0 - share) * (1.0 / (1.0 - share)), 0.0)
+    rc = ir.sqrt(c)
+    c1 = ir.cross(ir.const(WORLD_FRAME_AXIS), n)
+    t = ir.normalize(ir.select(ir.lt(ir.dot(c1, c1), 1e-4), ir.cross(
+        ir.const(WORLD_FRAME_SPARE), n), c1))
+    b = ir.cross(n, t)
+    Lc = ir.normalize(t * (rc * cphi) + b * (rc * sphi) + n * ir.sqrt(ir.maximum(1.0 - c, 0.0)))
+    L = ir.select(uniform, Lu, Lc)
+    pdf = (1.0 - share) / PI * ir.maximum(ir.dot(L, n), 0.0) + share / (4.0 * PI)
+    radiance = _p("color", COLOR, (0.0, 0.0, 0.0)) / pdf
     return ir.light_program("WORLD", L=L, radiance=radiance, distance=ir.const(1e30),
                             **_factors())
 

@@ -75,10 +75,12 @@ class CompiledMaterial:
 
     def shade(self, channels: Mapping[str, np.ndarray], n: int,
               lights: Sequence[LightInstance], params: Mapping[str, Any] | None = None,
-              visibility: Sequence[np.ndarray | None] | None = None) -> np.ndarray:
-        """The dynamic program on the CPU: RGB ``(n, 3)`` from channel values by name."""
+              visibility: Sequence[np.ndarray | None] | None = None,
+              normals: np.ndarray | None = None) -> np.ndarray:
+        """The dynamic program on the CPU: RGB ``(n, 3)`` from channel values by name
+        (``normals``: the shading samples' light normals, for a world light)."""
         env = Env(n=n, channels=channels, params=params or {})
-        return numpy_backend.shade(self.dynamic, env, lights, visibility)
+        return numpy_backend.shade(self.dynamic, env, lights, visibility, normals=normals)
 
 
 def compile_material(program: Program, dynamic: Iterable[str] = (), *,

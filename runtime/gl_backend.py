@@ -73,6 +73,18 @@ class GLBackendBase:
         self._modules = {k: glsl.generate_glsl(m.dynamic, m.layout, f"m{k}")
                          for k, m in enumerate(bake.materials)}
         self.shadow: ShadowDevice = resolve_shadow_device(shadow_device, ctx)
+        # (n, 3) float32 per shading sample: what light programs see as geom('Ng') (the
+        # world light samples about it); the session sets it (``shade.shading_points``),
+        # the kernels of a world read it.
+        self.light_normals: np.ndarray | None = None
+
+    def _light_normals(self, start: int, stop: int) -> np.ndarray:
+        """The light normals of shading samples ``start..stop`` (a kernel reads them)."""
+        if self.light_normals is None:
+            raise RuntimeError("a light samples about the shading normal but the backend "
+                               "has no light_normals: the session sets them "
+                               "(shade.shading_points(bake)['Ng'])")
+        return np.ascontiguousarray(self.light_normals[start:stop], np.float32)
 
     @property
     def shadow_device(self) -> str:
@@ -290,6 +302,7 @@ class GLBackend(GLBackendBase):
             raise
         # id(visibility array) -> (weak reference, GL buffer, byte offset per material)
         self._vis_gpu: dict[int, tuple[Any, Any, list[int]]] = {}
+        self._normal_bufs: list | None = None  # per material, made when a kernel reads them
 
     def gpu_bytes(self) -> dict[str, int]:
         """Bytes held in GL buffers, by use (estimated from the array sizes)."""
@@ -406,6 +419,12 @@ class GLBackend(GLBackendBase):
                     sbuf.bind_to_storage_buffer(3)
                     stride = count
                 self.base.bind_to_storage_buffer(4)
+                if kern.normals:
+                    if self._normal_bufs is None:
+                        self._normal_bufs = [self._keep(self.ctx.buffer(
+                            self._light_normals(m.start, m.start + m.count).tobytes()
+                            or b"\0" * 12)) for m in self.bake.materials]
+                    self._normal_bufs[k].bind_to_storage_buffer(6)
                 self._dispatch(prog, kern, count, mb.start, len(lights), stride, emission,
                                first_row=first)
                 done.append((mb.start + first, count - first))

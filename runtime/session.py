@@ -187,6 +187,7 @@ class Session:
                 backend_cls = (TiledGLBackend if len(self.bake.tiles) > 1
                                else gl_backend.GLBackend)
                 self._gl = backend_cls(self.bake, ctx)
+                self._gl.light_normals = self._points["Ng"]
                 self.backend = "gl"
             except Exception as exc:  # no GL 4.3 context: numpy is the definition
                 if backend == "gl":
@@ -661,7 +662,8 @@ class Session:
             env = nb.Env(n=n - f, channels=chans, params=self.material_params,
                          sample_index=np.arange(a, b))
             v = [None if x is None else x[a:b] for x in vis]
-            out[a:b] = nb.shade(mb.dynamic, env, lights, v, include_emission=emission)
+            out[a:b] = nb.shade(mb.dynamic, env, lights, v, include_emission=emission,
+                                normals=self._points["Ng"][a:b])
         return out
 
     # ------------------------------------------------------------------ graph executors

@@ -344,7 +344,7 @@ class TiledGLBackend(GLBackendBase):
                     self._note()
                 # Channels, visibility rows, output, and the bake index when scattered.
                 per = (mb.layout.scalars * 4 + rows * 4 + 12
-                       + (0 if isinstance(sel, slice) else 4))
+                       + (0 if isinstance(sel, slice) else 4) + (12 if kern.normals else 0))
                 step = max(1, (self.capacity - 4 * SSBO_ALIGN) // per)
                 if isinstance(sel, slice):
                     chunks = [slice(a, min(a + step, sel.stop))
@@ -375,11 +375,20 @@ class TiledGLBackend(GLBackendBase):
             vrows = np.ones(m, np.float32)  # read with a row stride of 0
         # The samples' bake indices (their light-sample rotation) when not contiguous.
         gidx = None if contiguous else np.ascontiguousarray(g, dtype=np.uint32)
+        normals = None
+        if kern.normals:  # the lights' normals, as the channels (a world light's frame)
+            normals = self._light_normals(0, 0) if self.light_normals is None else \
+                np.ascontiguousarray(self.light_normals[g], np.float32)
         c_off = 0
         v_off = c_off + aligned(max(chans.nbytes, 4))
         o_off = v_off + aligned(max(vrows.nbytes, 4))
         i_off = o_off + aligned(m * 12)
-        arena = self._arena_buffer(i_off + (aligned(gidx.nbytes) if gidx is not None else 0))
+        n_off = i_off + (aligned(gidx.nbytes) if gidx is not None else 0)
+        arena = self._arena_buffer(n_off + (aligned(normals.nbytes) if normals is not None
+                                            else 0))
+        if normals is not None:
+            arena.write(normals, offset=n_off)
+            arena.bind_to_storage_buffer(6, offset=n_off, size=max(normals.nbytes, 12))
         if chans.nbytes:
             arena.write(chans, offset=c_off)
         arena.write(vrows, offset=v_off)

@@ -361,6 +361,8 @@ class GLIrradiance:
         env = nb.Env(n=m, geom={"P": geometry["P"], "N": geometry["N"], "I": geometry["N"]},
                      sample_index=np.arange(m))
         self._channels = np.ascontiguousarray(cm.layout.pack(cm.bake(env), m), np.float32)
+        # The lights' normal (the world samples about it): the points' shadow rays' Ng.
+        self._normals = np.ascontiguousarray(geometry["Ng"], np.float32)
         self._surface = glsl.generate_glsl(cm.dynamic, cm.layout, "irr")
         self._kernels: dict[int, tuple[Any, Any]] = {}
 
@@ -394,10 +396,12 @@ class GLIrradiance:
         data = [self._channels[index], kernel.pack_lights([li]), np.zeros(3 * n, np.float32),
                 visibility_rows([li], [vis], n), np.zeros(3, np.float32),
                 index.astype(np.uint32)]
+        if kernel.normals:
+            data.append(self._normals[index])
         bufs = [self.ctx.buffer(np.ascontiguousarray(d).tobytes()) for d in data]
         try:
             for b, buf in enumerate(bufs):
-                buf.bind_to_storage_buffer(b)
+                buf.bind_to_storage_buffer(b if b < 6 else 6)
             prog.run(max(1, -(-n // kernel.local_size)))
             return np.frombuffer(bufs[2].read(), np.float32).reshape(n, 3).astype(np.float64)
         finally:

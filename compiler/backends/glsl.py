@@ -15,8 +15,8 @@ Surface and light code are generated separately and combined at load time:
   ``vec3 emission_<m>(S_<m> s)``; material parameters are uniforms
   (:class:`UniformInfo`).
 * :func:`generate_light_glsl` (one light program) -> :class:`GlslLightModule` with
-  ``LightSample light_<type>(vec3 P, vec2 u, int base)`` reading its parameters from the
-  light record at ``base`` through ``ls_light(k)``.
+  ``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)`` reading its parameters
+  from the light record at ``base`` through ``ls_light(k)``.
 * :func:`build_kernel` combines one surface with light modules into the compute kernel
   (local size 256) that loops over lights and light samples; :class:`GlslKernel` knows
   the buffer bindings and packs light records (:meth:`GlslKernel.pack_lights`).
@@ -45,7 +45,8 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
-from .numpy_backend import R2_STEP, ROTATION_SALT, LightInstance, light_dependent
+from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, light_dependent,
+                            light_reads_normal)
 
 if TYPE_CHECKING:
     from ..passes.split import ChannelLayout
@@ -386,7 +387,10 @@ class LightParamInfo:
 
 @dataclass(frozen=True)
 class GlslLightModule:
-    """The GLSL of one light program: ``LightSample light_<type>(vec3 P, vec2 u, int base)``."""
+    """The GLSL of one light program:
+    ``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)`` (``Ng``: the shading
+    sample's geometric normal facing the viewer, read by lights that sample about it:
+    ``reads_normal``)."""
 
     light_type: str
     function: str
@@ -395,6 +399,7 @@ class GlslLightModule:
     size: int  # floats of parameters
     program: Program
     lib_funcs: tuple[str, ...]
+    reads_normal: bool = False
 
     def pack(self, values: Mapping[str, Any]) -> np.ndarray:
         """This light's parameter floats, defaults where ``values`` lacks a name."""
@@ -496,7 +501,7 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
 
 @lru_cache(maxsize=256)
 def generate_light_glsl(light: Program) -> GlslLightModule:
-    """``LightSample light_<type>(vec3 P, vec2 u, int base)`` for a light program (made
+    """``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)`` for a light program (made
     once per program: a moved light asks for its module on every trace and shade)."""
     ltype = identifier(str(light.get_meta("light_type", light.name)).lower())
     params = []
@@ -511,10 +516,10 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
             p = by_name[n.attr("name")]
             return _read(lambda k: f"ls_light({k})", f"base + {p.offset}", p.type), True
         if n.op == "geom":
-            if n.attr("name") != "P":
+            if n.attr("name") not in ("P", "Ng"):
                 raise GlslError(f"light '{light.name}' reads geom '{n.attr('name')}'; "
-                                f"lights only see P")
-            return "P", False
+                                f"lights only see P and Ng")
+            return n.attr("name"), False
         if n.op == "light_sample":
             return "u", False
         raise GlslError(f"unexpected leaf '{n.op}' in light '{light.name}'{_where(n)}")
@@ -524,10 +529,10 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
     body = "\n".join(em.lines)
     sets = "\n".join(f"    r.{k} = {em.expr[light.output(k)]};" for k in ir.LIGHT_OUTPUTS)
     fn = f"light_{ltype}"
-    src = (f"LightSample {fn}(vec3 P, vec2 u, int base) {{\n{body}\n    LightSample r;\n"
-           f"{sets}\n    r.visibility = 1.0;\n    return r;\n}}\n")
+    src = (f"LightSample {fn}(vec3 P, vec3 Ng, vec2 u, int base) {{\n{body}\n"
+           f"    LightSample r;\n{sets}\n    r.visibility = 1.0;\n    return r;\n}}\n")
     return GlslLightModule(ltype, fn, src, tuple(params), offset, light,
-                           tuple(sorted(em.libs)))
+                           tuple(sorted(em.libs)), light_reads_normal(light))
 
 
 # --------------------------------------------------------------------------- kernel
@@ -557,6 +562,7 @@ class GlslKernel:
     storage: str
     shadows: bool
     local_size: int = LOCAL_SIZE
+    normals: bool = False  # reads the rows' light normals (binding 6): see light modules
 
     @property
     def lines(self) -> int:
@@ -600,7 +606,14 @@ def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
     dispatch = []
     for k, m in enumerate(lights):
         kw = "if" if k == 0 else "else if"
-        dispatch.append(f"                {kw} (type == {k}) ls = {m.function}(P, u, base + 2);")
+        dispatch.append(f"                {kw} (type == {k}) "
+                        f"ls = {m.function}(P, Ng, u, base + 2);")
+    # The lights' normal per row, as the channels (binding 6), only when one reads it.
+    normals = any(m.reads_normal for m in lights)
+    normal_decl = ("layout(std430, binding = 6) readonly buffer LightNormals "
+                   "{ float ln_data[]; };\n" if normals else "")
+    normal_read = ("vec3(ln_data[3u * i], ln_data[3u * i + 1u], ln_data[3u * i + 2u])"
+                   if normals else "vec3(0.0)")
     # Visibility is stored per light sample: row (u_vis_first + samples of the lights
     # before this one + j), one value per shading sample.
     vis = "shadow_data[(vrow + j) * int(u_vis_stride) + int(i)]" if shadows else "1.0"
@@ -612,7 +625,7 @@ layout(local_size_x = {local_size}) in;
 layout(std430, binding = 0) readonly buffer Channels {{ float ch_data[]; }};
 layout(std430, binding = 1) readonly buffer Lights {{ float light_data[]; }};
 layout(std430, binding = 2) writeonly buffer Output {{ float out_rgb[]; }};
-{shadow_decl}layout(std430, binding = 4) readonly buffer Base {{ float base_rgb[]; }};
+{shadow_decl}{normal_decl}layout(std430, binding = 4) readonly buffer Base {{ float base_rgb[]; }};
 layout(std430, binding = 5) readonly buffer Index {{ uint index_data[]; }};
 uniform uint u_n;
 uniform uint u_first_row;   // rows below it are not this dispatch's (0: all of 0..u_n)
@@ -636,6 +649,7 @@ void main() {{
     if (i >= u_n) return;
     {s.struct} s = {s.prepare}(i);
     vec3 P = position_{s.name}(s);
+    vec3 Ng = {normal_read};
     vec3 rgb = vec3(0.0);
     int vrow = u_vis_first;
     uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;  // its light samples
@@ -668,7 +682,8 @@ void main() {{
     out_rgb[3u * o + 2u] = rgb.z;
 }}
 """
-    return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size)
+    return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size,
+                      normals)
 
 
 # --------------------------------------------------------------------------- runner
@@ -736,12 +751,17 @@ class GlslRunner:
             params: Mapping[str, Any] | None = None,
             visibility: Sequence[np.ndarray | None] | None = None,
             include_emission: bool = True,
-            light_range: tuple[int, int] | None = None) -> np.ndarray:
+            light_range: tuple[int, int] | None = None,
+            normals: np.ndarray | None = None) -> np.ndarray:
         """RGB ``(n, 3)`` for packed ``channels`` (the kernel's storage order).
 
         ``light_range = (first, count)`` shades only those lights (a light cache sums
-        the others once); emission is added when ``include_emission``.
+        the others once); emission is added when ``include_emission``; ``normals``
+        ``(n, 3)``: the rows' light normals (a kernel whose lights read them).
         """
+        if self.kernel.normals and normals is None:
+            raise GlslError("this kernel's lights sample about the shading normal: "
+                            "pass normals")
         first, count = light_range if light_range is not None else (0, len(lights))
         params = params or {}
         for u in self.kernel.surface.uniforms:
@@ -764,11 +784,16 @@ class GlslRunner:
         if self.kernel.shadows:
             data.append(visibility_rows(lights, visibility, n).reshape(-1))
         buffers = [self.ctx.buffer(d.tobytes() if d.size else b"\0" * 4) for d in data]
+        if self.kernel.normals:
+            buffers.append(self.ctx.buffer(np.ascontiguousarray(normals, np.float32)
+                                           .tobytes() or b"\0" * 12))
         dummy = self.ctx.buffer(b"\0" * 12)
         buffers.append(dummy)
         try:
-            for k, b in enumerate(buffers[:-1]):
+            for k, b in enumerate(buffers[:len(data)]):
                 b.bind_to_storage_buffer(k)
+            if self.kernel.normals:
+                buffers[len(data)].bind_to_storage_buffer(6)
             dummy.bind_to_storage_buffer(4)
             groups = (n + self.kernel.local_size - 1) // self.kernel.local_size
             self._program.run(group_x=max(groups, 1))

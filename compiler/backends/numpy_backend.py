@@ -489,27 +489,42 @@ def light_dependent(program: Program) -> set[Node]:
     return dep
 
 
+def light_reads_normal(program: Program) -> bool:
+    """Whether a light program samples about the shading sample's normal
+    (``geom('Ng')``: the world light); its callers must then pass one."""
+    return any(n.op == "geom" and n.attr("name") == "Ng" for n in program.nodes)
+
+
 def evaluate_light(light: LightInstance, P: np.ndarray, j: int,
-                   index: np.ndarray | None = None) -> dict[str, np.ndarray]:
+                   index: np.ndarray | None = None,
+                   Ng: np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Light program outputs for sample ``j`` at positions ``P`` ``(N, 3)``; ``index``:
     the points' shading-sample indices (their rotation; None: the unrotated pattern,
-    the same numbers at every point)."""
-    env = Env(n=len(P), geom={"P": P}, params=light.params,
+    the same numbers at every point); ``Ng``: their geometric normals facing the viewer
+    ``(N, 3)`` (``shade.shading_points``), for lights that sample about it."""
+    geom = {"P": P}
+    if Ng is not None:
+        geom["Ng"] = np.asarray(Ng, np.float32)
+    elif light_reads_normal(light.program):
+        raise EvaluationError(f"light '{light.name or light.program.name}' samples about "
+                              f"the shading normal: pass Ng")
+    env = Env(n=len(P), geom=geom, params=light.params,
               light_sample=light_sample_uv(j, index))
     return evaluate(light.program, env)
 
 
 def shade(program: Program, env: Env, lights: Sequence[LightInstance],
           visibility: Sequence[np.ndarray | None] | None = None,
-          include_emission: bool = True) -> np.ndarray:
+          include_emission: bool = True, normals: np.ndarray | None = None) -> np.ndarray:
     """RGB ``(N, 3)`` of a lowered surface program (full or dynamic) against ``lights``.
 
     ``emission + sum over lights of (sum over samples of direct) / samples``, where
     ``direct`` is evaluated with the light inputs of each sample (sample ``j`` of shading
     sample ``env.sample_index[k]`` at ``light_sample_uv(j, index)``); ``visibility[i]`` is the
     shadow term of light ``i`` per shading sample ``(N,)`` or per shading sample and light
-    sample ``(N, samples)`` (1 when absent).  This is exactly the
-    order of operations of the GLSL kernel.
+    sample ``(N, samples)`` (1 when absent); ``normals`` ``(N, 3)``: the light normal
+    of each shading sample (``geom('Ng')`` of the lights that read it).  This is
+    exactly the order of operations of the GLSL kernel.
     """
     n = env.n
     total = np.zeros((n, 3), np.float32)
@@ -529,7 +544,7 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
             vis = None if visibility is None else visibility[i]
             acc = np.zeros((n, 3), np.float32)
             for j in range(light.samples):
-                lo = evaluate_light(light, P, j, index)
+                lo = evaluate_light(light, P, j, index, normals)
                 lin = {k: lo[k] for k in ir.LIGHT_INPUTS if k in lo}
                 # Visibility is per shading sample, or per shading and light sample.
                 v = None if vis is None else np.asarray(vis, np.float32)

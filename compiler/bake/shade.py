@@ -296,7 +296,7 @@ def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.
     rays = ctx.rays()
     P32 = P.astype(np.float32)
     for j in range(li.samples):
-        lo = nb.evaluate_light(li, P32, j, index)
+        lo = nb.evaluate_light(li, P32, j, index, Ng)
         L = nb.full(np.asarray(lo["L"], np.float64), n)
         dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
         o, d, tmax = shadow_rays(P, Ng, L, dist)
@@ -461,13 +461,18 @@ def terminator_offset(result: BakeResult, view_ng: np.ndarray) -> np.ndarray:
 def shading_points(result: BakeResult) -> dict[str, np.ndarray]:
     """Shadow-ray origins ``P`` and geometric normals ``Ng`` of every ordered shading
     sample: the surface point lifted by :func:`terminator_offset` (Cycles' shadow
-    terminator geometry offset) and the outward geometric normal."""
+    terminator geometry offset) and the geometric normal facing the viewer (the light
+    normal the world light samples about)."""
     g = geometry_inputs(result.scene, result.instances, result.sample_instance,
                         result.sample_triangle, result.sample_bary, {"P", "Ng", "I"})
     ng = g["Ng"].astype(np.float64)
-    view_ng = ng * np.where(_dot(ng, g["I"].astype(np.float64)) < 0.0, -1.0, 1.0)[:, None]
+    view = np.where(_dot(ng, g["I"].astype(np.float64)) < 0.0, -1.0, 1.0)
+    view_ng = ng * view[:, None]
     lifted = g["P"].astype(np.float64) + terminator_offset(result, view_ng)
-    return {"P": lifted.astype(np.float32), "Ng": g["Ng"]}
+    # Facing the viewer (an exact sign flip of float32): the rays' lift and the
+    # horizon test do not depend on the sign, the world light's samples do.
+    return {"P": lifted.astype(np.float32),
+            "Ng": (np.asarray(g["Ng"], np.float32) * view[:, None].astype(np.float32))}
 
 
 def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
@@ -477,6 +482,9 @@ def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
 
     Only the prefix of each material that ``level`` needs is shaded; the rest stays 0.
     """
+    ng = shading_points(result)["Ng"] if any(
+        nb.light_reads_normal(li.program) for li in lights) else None
+
     def one(mb, a, b):
         m = mb.prefix[level] if level < LEVELS - 1 else mb.count
         out = np.zeros((b - a, 3))
@@ -485,7 +493,8 @@ def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
         chans = mb.layout.unpack(mb.channels[:m].astype(np.float32))
         env = nb.Env(n=m, channels=chans, params=params or {}, sample_index=np.arange(a, a + m))
         vis = [None if v is None else v[a:a + m] for v in visibility]
-        out[:m] = nb.shade(mb.dynamic, env, lights, vis)
+        out[:m] = nb.shade(mb.dynamic, env, lights, vis,
+                           normals=None if ng is None else ng[a:a + m])
         return out
 
     return per_material_colors(result, one)

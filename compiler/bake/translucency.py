@@ -631,7 +631,7 @@ def point_irradiance(result: Any, tr: Translucency, lights: Sequence[nb.LightIns
             out.append(np.asarray(shader(li, vis, index), np.float64))
             continue
         env = nb.Env(n=len(index), geom=env_geom, sample_index=index)
-        out.append(nb.shade(prog, env, [li], [vis], include_emission=False))
+        out.append(nb.shade(prog, env, [li], [vis], include_emission=False, normals=Ng))
     return out
 
 

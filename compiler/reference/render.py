@@ -172,6 +172,8 @@ def reference_colors(result: BakeResult, instances: Sequence[nb.LightInstance],
     ``emission``: add the surfaces' own emission (False: the lights' part alone)."""
     scene = result.scene
     images: dict[str, np.ndarray] = {}
+    ng = shade.shading_points(result)["Ng"] if any(
+        nb.light_reads_normal(li.program) for li in instances) else None
 
     def one(mb: Any, a: int, b: int) -> np.ndarray:
         prog = mb.lowered
@@ -182,6 +184,7 @@ def reference_colors(result: BakeResult, instances: Sequence[nb.LightInstance],
                      images=load_images(scene, _images(prog), images),
                      sample_index=np.arange(a, b))
         vis = [None if v is None else v[a:b] for v in visibility]
-        return nb.shade(prog, env, instances, vis, include_emission=emission)
+        return nb.shade(prog, env, instances, vis, include_emission=emission,
+                        normals=None if ng is None else ng[a:b])
 
     return shade.per_material_colors(result, one)

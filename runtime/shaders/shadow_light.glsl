@@ -32,7 +32,7 @@ void main() {
         // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
         uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
         vec2 u = ls_sample_u(int(j), gi);
-        LightSample ls = ${function}(P, u, 0);
+        LightSample ls = ${function}(P, Ng, u, 0);
         vec3 o;
         float tmax;
         shadow_ray_start(P, Ng, ls, o, tmax);

@@ -239,7 +239,7 @@ void main() {
                 u = uj + o * u_stratum;
                 u = u - floor(u);
             }
-            LightSample ls = ${function}(P, u, 0);
+            LightSample ls = ${function}(P, Ng, u, 0);
             acc += ray(Po, ls.L, ls.distance, slope);
         }
         v = acc / float(u_taps);

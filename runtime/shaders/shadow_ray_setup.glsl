@@ -24,7 +24,7 @@ void main() {
     vec3 Ng = vec3(ng_data[3u * i], ng_data[3u * i + 1u], ng_data[3u * i + 2u]);
     uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
     vec2 u = ls_sample_u(u_sample, gi);
-    LightSample ls = ${function}(P, u, 0);
+    LightSample ls = ${function}(P, Ng, u, 0);
     vec3 o;
     float tmax;
     shadow_ray_start(P, Ng, ls, o, tmax);

@@ -26,12 +26,13 @@ from lightspeed.compiler.program import compile_material
 from tests.support import random_graphs as diff
 
 
-ALL_LIGHTS = [lights.point_light(), lights.spot_light(), lights.sun_light(), lights.area_light()]
+ALL_LIGHTS = [lights.point_light(), lights.spot_light(), lights.sun_light(),
+              lights.area_light(), lights.world_light()]
 
 
 def run_kernel(ctx, dynamic: ir.Program, layout: ChannelLayout, values: dict[str, Any], n: int,
                light_list=(), params=None, storage=glsl.DEFAULT_STORAGE, visibility=None,
-               light_programs=None) -> np.ndarray:
+               light_programs=None, normals=None) -> np.ndarray:
     """Generate, compile and run the kernel for a dynamic program; RGB (n, 3)."""
     surface = glsl.generate_glsl(dynamic, layout, "t")
     progs = light_programs or sorted({id(l.program): l.program for l in light_list}.values(),
@@ -40,7 +41,7 @@ def run_kernel(ctx, dynamic: ir.Program, layout: ChannelLayout, values: dict[str
                                storage=storage, shadows=visibility is not None)
     with glsl.GlslRunner(ctx, kernel) as runner:
         return runner.run(kernel.pack_channels(values, n), n, list(light_list), params,
-                          visibility)
+                          visibility, normals=normals)
 
 
 # --------------------------------------------------------------------------- every op
@@ -336,6 +337,7 @@ def _all_light_instances() -> list[nb.LightInstance]:
                                                "direction": (0.0, 0.55, -0.83), "size": 1.5,
                                                "size_y": 0.5, "energy": 200.0,
                                                "diffuse_factor": 0.5}, 5, "Fill"),
+        nb.LightInstance(lights.world_light(), {"color": (0.3, 0.4, 0.6)}, 16, "World"),
     ]
 
 
@@ -346,10 +348,11 @@ def test_material_with_every_light_type(gl_ctx, storage: str) -> None:
     geom = _geom(n)
     lts = _all_light_instances()
     params = {"Mat.BSDF.Roughness": 0.25, "Mat.BSDF.Base Color": (0.2, 0.6, 0.9)}
-    ref = nb.shade(cm.lowered, nb.Env(n=n, geom=geom, params=params), lts)
+    ref = nb.shade(cm.lowered, nb.Env(n=n, geom=geom, params=params), lts,
+                   normals=geom["N"])
     chans = cm.bake(nb.Env(n=n, geom=geom))
     got = run_kernel(gl_ctx, cm.dynamic, cm.layout, chans, n, lts, params, storage,
-                     light_programs=ALL_LIGHTS)
+                     light_programs=ALL_LIGHTS, normals=geom["N"])
     scale = float(np.abs(ref).max())
     np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4 * scale)
     assert scale > 0.1
@@ -382,7 +385,7 @@ def test_random_materials_match_numpy(gl_ctx, data, seed) -> None:
     ref = diff.reference(case, geom, images, values)
     chans = cm.bake(nb.Env(n=n, geom=geom, images=images))
     got = run_kernel(gl_ctx, cm.dynamic, cm.layout, chans, n, case.lights, values,
-                     light_programs=ALL_LIGHTS)
+                     light_programs=ALL_LIGHTS, normals=geom["N"])
     scale = max(float(np.abs(ref).max()), 1e-3)
     np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4 * scale)
 
@@ -423,11 +426,15 @@ def test_light_subsets_sum_to_the_whole(gl_ctx) -> None:
     surface = glsl.generate_glsl(cm.dynamic, cm.layout, "m")
     kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(p) for p in ALL_LIGHTS])
     packed = kernel.pack_channels(chans, n)
+    ng = geom["N"]
     with glsl.GlslRunner(gl_ctx, kernel) as runner:
-        whole = runner.run(packed, n, lts)
-        parts = runner.run(packed, n, lts, light_range=(0, 1))
-        parts += runner.run(packed, n, lts, light_range=(1, 3), include_emission=False)
-        emission = runner.run(packed, n, lts, light_range=(0, 0))
+        whole = runner.run(packed, n, lts, normals=ng)
+        parts = runner.run(packed, n, lts, light_range=(0, 1), normals=ng)
+        parts += runner.run(packed, n, lts, light_range=(1, len(lts) - 1),
+                            include_emission=False, normals=ng)
+        emission = runner.run(packed, n, lts, light_range=(0, 0), normals=ng)
+        with pytest.raises(glsl.GlslError, match="pass normals"):
+            runner.run(packed, n, lts)
     np.testing.assert_allclose(parts, whole, rtol=1e-5, atol=1e-6 * float(whole.max()))
     ref_em = nb.shade(cm.lowered, nb.Env(n=n, geom=geom), [])
     np.testing.assert_allclose(emission, ref_em, rtol=1e-5, atol=1e-7)

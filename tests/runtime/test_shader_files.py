@@ -70,7 +70,7 @@ def test_every_shadow_shader_has_the_one_light_struct() -> None:
         for src in (shadow_rays.light_source(m),
                     shadow_maps.lookup_source(m, shadow_maps.KIND_PERSPECTIVE)):
             assert src.count("struct LightSample") == 1 and struct in src
-            assert f"LightSample ls = {m.function}(P, u, 0);" in src
+            assert f"LightSample ls = {m.function}(P, Ng, u, 0);" in src
 
 
 def test_a_template_and_its_values_must_match() -> None:

@@ -171,9 +171,12 @@ def test_shade_and_gather_equal_the_resident_backend_and_numpy(cache, transparen
             assert [(u.x0, u.y0, u.x1, u.y1) for u in tb.units[3]] == \
                 [(b.x0, b.y0, b.x1, b.y1) for b in _bands(result)]
         rng = np.random.default_rng(7)
-        lights = bshade.scene_lights(result.scene, 4, result.background, 16)
+        # A world too (it reads the rows' light normals, streamed with the chunks).
+        lights = bshade.scene_lights(result.scene, 4, (0.2, 0.3, 0.4), 16)
+        assert lights[-1].name == bshade.WORLD_LIGHT
+        gb.light_normals = tb.light_normals = bshade.shading_points(result)["Ng"]
         vis = [rng.random((tb.n, li.samples)).astype(np.float32) for li in lights]
-        vis[-1] = None  # a light without shadows beside a shadowed one
+        vis[0] = None  # a light without shadows beside shadowed ones
         params = {DYNAMIC: 0.8} if which == "opaque" else {}
         transparent_film = result.scene.render.film_transparent
         for level in range(LEVELS):
