@@ -511,11 +511,11 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "lights-yup-cm": "mean 0.57 %, p99 4.3 % at 96x54 against 256 spp (0.63 %, 5.1-5.5 % "
-                     "before the contact criterion of content-adaptive dicing; 0.58 % / "
-                     "4.3 % against 2048 spp too): the dome's noise (16 world samples "
-                     "over the sphere; 0.35 % mean with 256), silhouettes at 16 spp and "
-                     "the spot's cone edge",
+    "lights-yup-cm": "p99 3.9 % (mean 0.47 %, within the bar) at 96x54 against 256 spp "
+                     "(0.63 %, 5.1-5.5 % before the contact criterion of content-adaptive "
+                     "dicing; 0.57 % / 4.3 % before the world was sampled about the "
+                     "normal): silhouettes at 16 spp, the spot's cone edge and the cube's "
+                     "shadow edges at shading rate 1 (rate 0: 0.28 % / 2.35 %)",
 }
 
 #: Cycles' samples per stage (default :data:`CYCLES_SPP`): where 256 is not converged.
