@@ -8,7 +8,8 @@ Before issue 17 the issue's stage differed by 44 % mean 8-bit (implicit prims sk
 light units read by the UsdLux spec rather than as Blender's importer builds them), then
 by 0.31 % / 3.14 % p99: Blender renders the material-less meshes it makes of implicit
 prims with a Principled BSDF at its defaults, not Cycles' grey diffuse (the sphere's
-highlight was missing).  Figures at 96x54 are in ``KNOWN_MISSES`` and the report below.
+highlight was missing).  Figures at 160x90 (96x54 until 2026-12-21: a micro-polygon
+covers several pixels from 160x90 on) are in ``KNOWN_MISSES`` and the report below.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from lightspeed.compiler.metrics import heatmap, srgb_encode
 
 pytestmark = pytest.mark.blender  # Blender runs in the Cycles child
 
-RES = "96x54"
+RES = "160x90"
 MEAN_BAR, P99_BAR = 0.5, 3.0
 
 
@@ -511,22 +512,24 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "lights-yup-cm": "p99 3.9 % (mean 0.47 %, within the bar) at 96x54 against 256 spp "
-                     "(0.63 %, 5.1-5.5 % before the contact criterion of content-adaptive "
-                     "dicing; 0.57 % / 4.3 % before the world was sampled about the "
-                     "normal): silhouettes at 16 spp, the spot's cone edge and the cube's "
-                     "shadow edges at shading rate 1 (rate 0: 0.28 % / 2.35 %)",
+    "lights-yup-cm": "p99 4.3 % (mean 0.49 %, within the bar) at 160x90 against 256 spp; "
+                     "at 96x54 0.47 % / 3.9 % (0.63 %, 5.1-5.5 % before the contact "
+                     "criterion of content-adaptive dicing; 0.57 % / 4.3 % before the world "
+                     "was sampled about the normal): silhouettes at 16 spp, the spot's cone "
+                     "edge and the cube's shadow edges at shading rate 1 (rate 0 at 96x54: "
+                     "0.28 % / 2.35 %)",
 }
 
 #: Cycles' samples per stage (default :data:`CYCLES_SPP`): where 256 is not converged.
-#: The grazing normal-map stage at 96x54: 256 spp against 2048 differ by 0.39 % / 2.75 %
+#: The grazing normal-map stage: at 96x54 256 spp against 2048 differ by 0.39 % / 2.75 %
 #: (1024: 0.23 % / 1.57 %), so against 256 the stage measured 0.55 % / 3.53 % and against
-#: 2048 0.42 % / 1.96-2.35 % (1024: 0.44 % / 2.35 %; at 160x90 against 2048: 0.39 % /
-#: 2.35 %).
-#: The other stages' 256 spp are within 0.17 % / 1.57 % of 2048 (lights; normalmap 0.15 %
-#: / 1.18 %, the issue's 0.05 % / 0.78 %).
+#: 2048 0.42 % / 1.96-2.35 %; at 160x90 1024 spp are within 0.18 % / 1.18 % of 2048 and
+#: the stage measures 0.40 % / 2.35 % against 1024 (0.39 % / 2.35 % against 2048, which
+#: takes 81 s of Cycles here, 1024 42 s).  The other stages' 256 spp are within 0.17 % /
+#: 1.57 % of 2048 at 96x54 (lights; normalmap 0.15 % / 1.18 %, the issue's 0.05 % /
+#: 0.78 %), lights' 0.14 % / 1.18 % at 160x90.
 CYCLES_SPP = 256
-STAGE_SPP = {"normalmap-grazing-zup-m": 2048}
+STAGE_SPP = {"normalmap-grazing-zup-m": 1024}
 
 
 def _stage_params(with_misses: bool) -> list:
