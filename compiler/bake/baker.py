@@ -437,7 +437,8 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
 
             contact, shadows = _contact_probe(scene)
             detail = material_values(scene, instances, names, compiled, image_cache,
-                                     light=_light_probe(scene, shadows))
+                                     light=_light_probe(scene, shadows)
+                                     if options.light_edges else None)
         try:
             vis: Visibility = run_hider(ctx, scene, HiderOptions(
                 spp=options.spp, shading_rate=options.shading_rate,

@@ -35,6 +35,7 @@ whether that interpolation is good enough, and otherwise refines it down to the 
   Cycles resolves it per path.  Lights move after the bake: the criterion refines the edges the bake's
   lighting has (what F12 and the first look show), and a moved light's edges fall back
   to the floor rate; it never decides what a sample is worth, only where samples are.
+  Opt-in (``BakeOptions.light_edges``): without it no light is probed.
   Such a micro-triangle is diced :data:`LIGHT_SPLIT` times finer, nearest vertex.
 
 None holds on flat walls and smooth diffuse objects away from others, which keep the

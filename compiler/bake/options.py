@@ -214,6 +214,11 @@ class BakeOptions:
         "8-bit range) or whose glossy highlight is narrower than them; 0: fixed shading "
         "rate", "--detail-tolerance", "Detail", range=Range(0.0, 1.0), artist=True,
         soft=(0.0, 0.2), metavar="T")
+    light_edges: bool = option(
+        "bool", False, "content-adaptive dicing also refines where the bake's lights "
+        "have an edge (shadow, spot cone, terminator): sharper edges at the baked "
+        "lighting, up to a quarter more shading samples", "--light-edges", "Light Edges",
+        artist=True)
     max_layers: int = option(
         "int", 8, "transparency depth: most transparent surfaces seen through per "
         "subpixel sample", "--max-layers", "Transparency Depth", range=_ints(1, 64),
@@ -264,6 +269,8 @@ class BakeOptions:
         d = asdict(self)
         d["dynamic"] = sorted(self.dynamic)
         d["resolution"] = list(self.resolution) if self.resolution else None
+        if not self.light_edges:  # off bakes what caches before it baked: same hash
+            del d["light_edges"]
         return d
 
     @classmethod

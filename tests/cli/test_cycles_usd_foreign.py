@@ -512,12 +512,12 @@ def _cli(*args: str) -> dict:
 
 #: Stages whose figures miss the bar, with the measured figures (strict xfails).
 KNOWN_MISSES = {
-    "lights-yup-cm": "p99 4.3 % (mean 0.49 %, within the bar) at 160x90 against 256 spp; "
-                     "at 96x54 0.47 % / 3.9 % (0.63 %, 5.1-5.5 % before the contact "
-                     "criterion of content-adaptive dicing; 0.57 % / 4.3 % before the world "
-                     "was sampled about the normal): silhouettes at 16 spp, the spot's cone "
-                     "edge and the cube's shadow edges at shading rate 1 (rate 0 at 96x54: "
-                     "0.28 % / 2.35 %)",
+    "lights-yup-cm": "mean 0.52 %, p99 4.7 % at 160x90 against 256 spp (with the "
+                     "dicing's opt-in light criterion, --light-edges, 0.49 % / 4.3 %); at "
+                     "96x54 0.47 % / 3.9 % with it (0.63 %, 5.1-5.5 % before the contact "
+                     "criterion; 0.57 % / 4.3 % before the world was sampled about the "
+                     "normal): silhouettes at 16 spp, the spot's cone edge and the cube's "
+                     "shadow edges at shading rate 1 (rate 0 at 96x54: 0.28 % / 2.35 %)",
 }
 
 #: Cycles' samples per stage (default :data:`CYCLES_SPP`): where 256 is not converged.

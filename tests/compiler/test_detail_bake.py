@@ -94,11 +94,14 @@ def _block_scene(block: bool):
 def test_contact_bands_are_refined_and_a_lone_floor_is_not(gl_ctx, block: bool) -> None:
     """A box resting on a floor: the floor around its foot and its sides just above the
     floor are refined for contact (a shadow there is narrower than a micro-polygon),
-    the edges of its shadow for light; the rest of the floor and a floor alone are
-    not."""
-    opts = BakeOptions(resolution=RES, spp=4)
+    the edges of its shadow for light (with ``light_edges``); the rest of the floor and
+    a floor alone are not."""
+    opts = BakeOptions(resolution=RES, spp=4, light_edges=True)
     st = bake(_block_scene(block), opts, ctx=gl_ctx).stats()
     fixed = bake(_block_scene(block), replace(opts, detail_tolerance=0.0), ctx=gl_ctx).stats()
+    # Off by default: no light reason at all.
+    off = bake(_block_scene(block), replace(opts, light_edges=False), ctx=gl_ctx).stats()
+    assert off["detail"]["refined"]["light"] == 0
     detail = st["detail"]
     floor = detail["materials"]["Floor"]
     assert detail["probe_rays"] > 0  # the probe ran

@@ -34,7 +34,7 @@ GRAZE_CHECKS = 40
 def _rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int, rows: np.ndarray):
     """The rays ``trace_light`` casts for sample ``j`` at the points ``rows``."""
     n = len(rows)
-    lo = nb.evaluate_light(li, P[rows].astype(np.float32), j, rows)
+    lo = nb.evaluate_light(li, P[rows].astype(np.float32), j, rows, Ng[rows])
     L = nb.full(np.asarray(lo["L"], np.float64), n)
     dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
     return shade.shadow_rays(P[rows], Ng[rows], L, dist)

@@ -72,6 +72,10 @@ def test_every_field_is_declared_completely() -> None:
 def test_defaults_and_options_hash_are_unchanged() -> None:
     assert BakeOptions().to_json() == OLD_DEFAULTS
     assert options_hash(BakeOptions().to_json()) == options_hash(OLD_DEFAULTS)
+    # light_edges off bakes what caches before it baked: it stays out of the hash.
+    on = BakeOptions(light_edges=True).to_json()
+    assert on["light_edges"] is True and options_hash(on) != options_hash(OLD_DEFAULTS)
+    assert BakeOptions.from_json(on).light_edges
     # Normalised on construction: equal options hash equally, however they were written.
     a = BakeOptions(shading_rate=1, dynamic=["B.N.I", "A.N.I"], resolution=[32, 18])
     b = BakeOptions(shading_rate=1.0, dynamic=("A.N.I", "B.N.I"), resolution=(32, 18))

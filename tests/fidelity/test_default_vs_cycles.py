@@ -60,8 +60,9 @@ subsurface       0.36 / 3.14    18,232  0.34 / 2.75   1.11    1.18         --   
 ===============  ============  =======  ============  ======  ===========  ==========  ==========
 
 The light criterion of the dicing (the bake's lights' shadow and cone edges, 2026-12-21,
-``compiler.bake.detail.LIGHT_TOLERANCE`` 0.02, split 4; one process, its constant off
-then on, the default's samples then mean / p99 against the same 2048-spp render):
+``BakeOptions.light_edges``, opt-in: ``compiler.bake.detail.LIGHT_TOLERANCE`` 0.02,
+split 4; one process, off then on, the samples then mean / p99 against the same
+2048-spp render):
 basic 26,093 -> 31,235, 0.40 / 3.53 -> 0.38 / 3.14; textured 38,689 -> 41,045 (2.26x
 the fixed rate's), 0.92 / 5.88 -> 0.90 / 5.49; transparency 37,711 -> 43,308, 0.37 /
 2.75 both; motion_dof 28,938 -> 29,551, 0.43 / 3.92 -> 0.42 / 3.92; many_lights 32,981 -> 39,126, 0.38 / 3.14 both; fine_geometry 75,207 ->
@@ -69,7 +70,11 @@ the fixed rate's), 0.92 / 5.88 -> 0.90 / 5.49; transparency 37,711 -> 43,308, 0.
 detail_textures 31,747 -> 34,523, 0.80 / 5.10 -> 0.82 / 5.10; small_lights 44,733 ->
 50,285, 0.51 / 7.84 -> 0.53 / 8.63 (within its Cycles noise); subsurface 20,162 ->
 23,260, 0.34 / 2.75 -> 0.33 / 2.75.  A changed sample set also changes every sample's
-light-sample rotation, so means move by about 0.02 either way for that alone.
+light-sample rotation, so means move by about 0.02 either way for that alone.  It is
+off by default: the gains are within one 8-bit level on most scenes for up to a
+quarter more samples, and on the demo's glazed coat it put a sample on a highlight
+whose GL and numpy values differ by 1.02e-4 of the image max (the preview =
+reference bar is 1e-4; ``test_demo_writes_frames_latency_and_error``).
 
 Which scenes run here: :data:`TESTED`, the two of issue #14, so that the file stays
 under 3 minutes (each further scene costs 35-80 s of Cycles at 2048 spp; transparency,
@@ -116,13 +121,11 @@ TESTED: tuple[str, ...] = ("detail_textures", "small_lights")
 #: Why each tested scene misses the bar today (measured mean / p99 8-bit %, see the
 #: table); a scene absent from here meets it.
 MISSES: dict[str, str] = {
-    "detail_textures": "default 0.82 / 5.10 (0.80 / 5.10 before the light criterion; "
-                       "tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
+    "detail_textures": "default 0.80 / 5.10 (tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
                        "4.04 / 25.1; shading rate 0: 0.60 / 3.92; rate 0 at 64 spp: "
                        "0.34 / 1.96): the 16-spp visibility "
                        "and spot/shadow edges interpolated at rate 1 are left",
-    "small_lights": "default 0.53 / 8.63 (0.51 / 7.84 before the light criterion), "
-                    "0.55 / 9.02 against another 2048-spp render "
+    "small_lights": "default 0.51 / 7.84, 0.55 / 9.02 against another 2048-spp render "
                     "(fixed rate 1: 1.05 / 27.1; shading rate 0: "
                     "0.46 / 7.45): Cycles' own noise at 2048 spp is 0.59 / 8.24",
 }

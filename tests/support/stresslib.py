@@ -191,7 +191,8 @@ class Reference:
                              sample_index=np.arange(a, b))
                 out[a:b] = nb.shade(mb.lowered, env, lights,
                                     [None if v is None else v[a:b] for v in vis],
-                                    include_emission=emission)
+                                    include_emission=emission,
+                                    normals=self.points["Ng"][a:b])
         return out
 
     def image(self, session: Session) -> np.ndarray:
