@@ -1,15 +1,16 @@
 """Content-adaptive dicing (issue #14): cost and error against a fixed shading rate.
 
 ``python bench/detail_bench.py SCENE... [--res 160x90] [--tolerances 0,0.02]
-[--cycles-dir DIR] [--cycles-spp 2048] [--repeats 5]``: each bundled scene is built
-(``blender_scenes``), rendered once by Cycles (direct light, matched settings) into
-``--cycles-dir`` (kept: a later run reuses it), then baked at every tolerance (0 is the
-fixed rate) with the other options at their defaults, in one process.  For each bake it
-prints one JSON line: shading samples, bake seconds, the full level's seconds (every
-light shaded and gathered, ``Session.render_lights``; the tolerances take turns, the
-median of ``--repeats``), error against Cycles (mean / p99 8-bit %), and the refinement
-shares per material.  The ratios (``samples_x``, ``full_level_x``) are against the first
-tolerance, measured in the same run.
+[--light-edges off | on | off,on] [--cycles-dir DIR] [--cycles-spp 2048] [--repeats 5]``:
+each bundled scene is built (``blender_scenes``), rendered once by Cycles (direct light,
+matched settings) into ``--cycles-dir`` (kept: a later run reuses it), then baked at
+every tolerance (0 is the fixed rate), each with the light criterion off and/or on
+(``--light-edges``, ``BakeOptions.light_edges``), the other options at their defaults,
+in one process.  For each bake it prints one JSON line: shading samples, bake seconds,
+the full level's seconds (every light shaded and gathered, ``Session.render_lights``;
+the bakes take turns, the median of ``--repeats``), error against Cycles (mean / p99
+8-bit %), and the refinement shares per material.  The ratios (``samples_x``,
+``full_level_x``) are against the first bake, measured in the same run.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ def main() -> None:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--res", default="160x90")
     ap.add_argument("--tolerances", default="0,0.02")
+    ap.add_argument("--light-edges", default="off", help="off, on or off,on")
     ap.add_argument("--cycles-dir", default=os.path.join(tempfile.gettempdir(),
                                                          "lightspeed_detail_bench"))
     ap.add_argument("--cycles-spp", type=int, default=2048)
@@ -48,6 +50,8 @@ def main() -> None:
 
     res = tuple(int(x) for x in args.res.split("x"))
     tols = [float(t) for t in args.tolerances.split(",")]
+    edges = [{"off": False, "on": True}[v] for v in args.light_edges.split(",")]
+    runs = [(t, e) for t in tols for e in edges]
     os.makedirs(args.cycles_dir, exist_ok=True)
     ctx = create_context()
     try:
@@ -64,18 +68,19 @@ def main() -> None:
             rows, sessions = [], []
             with tempfile.TemporaryDirectory() as tmp:
                 try:
-                    for tol in tols:
+                    for tol, light_edges in runs:
                         t0 = time.perf_counter()
-                        result = bake(snap, BakeOptions(resolution=res,
-                                                        detail_tolerance=tol), ctx=ctx)
+                        result = bake(snap, BakeOptions(resolution=res, detail_tolerance=tol,
+                                                        light_edges=light_edges), ctx=ctx)
                         bake_s = time.perf_counter() - t0
-                        cache = os.path.join(tmp, f"{tol:g}")
+                        cache = os.path.join(tmp, f"{tol:g}_{int(light_edges)}")
                         write_bake(result, cache)
                         s = Session(cache, backend="gl", ctx=ctx)
                         sessions.append(s)
                         m = compare_images(s.render(3).image[..., :3], cycles)
                         st = result.stats()
                         rows.append({"scene": name, "tolerance": tol,
+                                     "light_edges": light_edges,
                                      "samples": st["shading_samples_kept"],
                                      "bake_s": round(bake_s, 2),
                                      "mean_8bit_pct": round(m["mean_8bit_pct"], 3),
