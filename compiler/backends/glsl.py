@@ -140,8 +140,11 @@ GLSL_OPS: dict[str, Template] = {
     "cast": lambda n, a: GLSL_CASTS[(n.args[0].type, n.type)].format(*a),
     "dot": "dot({0}, {1})",
     "cross": "cross({0}, {1})",
-    "length": "length({0})",
-    "normalize": "normalize({0})",
+    # As numpy computes them (v / sqrt(dot(v, v))): GLSL's normalize is v * inversesqrt,
+    # an ulp or two off numpy's, which a sharp lobe or a grazing shadow ray amplifies
+    # (measured on the demo: the world's GL-vs-numpy gap 5e-6 -> 4e-8 of the image max).
+    "length": "sqrt(dot({0}, {0}))",
+    "normalize": "({0} / sqrt(dot({0}, {0})))",
     "distance": "distance({0}, {1})",
     "reflect": "reflect({0}, {1})",
     "refract": "refract({0}, {1}, {2})",
