@@ -74,17 +74,17 @@ class GLBackendBase:
                          for k, m in enumerate(bake.materials)}
         self.shadow: ShadowDevice = resolve_shadow_device(shadow_device, ctx)
         # (n, 3) float32 per shading sample: what light programs see as geom('Ng') (the
-        # world light samples about it); the session sets it (``shade.shading_points``),
+        # world light samples about it); the session sets it (``shade.light_normals``),
         # the kernels of a world read it.
         self.light_normals: np.ndarray | None = None
 
-    def _light_normals(self, start: int, stop: int) -> np.ndarray:
-        """The light normals of shading samples ``start..stop`` (a kernel reads them)."""
+    def _light_normals(self, rows: slice | np.ndarray) -> np.ndarray:
+        """The light normals of the shading samples ``rows`` (a kernel reads them)."""
         if self.light_normals is None:
             raise RuntimeError("a light samples about the shading normal but the backend "
                                "has no light_normals: the session sets them "
-                               "(shade.shading_points(bake)['Ng'])")
-        return np.ascontiguousarray(self.light_normals[start:stop], np.float32)
+                               "(shade.light_normals(bake))")
+        return np.ascontiguousarray(self.light_normals[rows], np.float32)
 
     @property
     def shadow_device(self) -> str:
@@ -422,7 +422,7 @@ class GLBackend(GLBackendBase):
                 if kern.normals:
                     if self._normal_bufs is None:
                         self._normal_bufs = [self._keep(self.ctx.buffer(
-                            self._light_normals(m.start, m.start + m.count).tobytes()
+                            self._light_normals(slice(m.start, m.start + m.count)).tobytes()
                             or b"\0" * 12)) for m in self.bake.materials]
                     self._normal_bufs[k].bind_to_storage_buffer(6)
                 self._dispatch(prog, kern, count, mb.start, len(lights), stride, emission,

@@ -375,10 +375,8 @@ class TiledGLBackend(GLBackendBase):
             vrows = np.ones(m, np.float32)  # read with a row stride of 0
         # The samples' bake indices (their light-sample rotation) when not contiguous.
         gidx = None if contiguous else np.ascontiguousarray(g, dtype=np.uint32)
-        normals = None
-        if kern.normals:  # the lights' normals, as the channels (a world light's frame)
-            normals = self._light_normals(0, 0) if self.light_normals is None else \
-                np.ascontiguousarray(self.light_normals[g], np.float32)
+        # The lights' normals, as the channels (a world light's frame).
+        normals = self._light_normals(g) if kern.normals else None
         c_off = 0
         v_off = c_off + aligned(max(chans.nbytes, 4))
         o_off = v_off + aligned(max(vrows.nbytes, 4))

@@ -401,7 +401,7 @@ class GLIrradiance:
         bufs = [self.ctx.buffer(np.ascontiguousarray(d).tobytes()) for d in data]
         try:
             for b, buf in enumerate(bufs):
-                buf.bind_to_storage_buffer(b if b < 6 else 6)
+                buf.bind_to_storage_buffer(b)  # the normals, when read, are binding 6
             prog.run(max(1, -(-n // kernel.local_size)))
             return np.frombuffer(bufs[2].read(), np.float32).reshape(n, 3).astype(np.float64)
         finally:

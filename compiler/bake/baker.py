@@ -552,6 +552,13 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
 CONTACT_LIFT_SHARE = 4.0
 
 
+def _probe_origin(scene: SceneSnapshot) -> np.ndarray:
+    """Where the dicing's probes work from: the camera.  Probes reach a few
+    micro-polygons, which float32 world coordinates far from the origin cannot resolve
+    (the image must not depend on where the scene sits)."""
+    return np.asarray(scene.camera.matrix_world, np.float64)[:3, 3]
+
+
 def _contact_probe(scene: SceneSnapshot) -> tuple[Callable | None, Any]:
     """The contact criterion's ray probe (``detail.ContactFn``) over the scene's shadow
     casters through the CPU tracer (one shadow context, built here: the bake has no
@@ -560,10 +567,7 @@ def _contact_probe(scene: SceneSnapshot) -> tuple[Callable | None, Any]:
     transparent casters as opaque."""
     from . import shade
 
-    # Relative to the camera: probes reach a few micro-polygons, which float32 world
-    # coordinates far from the origin cannot resolve (the image must not depend on
-    # where the scene sits).
-    origin = np.asarray(scene.camera.matrix_world, np.float64)[:3, 3]
+    origin = _probe_origin(scene)
     shadows = shade.shadow_context(scene, world=True, origin=origin)
     if shadows is None or shadows.geometry.triangle_count == 0:
         return None, None
@@ -591,9 +595,7 @@ def _light_probe(scene: SceneSnapshot, shadows: Any) -> Callable | None:
     from ..backends import numpy_backend as nb
     from . import shade
 
-    # Relative to the camera, as the contact probe: a light evaluated in float32 at
-    # world positions far from the origin would decide differently there.
-    origin = np.asarray(scene.camera.matrix_world, np.float64)[:3, 3]
+    origin = _probe_origin(scene)  # lights in float32 at world positions would not do
     lights = [li if "location" not in li.params else nb.LightInstance(
         li.program, {**li.params, "location": tuple(
             np.asarray(li.params["location"], np.float64) - origin)}, li.samples, li.name)

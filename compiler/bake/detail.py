@@ -32,9 +32,10 @@ whether that interpolation is good enough, and otherwise refines it down to the 
   first sample, :data:`LightFn`), is not linear across it in display space: a shadow
   edge, a spot's cone edge, a terminator.  The runtime shades and shadows per shading
   sample, so a hard edge between micro-vertices is blurred over a micro-polygon where
-  Cycles resolves it per path.  Lights move after the bake: the criterion refines the edges the bake's
-  lighting has (what F12 and the first look show), and a moved light's edges fall back
-  to the floor rate; it never decides what a sample is worth, only where samples are.
+  Cycles resolves it per path.  Lights move after the bake: the criterion refines the
+  edges the bake's lighting has (what F12 and the first look show), and a moved light's
+  edges fall back to the floor rate; it never decides what a sample is worth, only
+  where samples are.
   Opt-in (``BakeOptions.light_edges``): without it no light is probed.
   Such a micro-triangle is diced :data:`LIGHT_SPLIT` times finer, nearest vertex.
 

@@ -458,6 +458,21 @@ def terminator_offset(result: BakeResult, view_ng: np.ndarray) -> np.ndarray:
     return out
 
 
+def _facing_viewer(g: dict[str, np.ndarray]) -> np.ndarray:
+    """Per sample, +1 or -1: the sign that turns geometry ``Ng`` toward ``I``."""
+    return np.where(_dot(g["Ng"].astype(np.float64), g["I"].astype(np.float64)) < 0.0,
+                    -1.0, 1.0)
+
+
+def light_normals(result: BakeResult) -> np.ndarray:
+    """The geometric normal facing the viewer of every ordered shading sample (float32;
+    :func:`shading_points`' ``Ng`` without its lifted origins): what light programs see
+    as ``geom('Ng')``."""
+    g = geometry_inputs(result.scene, result.instances, result.sample_instance,
+                        result.sample_triangle, result.sample_bary, {"Ng", "I"})
+    return np.asarray(g["Ng"], np.float32) * _facing_viewer(g)[:, None].astype(np.float32)
+
+
 def shading_points(result: BakeResult) -> dict[str, np.ndarray]:
     """Shadow-ray origins ``P`` and geometric normals ``Ng`` of every ordered shading
     sample: the surface point lifted by :func:`terminator_offset` (Cycles' shadow
@@ -465,9 +480,8 @@ def shading_points(result: BakeResult) -> dict[str, np.ndarray]:
     normal the world light samples about)."""
     g = geometry_inputs(result.scene, result.instances, result.sample_instance,
                         result.sample_triangle, result.sample_bary, {"P", "Ng", "I"})
-    ng = g["Ng"].astype(np.float64)
-    view = np.where(_dot(ng, g["I"].astype(np.float64)) < 0.0, -1.0, 1.0)
-    view_ng = ng * view[:, None]
+    view = _facing_viewer(g)
+    view_ng = g["Ng"].astype(np.float64) * view[:, None]
     lifted = g["P"].astype(np.float64) + terminator_offset(result, view_ng)
     # Facing the viewer (an exact sign flip of float32): the rays' lift and the
     # horizon test do not depend on the sign, the world light's samples do.
@@ -482,7 +496,7 @@ def preview_colors(result: BakeResult, lights: list[nb.LightInstance],
 
     Only the prefix of each material that ``level`` needs is shaded; the rest stays 0.
     """
-    ng = shading_points(result)["Ng"] if any(
+    ng = light_normals(result) if any(
         nb.light_reads_normal(li.program) for li in lights) else None
 
     def one(mb, a, b):

@@ -172,7 +172,7 @@ def reference_colors(result: BakeResult, instances: Sequence[nb.LightInstance],
     ``emission``: add the surfaces' own emission (False: the lights' part alone)."""
     scene = result.scene
     images: dict[str, np.ndarray] = {}
-    ng = shade.shading_points(result)["Ng"] if any(
+    ng = shade.light_normals(result) if any(
         nb.light_reads_normal(li.program) for li in instances) else None
 
     def one(mb: Any, a: int, b: int) -> np.ndarray:

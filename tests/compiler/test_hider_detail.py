@@ -53,12 +53,13 @@ def _field(kind: str):
     return scene, values
 
 
-def _image(v, field_fn) -> np.ndarray:
-    """The field resolved through the IFB at the hider's shading samples."""
+def _image(v, field_fn, field: str = "signature") -> np.ndarray:
+    """The field (a :class:`PointValues` member) resolved through the IFB at the
+    hider's shading samples."""
     ifb = build_ifb(v.width, v.height, v.entry_pixel, v.entry_sample, v.entry_weight,
                     v.background_weight, len(v.sample_triangle))
-    val = field_fn(v.sample_instance.astype(np.int64), v.sample_triangle.astype(np.int64),
-                   v.sample_bary).signature[:, 0]
+    val = getattr(field_fn(v.sample_instance.astype(np.int64),
+                           v.sample_triangle.astype(np.int64), v.sample_bary), field)[:, 0]
     return resolve(ifb, np.repeat(val[ifb.order][:, None], 3, 1), np.zeros(3))[..., 0]
 
 
@@ -149,23 +150,15 @@ def _light_field(kind: str):
     return scene, values
 
 
-def _light_image(v, field_fn) -> np.ndarray:
-    ifb = build_ifb(v.width, v.height, v.entry_pixel, v.entry_sample, v.entry_weight,
-                    v.background_weight, len(v.sample_triangle))
-    val = field_fn(v.sample_instance.astype(np.int64), v.sample_triangle.astype(np.int64),
-                   v.sample_bary).light[:, 0]
-    return resolve(ifb, np.repeat(val[ifb.order][:, None], 3, 1), np.zeros(3))[..., 0]
-
-
 def test_a_shadow_edge_of_the_bakes_light_is_refined(gl_ctx) -> None:
     """The light criterion: a hard shadow edge across flat static values is diced
     finer along the edge (each hit its nearest finer micro-vertex), so the shadow, which
     the runtime computes per shading sample, is close to rate 0's there."""
     scene, values = _light_field("shadow")
-    exact = _light_image(_run(gl_ctx, scene, values, rate=0.0), values)
-    fixed = _light_image(_run(gl_ctx, scene, values, tol=0.0), values)
+    exact = _image(_run(gl_ctx, scene, values, rate=0.0), values, "light")
+    fixed = _image(_run(gl_ctx, scene, values, tol=0.0), values, "light")
     v = _run(gl_ctx, scene, values)
-    refined = _light_image(v, values)
+    refined = _image(v, values, "light")
     st = v.stats["detail"]
     assert 0 < st["materials"]["M"]["refined_light"] < 0.2  # along the edge only
     assert st["refined"]["static"] == 0

@@ -63,13 +63,14 @@ The light criterion of the dicing (the bake's lights' shadow and cone edges, 202
 ``BakeOptions.light_edges``, opt-in: ``compiler.bake.detail.LIGHT_TOLERANCE`` 0.02,
 split 4; one process, off then on, the samples then mean / p99 against the same
 2048-spp render):
-basic 26,093 -> 31,235, 0.40 / 3.53 -> 0.38 / 3.14; textured 38,689 -> 41,045 (2.26x
-the fixed rate's), 0.92 / 5.88 -> 0.90 / 5.49; transparency 37,711 -> 43,308, 0.37 /
-2.75 both; motion_dof 28,938 -> 29,551, 0.43 / 3.92 -> 0.42 / 3.92; many_lights 32,981 -> 39,126, 0.38 / 3.14 both; fine_geometry 75,207 ->
-94,314, 1.38 / 7.45 -> 1.28 / 7.06; demo 40,364 -> 42,630, 0.52 / 4.71 -> 0.50 / 3.92;
-detail_textures 31,747 -> 34,523, 0.80 / 5.10 -> 0.82 / 5.10; small_lights 44,733 ->
-50,285, 0.51 / 7.84 -> 0.53 / 8.63 (within its Cycles noise); subsurface 20,162 ->
-23,260, 0.34 / 2.75 -> 0.33 / 2.75.  A changed sample set also changes every sample's
+basic 26,093 -> 31,235, 0.40 / 3.53 -> 0.38 / 3.14; textured 38,689 -> 41,045 (2.26x the
+fixed rate's), 0.92 / 5.88 -> 0.90 / 5.49; transparency 37,711 -> 43,308, 0.37 / 2.75
+both; motion_dof 28,938 -> 29,551, 0.43 / 3.92 -> 0.42 / 3.92; many_lights 32,981 ->
+39,126, 0.38 / 3.14 both; fine_geometry 75,207 -> 94,314, 1.38 / 7.45 -> 1.28 / 7.06;
+demo 40,364 -> 42,630, 0.52 / 4.71 -> 0.50 / 3.92; detail_textures 31,747 -> 34,523,
+0.80 / 5.10 -> 0.82 / 5.10; small_lights 44,733 -> 50,285, 0.51 / 7.84 -> 0.53 / 8.63
+(within its Cycles noise); subsurface 20,162 -> 23,260, 0.34 / 2.75 -> 0.33 / 2.75. A
+changed sample set also changes every sample's
 light-sample rotation, so means move by about 0.02 either way for that alone.  It is
 off by default: the gains are within one 8-bit level on most scenes for up to a
 quarter more samples, and on the demo's glazed coat it put a sample on a highlight

@@ -174,7 +174,7 @@ def test_shade_and_gather_equal_the_resident_backend_and_numpy(cache, transparen
         # A world too (it reads the rows' light normals, streamed with the chunks).
         lights = bshade.scene_lights(result.scene, 4, (0.2, 0.3, 0.4), 16)
         assert lights[-1].name == bshade.WORLD_LIGHT
-        gb.light_normals = tb.light_normals = bshade.shading_points(result)["Ng"]
+        gb.light_normals = tb.light_normals = bshade.light_normals(result)
         vis = [rng.random((tb.n, li.samples)).astype(np.float32) for li in lights]
         vis[0] = None  # a light without shadows beside shadowed ones
         params = {DYNAMIC: 0.8} if which == "opaque" else {}
