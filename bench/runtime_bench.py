@@ -51,7 +51,7 @@ from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.gl_context import create_context
 from lightspeed.compiler.blendfile import load_scene
-from lightspeed.compiler.lights import light_instance
+from lightspeed.compiler.lights import LIGHT_SAMPLES_HELP, light_instance
 from lightspeed.runtime.session import Session
 
 DEMO_DYNAMIC = "AppleSkin.Principled BSDF.Roughness"
@@ -286,8 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--levels", default="0,1,2,3", help="refinement levels, in order")
     p.add_argument("--backends", default="gl,numpy")
     p.add_argument("--light", help="the light of the one-light edits (default Key/first)")
-    p.add_argument("--light-samples", type=int, default=None,
-                   help="samples over each light's shape (default: 1, area lights 16)")
+    p.add_argument("--light-samples", type=int, default=None, help=LIGHT_SAMPLES_HELP)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--move-repeats", type=int, default=2)
     p.add_argument("--numpy-repeats", type=int, default=2)

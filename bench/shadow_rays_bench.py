@@ -12,7 +12,7 @@ The rays are a session's shadow rays:
   (the bundled demo is built into ``--output``) is baked at ``--res`` with ``--spp``
   (or loaded from ``--cache``, default ``OUTPUT/cache_WxH``, written on the first run),
   and every shadow-casting light of the session (the world included) sends its light
-  samples (``--light-samples``; default: 16 for area lights, 1 for the others) from
+  samples (``--light-samples``; default: ``lights.default_light_samples``) from
   every shading sample: origins lifted by :func:`compiler.bake.shade.ray_offset`, tmax
   the light's distance ``(1 - 1e-4)``, the light's shadow-linking blocker set; the same
   rays as :func:`compiler.bake.shade.trace_light`;
@@ -388,7 +388,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="bake size WIDTHxHEIGHT (default 480x270, the demo's)")
     ap.add_argument("--spp", type=int, default=4, help="bake samples per pixel")
     ap.add_argument("--light-samples", type=int, default=None,
-                    help="samples per light (default: 16 for area lights, 1 otherwise)")
+                    help=lights.LIGHT_SAMPLES_HELP)
     ap.add_argument("--threads", type=int, default=None,
                     help="Embree's threads for the all-threads row (default: every core)")
     ap.add_argument("--repeat", type=int, default=3)

@@ -50,6 +50,15 @@ def add_camera_argument(parser: argparse.ArgumentParser) -> None:
                              "RenderSettings' camera, else the stage's first camera)")
 
 
+def add_light_samples_argument(parser: argparse.ArgumentParser, note: str = "") -> None:
+    """``--light-samples N``, samples over each light's shape (the one definition of the
+    option; its default is ``compiler.lights.default_light_samples``)."""
+    from lightspeed.compiler.lights import LIGHT_SAMPLES_HELP
+
+    parser.add_argument("--light-samples", type=int, default=None,
+                        help=LIGHT_SAMPLES_HELP + note)
+
+
 def parse_set(text: str) -> tuple[str, str, object]:
     """``"Light.prop=value"`` or ``"Material.Node.Input=value"`` -> (owner, prop, value)."""
     if "=" not in text:

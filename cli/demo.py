@@ -11,8 +11,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-from .common import (EXIT_OK, CommandError, add_bake_arguments, bake_options, emit,
-                     write_scene)
+from .common import (EXIT_OK, CommandError, add_bake_arguments, add_light_samples_argument,
+                     bake_options, emit, write_scene)
 from .render import add_shadow_device_argument
 
 
@@ -366,8 +366,7 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
     add_bake_arguments(s, defaults={"spp": 4, "resolution": "480x270"},
                        shown={"resolution": "480x270, about a minute on 2 cores"})
     s.add_argument("--frames", type=int, default=8, help="frames of the edit sequence")
-    s.add_argument("--light-samples", type=int, default=None,
-                   help="samples over each light's shape (default: 1, area lights 16)")
+    add_light_samples_argument(s)
     s.add_argument("--backend", choices=("gl", "numpy"), default="gl",
                    help="relighting backend (gl falls back to numpy without GL 4.3)")
     s.add_argument("--reference-shadows", choices=REFERENCE_SHADOWS, default="auto",

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from .common import EXIT_OK, CommandError, bake_options, bake_progress, emit
+from .common import (EXIT_OK, CommandError, add_light_samples_argument, bake_options,
+                     bake_progress, emit)
 from .render import add_shadow_sampling_argument
 
 
@@ -109,10 +110,8 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
                     "image max.")
     s.add_argument("scene")
     s.add_argument("-o", "--output", required=True, help="OUT.exr")
-    s.add_argument("--light-samples", type=int, default=None,
-                   help="samples over each light's shape (default: the session's, 16 for "
-                        "area lights and 1 for the others, so `lightspeed render` of a bake "
-                        "with the same flags agrees with this to 1e-4 of the image max)")
+    add_light_samples_argument(s, "; the session's, so `lightspeed render` of a bake with "
+                                  "the same flags agrees with this to 1e-4 of the image max")
     s.add_argument("--world-samples", type=int, default=None,
                    help=f"samples of the world light (default: the session's, "
                         f"{HELP_WORLD_SAMPLES})")

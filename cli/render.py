@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from .common import EXIT_OK, CommandError, emit, parse_set
+from .common import EXIT_OK, CommandError, add_light_samples_argument, emit, parse_set
 
 
 def add_shadow_device_argument(p: argparse.ArgumentParser) -> None:
@@ -84,6 +84,5 @@ def add_parser(sub: argparse._SubParsersAction, parents: list[argparse.ArgumentP
                    help="ray-traced shadows through the bake's BVH, or shadow maps")
     add_shadow_device_argument(s)
     add_shadow_sampling_argument(s)
-    s.add_argument("--light-samples", type=int, default=None,
-                   help="samples over each light's shape (default: 1, area lights 16)")
+    add_light_samples_argument(s)
     s.set_defaults(func=cmd_render)

@@ -393,7 +393,38 @@ def light_params(light: Any) -> dict[str, Any]:
     return values
 
 
+#: Samples over the shape of a light that has one (an area light, a point or spot light
+#: of non-zero radius, a sun of non-zero angle): its soft shadows and shaped highlights
+#: need them.  A light without an extent is exact with one.  Until 2026-12-21 only area
+#: lights had 16: a 0.25 m point light's penumbra was one random sample per shading
+#: sample (the bundled demo at 160x90 against Cycles, p99 4.71 -> 3.14 % 8-bit).  The
+#: adaptive shadow rule (``bake.shadow_sampling``) traces all 16 only in penumbrae.
+SOFT_LIGHT_SAMPLES = 16
+
+#: The command line's and the add-on's words for the default (one home for its help).
+LIGHT_SAMPLES_HELP = (f"samples over each light's shape (default: {SOFT_LIGHT_SAMPLES} for "
+                      f"a light with a size, radius or angle, 1 for one without)")
+
+
+def light_extent(light: Any) -> float:
+    """What makes a light soft: an area light's larger side, a point or spot light's
+    radius (m), a sun's angular diameter (radians); 0 for a light without extent."""
+    if light.type == "AREA":
+        square = light.shape in ("SQUARE", "DISK")
+        return float(max(light.size, light.size if square else light.size_y))
+    if light.type == "SUN":
+        return float(light.angle)
+    return float(light.radius)
+
+
+def default_light_samples(light: Any) -> int:
+    """Samples over ``light``'s shape unless told otherwise (:data:`SOFT_LIGHT_SAMPLES`
+    for a light with an extent, else 1)."""
+    return SOFT_LIGHT_SAMPLES if light_extent(light) > 0 else 1
+
+
 def light_instance(light: Any, samples: int | None = None) -> LightInstance:
-    """A snapshot light as a :class:`LightInstance` (area lights: 16 samples by default)."""
-    n = samples if samples is not None else (16 if light.type == "AREA" else 1)
+    """A snapshot light as a :class:`LightInstance` with ``samples`` over its shape
+    (None: :func:`default_light_samples`)."""
+    n = samples if samples is not None else default_light_samples(light)
     return LightInstance(light_program_for(light.type), light_params(light), n, light.name)

@@ -811,7 +811,7 @@ class Session:
 
         The refinement loop renders the levels in order, and a level's samples are a
         prefix of the next one's; for a light whose coarse levels traced and shaded every
-        light sample (one-sample lights: point, spot, sun), the level below's unit
+        light sample (one-sample lights: those without extent), the level below's unit
         colours on its prefix are this level's, bit for bit (same kernel, light record,
         visibility and sample rotation).  Materials the translucency pass adds
         to are left out (its coarse levels shade point subsets).

@@ -83,7 +83,8 @@ class LightspeedSceneSettings(bpy.types.PropertyGroup):
                     "which it uses and why)")
     light_samples: IntProperty(
         name="Light Samples", min=0, max=4096, default=0,
-        description="Shadow samples per area/soft light (0: the runtime's default)")
+        description="Samples over each light's shape (0: the runtime's default, 16 for "
+                    "a light with a size, radius or angle and 1 for one without)")
     cache_root: StringProperty(
         name="Cache Folder", subtype="DIR_PATH", default="//lightspeed_cache",
         description="Where bakes are kept ('//' is the .blend's folder; the temporary "

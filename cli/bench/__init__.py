@@ -46,7 +46,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ..common import add_bake_arguments, emit
+from ..common import add_bake_arguments, add_light_samples_argument, emit
 from ..demo import build_bundled_scene
 from ..render import add_shadow_device_argument, add_shadow_sampling_argument
 from .bakes import BakeRun, dir_bytes, shadow_modes_supported
@@ -118,8 +118,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--converged-time-limit", type=float, default=None,
                    help=f"seconds: stop the converged render early (default "
                         f"{full['converged_time_limit']:g}; 0: none)")
-    p.add_argument("--light-samples", type=int, default=None,
-                   help="samples over each light's shape (default: 1, area lights 16)")
+    add_light_samples_argument(p)
     p.add_argument("--edits", type=int, default=None,
                    help=f"timed edit pairs (change, restore) per measurement, median "
                         f"(default {full['edits']})")

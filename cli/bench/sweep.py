@@ -73,7 +73,7 @@ def variant(base: BakeRun, knob: str, value: str) -> BakeRun | None:
     same = (v.spp, v.shading_rate, v.half, v.light_samples, v.shadow_mode) == \
            (base.spp, base.shading_rate, base.half, base.light_samples, base.shadow_mode)
     if knob == "light-samples" and base.light_samples is None:
-        same = False  # the default (1, area lights 16) differs from any single count
+        same = False  # the default (per light: lights.default_light_samples) is no single count
     v.label = f"{knob}={value}"
     return None if same else v
 

@@ -271,15 +271,14 @@ def _shader_variants(result: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------- samples
 
 
-def _extent(lt: Light) -> tuple[float, str]:
-    """The size that makes a light need several samples, and its description."""
+def _describe(lt: Light) -> str:
+    """A light's kind and extent, in the report's words."""
     if lt.type == "AREA":
-        return max(lt.size, lt.size_y if lt.shape in ("RECTANGLE", "ELLIPSE") else lt.size), \
-            f"{lt.shape.lower()} area light {lt.size:g} x " \
+        return f"{lt.shape.lower()} area light {lt.size:g} x " \
             f"{lt.size_y if lt.shape in ('RECTANGLE', 'ELLIPSE') else lt.size:g}"
     if lt.type == "SUN":
-        return lt.angle, f"sun of angle {math.degrees(lt.angle):.3g} deg"
-    return lt.radius, f"{lt.type.lower()} light of radius {lt.radius:g}"
+        return f"sun of angle {math.degrees(lt.angle):.3g} deg"
+    return f"{lt.type.lower()} light of radius {lt.radius:g}"
 
 
 def _sample_sets(result: Any) -> dict[str, Any]:
@@ -297,16 +296,12 @@ def _sample_sets(result: Any) -> dict[str, Any]:
                         else "pinhole camera: every pass through the lens centre",
                         strata=vs["passes"])
     for lt in result.scene.lights:
-        size, what = _extent(lt)
-        samples = light_instance(lt, None).samples
-        # Several samples are needed where the light's extent shows: in its shadows, and
-        # always for area lights (their shading integrates over the shape).
-        needed = size > 0 and (lt.cast_shadow or lt.type == "AREA")
-        if needed:
-            why = f"{what}: {samples} sample{'s' if samples != 1 else ''} over its shape"
-        else:
-            why = f"{what}: one sample is exact" if size <= 0 else \
-                f"{what}, no shadows: one sample is exact"
+        what, samples = _describe(lt), light_instance(lt, None).samples
+        # Several samples where the light has an extent (lights.default_light_samples):
+        # its penumbrae and its highlights' shape show it.
+        needed = samples > 1
+        why = f"{what}: {samples} samples over its shape" if needed else \
+            f"{what}: one sample is exact"
         out[f"light:{lt.name}"] = entry(needed, why, samples=samples)
     world = max(result.background) > 0
     out[f"light:{WORLD}"] = entry(world, "the world lights the scene (sampled over the "

@@ -343,8 +343,8 @@ def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Lig
 WORLD_LIGHT = "World"  # the name the world light goes by among a bake's lights
 #: World-light samples unless told otherwise, for the session and the reference alike
 #: (their one home is ``needs.SESSION_WORLD_SAMPLES``, which the bake's report also
-#: reads).  Light samples have theirs in ``lights.light_instance``: None = 16 for area
-#: lights, 1 for the others.
+#: reads).  Light samples have theirs in ``lights.default_light_samples``: None = 16 for
+#: a light with an extent, 1 for one without.
 WORLD_SAMPLES = SESSION_WORLD_SAMPLES
 
 

@@ -18,8 +18,8 @@ in-house reference (``compiler.reference``), so that both make the same decision
    answer to every sample around it (thin poles, small balls under a big light).
 3. Uncertain samples trace every light sample; the others take the agreed value.
 
-Lights with too few samples for a prefix to say anything (the default single-sample
-point, spot and sun lights), lights of unknown shape and the world (half of its sphere
+Lights with too few samples for a prefix to say anything (a point, spot or sun light
+without extent has one), lights of unknown shape and the world (half of its sphere
 is always below the horizon) are traced in full.  ``AdaptiveRule(enabled=False)`` is the
 unbiased check: every sample traced everywhere.
 """

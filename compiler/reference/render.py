@@ -14,7 +14,7 @@ straddles the horizon), so preview and reference make the same decisions;
 
 Sample counts: by default those of a relighting session (both read the
 same constants): light samples from
-``lights.light_instance`` (16 for area lights, 1 for the others) and
+``lights.default_light_samples`` (16 for a light with an extent, 1 without) and
 ``shade.WORLD_SAMPLES`` for the world, so a preview and a reference made with the same
 settings see the same light samples.
 """
@@ -37,7 +37,7 @@ from ..scene import Light
 from .tracers import CpuTracer, ShadowTracer, shadow_geometry
 
 #: Samples over each light's shape unless told otherwise: None is the session's own
-#: default (``lights.light_instance``: 16 for area lights, 1 for the others).
+#: default (``lights.default_light_samples``: 16 for a light with an extent, 1 without).
 LIGHT_SAMPLES: int | None = None
 #: World-light samples unless told otherwise: the session's (``shade.WORLD_SAMPLES``).
 WORLD_SAMPLES: int = shade.WORLD_SAMPLES
@@ -56,7 +56,7 @@ def render_reference(result: BakeResult, lights: Sequence[Light],
     current ones, ``Session.light(name)``; the world light is not among them: it comes
     from the bake's background, sampled ``world_samples`` times).  Their light instances
     are made by ``shade.scene_lights`` (light node trees applied) with ``light_samples``
-    per light (None: 16 for area lights, 1 for the others, as the session).
+    per light (None: ``lights.default_light_samples``, as the session).
     ``tracer``: the shadow-ray tracer, made for ``result`` (None: the numpy tracer);
     lights it does not support are traced by the numpy tracer over the same geometry.
     ``params``: editable material input values (``Session.material_params``).

@@ -8,8 +8,10 @@ Before issue 17 the issue's stage differed by 44 % mean 8-bit (implicit prims sk
 light units read by the UsdLux spec rather than as Blender's importer builds them), then
 by 0.31 % / 3.14 % p99: Blender renders the material-less meshes it makes of implicit
 prims with a Principled BSDF at its defaults, not Cycles' grey diffuse (the sphere's
-highlight was missing).  Figures at 160x90 (96x54 until 2026-12-21: a micro-polygon
-covers several pixels from 160x90 on) are in ``KNOWN_MISSES`` and the report below.
+highlight was missing).  At 160x90 (96x54 until 2026-12-21: a micro-polygon covers
+several pixels from 160x90 on), default options, every stage meets the bar (2026-12-21,
+mean / p99 %: issue and motion 0.11 / 1.18, textures 0.26 / 1.57, scenegraph 0.16 /
+1.96, normalmap 0.28 / 1.96, normalmap-grazing 0.39 / 2.35, lights 0.36 / 2.75).
 """
 
 from __future__ import annotations
@@ -510,15 +512,12 @@ def _cli(*args: str) -> dict:
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
-#: Stages whose figures miss the bar, with the measured figures (strict xfails).
-KNOWN_MISSES = {
-    "lights-yup-cm": "mean 0.52 %, p99 4.7 % at 160x90 against 256 spp (with the "
-                     "dicing's opt-in light criterion, --light-edges, 0.49 % / 4.3 %); at "
-                     "96x54 0.47 % / 3.9 % with it (0.63 %, 5.1-5.5 % before the contact "
-                     "criterion; 0.57 % / 4.3 % before the world was sampled about the "
-                     "normal): silhouettes at 16 spp, the spot's cone edge and the cube's "
-                     "shadow edges at shading rate 1 (rate 0 at 96x54: 0.28 % / 2.35 %)",
-}
+#: Stages whose figures miss the bar, with the measured figures (strict xfails).  None
+#: since 2026-12-21: the lights stage measured 0.52 % / 4.7 % at 160x90 while point and
+#: spot lights had one sample over their radius (a 10 cm sphere light's penumbra on the
+#: cube was one random sample per shading sample); with 16 (``lights.SOFT_LIGHT_SAMPLES``)
+#: it measures 0.36 % / 2.75 %.
+KNOWN_MISSES: dict[str, str] = {}
 
 #: Cycles' samples per stage (default :data:`CYCLES_SPP`): where 256 is not converged.
 #: The grazing normal-map stage: at 96x54 256 spp against 2048 differ by 0.39 % / 2.75 %

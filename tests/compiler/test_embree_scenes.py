@@ -29,6 +29,10 @@ pytest.importorskip("embreex")  # CI has it (pyproject); a skip there is a failu
 MIN_AGREEMENT = 0.999  # issue #13; measured >= 99.99 % on every scene
 RES = (64, 36)
 GRAZE_CHECKS = 40
+#: Samples per light: the first 4 of each light's sequence (every light with an extent
+#: has 16 since 2026-12-21; the tracers' agreement needs the rays' variety, not all of
+#: them: many_lights took 86 s with 16 for its 26 point and spot lights, 40 s before).
+LIGHT_SAMPLES = 4
 
 
 def _rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int, rows: np.ndarray):
@@ -52,7 +56,7 @@ def test_embree_agrees_with_the_numpy_bvh(name: str, gl_ctx, bundled_scenes) -> 
     lights = {lt.name: lt for lt in scene.lights}
     total = differ = 0
     try:
-        for li in shade.scene_lights(scene, None, result.background, 4):
+        for li in shade.scene_lights(scene, LIGHT_SAMPLES, result.background, 4):
             lt = lights.get(li.name)
             if lt is not None and not lt.cast_shadow:
                 continue

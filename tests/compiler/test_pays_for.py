@@ -67,7 +67,8 @@ def test_a_scene_without_shadows_traces_none(gl_ctx, tmp_path) -> None:
     spath, sresult, sreport, sback = _baked(gl_ctx, tmp_path, _scene(), "shadowed")
     assert sreport["passes"]["shadow_geometry"]["needed"]
     assert sreport["passes"]["shadow_geometry"]["cost"]["triangles"] > 0
-    assert sreport["passes"]["shadow:Key"]["cost"]["rays"] == len(sresult.sample_triangle)
+    # every sample of Key's 16 over its radius (the adaptive rule traces fewer)
+    assert sreport["passes"]["shadow:Key"]["cost"]["rays"] == 16 * len(sresult.sample_triangle)
     for backend in ("numpy", "gl"):
         stats = _run_levels(spath, backend, gl_ctx)
         assert stats["shadow_passes"] > 0 and stats["shadow_s"] > 0, (backend, stats)
@@ -145,7 +146,13 @@ def test_one_material_and_one_light_type_generate_one_of_each(gl_ctx, tmp_path) 
     assert treport["shader_variants"]["light:AREA"]["needed"]
     assert "light_area" in tback.shaders
     assert treport["sample_sets"]["light:Panel"]["cost"]["samples"] == 16
-    assert absent(treport, "sample_sets", "light:Key")  # no shadows: one sample is exact
+    # Key has a radius: 16 samples (its highlights' shape), shadows or not; a point
+    # without one is exact with one sample
+    assert treport["sample_sets"]["light:Key"]["cost"]["samples"] == 16
+    hard = _no_shadows()
+    hard.lights[0].radius = 0.0
+    _, _, hreport, _ = _baked(gl_ctx, tmp_path, hard, "hard")
+    assert absent(hreport, "sample_sets", "light:Key")
 
 
 def test_the_report_is_complete_and_info_prints_it(gl_ctx, tmp_path) -> None:

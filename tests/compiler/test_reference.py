@@ -11,6 +11,7 @@ import pytest
 from lightspeed.compiler.bake import shade
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.shadow_sampling import FULL_RULE
+from lightspeed.compiler.lights import default_light_samples
 from lightspeed.compiler.reference import (WORLD_SAMPLES, CpuTracer, ShadowTracer,
                                            reference_visibility, render_reference)
 from lightspeed.compiler.scene import LinkSet, Light, World
@@ -82,15 +83,17 @@ def test_tracers_satisfy_the_protocol(baked) -> None:
 
 
 def test_default_sample_counts_are_the_sessions(baked) -> None:
-    """Area lights 16 samples, the others 1, the world ``shade.WORLD_SAMPLES`` (the
-    session's default): the reference's defaults are read from the same places."""
+    """16 samples for every light with an extent (here all: a point of radius 0.2, a
+    sun of 3 degrees, a square panel), the world ``shade.WORLD_SAMPLES`` (the session's
+    default): the reference's defaults are read from the same places."""
     result = baked["opaque"]
     tracer = Recording(result)
     stats: dict = {}
     render_reference(result, result.scene.lights, tracer, stats=stats,
                      shadow_rule=FULL_RULE)  # every sample of every light, in one call
     samples = {name: c["samples"] for name, c in tracer.calls.items()}
-    assert samples == {"Key": 1, "Sun": 1, "Panel": 16, shade.WORLD_LIGHT: WORLD_SAMPLES}
+    assert samples == {"Key": 16, "Sun": 16, "Panel": 16, shade.WORLD_LIGHT: WORLD_SAMPLES}
+    assert samples["Key"] == default_light_samples(result.scene.lights[0])
     assert WORLD_SAMPLES == shade.WORLD_SAMPLES
     # The shadowless spot is never traced; every traced light is named in the stats.
     assert stats["tracers"] == {n: "recording" for n in samples}

@@ -40,8 +40,10 @@ def test_rule_first_samples() -> None:
     assert adaptable(light_instance(_area()))
     assert not adaptable(light_instance(_area()), FULL_RULE)
     point = Light("P", type="POINT", radius=0.1, matrix_world=np.eye(4))
-    assert not adaptable(light_instance(point))  # one sample: nothing to save
-    assert adaptable(light_instance(point, 16))
+    assert adaptable(light_instance(point))  # a radius: 16 samples by default
+    assert not adaptable(light_instance(point, 1))  # one sample: nothing to save
+    hard = Light("H", type="POINT", radius=0.0, matrix_world=np.eye(4))
+    assert light_instance(hard).samples == 1 and not adaptable(light_instance(hard))
     world = shade.world_light((0.1, 0.1, 0.1), 16)
     assert not adaptable(world)  # half its sphere is always below the horizon
 

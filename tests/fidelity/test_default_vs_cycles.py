@@ -4,7 +4,8 @@ What an artist gets without touching a knob: each scene is baked with the defaul
 :class:`BakeOptions` (16 subpixel samples, shading rate 1, detail tolerance 0.1) at
 160x90 -- where a micro-polygon covers a few pixels, so detail finer than one is
 visible (64x36 hides it) -- relit through a GL :class:`Session` with its default light
-samples (16 per area light, 1 for the others, 16 for the world) and its full level (3)
+samples (16 per light with an extent, 1 for one without, 16 for the world) and its full
+level (3)
 compared with Cycles (direct lighting, matched settings: ``compiler.cycles.render_cycles``)
 at :data:`CYCLES_SPP` samples.  The bound of every case is the bar itself, mean_8bit_pct
 <= 0.5 and p99_8bit_pct <= 3; a case that misses it today is marked
@@ -77,6 +78,17 @@ quarter more samples, and on the demo's glazed coat it put a sample on a highlig
 whose GL and numpy values differ by 1.02e-4 of the image max (the preview =
 reference bar is 1e-4; ``test_demo_writes_frames_latency_and_error``).
 
+Soft lights (2026-12-21): the table above was measured while point and spot lights had
+one sample over their radius and suns one over their angle (area lights 16), so every
+soft shadow but an area light's was one random light point per shading sample.  With
+16 for every light with an extent (``lights.SOFT_LIGHT_SAMPLES``), the default bake at
+160x90 against the same 2048-spp renders (one process per scene, mean / p99): basic
+0.40 / 3.92 -> 0.34 / 3.14, demo 0.51 / 4.71 -> 0.41 / 3.14, textured 0.92 / 5.88 ->
+0.88 / 5.49, fine_geometry 1.38 / 7.45 -> 1.07 / 5.88, many_lights 0.35 / 3.14 -> 0.33 /
+2.75, detail_textures 0.79 / 4.71 -> 0.73 / 4.71, motion_dof 0.42 / 3.53 -> 0.39 / 3.53,
+transparency 0.37 / 2.75 -> 0.33 / 2.75, subsurface 0.34 / 2.75 -> 0.31 / 2.35,
+small_lights 0.51 / 7.84 -> 0.49 / 7.84 (its lights are 2-5 cm: Cycles' noise).
+
 Which scenes run here: :data:`TESTED`, the two of issue #14, so that the file stays
 under 3 minutes (each further scene costs 35-80 s of Cycles at 2048 spp; transparency,
 which meets the bar now, is a candidate once the budget allows).  The other scenes are
@@ -122,11 +134,12 @@ TESTED: tuple[str, ...] = ("detail_textures", "small_lights")
 #: Why each tested scene misses the bar today (measured mean / p99 8-bit %, see the
 #: table); a scene absent from here meets it.
 MISSES: dict[str, str] = {
-    "detail_textures": "default 0.80 / 5.10 (tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
+    "detail_textures": "default 0.73 / 4.71 (0.80 / 5.10 with one sample per point "
+                       "and spot light; tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
                        "4.04 / 25.1; shading rate 0: 0.60 / 3.92; rate 0 at 64 spp: "
                        "0.34 / 1.96): the 16-spp visibility "
                        "and spot/shadow edges interpolated at rate 1 are left",
-    "small_lights": "default 0.51 / 7.84, 0.55 / 9.02 against another 2048-spp render "
+    "small_lights": "default 0.49 / 7.84, 0.55 / 9.02 against another 2048-spp render "
                     "(fixed rate 1: 1.05 / 27.1; shading rate 0: "
                     "0.46 / 7.45): Cycles' own noise at 2048 spp is 0.59 / 8.24",
 }

@@ -79,10 +79,12 @@ def test_full_level_reuses_the_coarse_trace_of_the_first_samples(tmp_path, gl_ct
 
 def test_each_level_shades_and_traces_only_what_the_level_below_did_not(tmp_path, gl_ctx
                                                                          ) -> None:
-    """A moved one-sample light (the point light "Key"): each level after the 4x4 one
-    traces and shades only the shading samples its prefix adds to the level below's,
-    and gives bit for bit the image of a session that went straight to that level."""
+    """A moved one-sample light (the point light "Key", made hard: radius 0): each level
+    after the 4x4 one traces and shades only the shading samples its prefix adds to the
+    level below's, and gives bit for bit the image of a session that went straight to
+    that level."""
     sc = scene_with_panel()
+    sc.lights[0].radius = 0.0
     path = str(tmp_path / "c")
     write_bake(bake(sc, BakeOptions(spp=4), ctx=gl_ctx), path)
     for backend in ("numpy", "gl"):

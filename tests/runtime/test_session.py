@@ -95,7 +95,8 @@ def test_only_moved_lights_trace_shadows_again(cache, gl_ctx) -> None:
         assert s.stats["shadow_passes"] == traced  # recoloured: same shadows
         s.set_light("Key", location=(2.0, 0.0, 2.0))
         s.render(3)
-        assert s.stats["shadow_passes"] == traced + 1
+        # Key's first samples everywhere, then the rest where they disagree
+        assert s.stats["shadow_passes"] == traced + 2
     finally:
         s.release()
 

@@ -16,10 +16,23 @@ from tests.support.synthetic import scene as _scene, scene_with_panel
 ROUGH = "Box.Principled BSDF.Roughness"
 
 
+def _hard_sun_scene():
+    """The synthetic scene with its sun made hard (angle 0, one light sample), Key soft.
+
+    A frozen light's coarse levels keep the shadows they were shaded with, and a soft
+    light's coarse levels shaded before its full trace use its first samples only: the
+    tests below compare every level with a fresh session's, which only agree level by
+    level where the lights they do not edit look the same traced coarse or in full.
+    """
+    sc = _scene()
+    sc.lights[1].angle = 0.0
+    return sc
+
+
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory, gl_ctx):
     path = str(tmp_path_factory.mktemp("graph") / "cache")
-    sc = _scene()
+    sc = _hard_sun_scene()
     sc.lights[1].receivers = LinkSet("SunOnly", include=["Box"])  # the sun lights the box only
     write_bake(bake(sc, BakeOptions(spp=4, dynamic=(ROUGH,)), ctx=gl_ctx), path)
     return path
@@ -35,12 +48,16 @@ def _levels(s: Session) -> list[np.ndarray]:
 
 def _fresh_levels(cache: str, backend: str, ctx, props: dict,
                   inputs: dict | None = None) -> list[np.ndarray]:
-    """Every level of a new session with only Key's ``props`` and ``inputs`` set."""
+    """Every level of a new session with only Key's ``props`` and ``inputs`` set, its
+    full level rendered first: the edited sessions have traced every light sample
+    before their edit, and a coarse level shades with what is traced (Key's 16 samples
+    over its radius: a coarse level before the full trace uses its prefix)."""
     fresh = Session(cache, backend=backend, ctx=ctx)
     try:
         fresh.set_light("Key", **props)
         for name, value in (inputs or {}).items():
             fresh.set_material_input(name, value)
+        fresh.render(3)
         return _levels(fresh)
     finally:
         fresh.release()
@@ -70,7 +87,9 @@ def test_colour_edit_runs_no_shadow_pass_and_one_material_edit_one_slice(cache, 
         assert s.stats["shadow_passes"] == passes and not any(t.startswith("shadow") for t in trail)
         s.set_light("Key", location=(0.5, -1.0, 2.5))
         s.render(3)
-        assert s.stats["shadow_passes"] == passes + 1 and "shadow:Key" in s.graph.trail
+        # Key's first samples, then the rest where they disagree (the adaptive rule)
+        assert s.stats["shadow_passes"] == passes + 2 and "shadow:Key" in s.graph.trail
+        assert "shadow:Sun" not in s.graph.trail
         s.set_light("Sun", energy=2.5)  # Sun unfrozen, Key into the light cache
         s.render(3)
         assert not any(t.startswith("shadow") for t in s.graph.trail)
@@ -270,10 +289,13 @@ def test_a_light_removed_and_added_again_is_a_new_light(cache, backend, backend_
     where = (1.0, 1.5, 2.0)
 
     def fresh_levels(key_props: dict, sun_energy: float) -> list[np.ndarray]:
+        """Key's full level first (the edited session traced it already), then every
+        level."""
         fresh = Session(cache, backend=backend, ctx=backend_ctx)
         try:
             fresh.set_light("Key", location=where, **key_props)
             fresh.set_light("Sun", energy=sun_energy)
+            fresh.render(3)
             return _levels(fresh)
         finally:
             fresh.release()
@@ -293,6 +315,9 @@ def test_a_light_removed_and_added_again_is_a_new_light(cache, backend, backend_
         s.add_light(dataclasses.replace(old, energy=200.0, matrix_world=m))
         assert s.contributions.shape_key("Key") != old_shape
         s.set_light("Key", energy=300.0)  # unfrozen: a rescale of the new light's units
+        # Its full level first: a soft light's coarse levels before its full trace are
+        # estimates that differ between the light cache's path and the unfrozen one.
+        s.render(3)
         for lv, (img, ref) in enumerate(zip(_levels(s), fresh_levels({"energy": 300.0}, 2.0))):
             _close(img, ref)
         s.set_light("Sun", energy=2.5)  # the new Key into the light cache
@@ -398,7 +423,7 @@ def _diffuse_only(name: str, color: tuple[float, float, float]) -> Material:
 
 
 def test_a_factor_no_material_reads_is_neither_shaded_nor_gathered(tmp_path, gl_ctx) -> None:
-    sc = _scene()
+    sc = _hard_sun_scene()
     sc.materials = {"Floor": _diffuse_only("Floor", (0.6, 0.6, 0.6)),
                     "Box": _diffuse_only("Box", (0.8, 0.2, 0.1))}
     path = str(tmp_path / "c")
