@@ -72,24 +72,38 @@ class AdaptiveResult:
 class PixelNeighbours:
     """Which shading samples lie near which on the image, through an indirect framebuffer.
 
-    A sample belongs to every pixel whose IFB list holds it (its footprint: the pixel
-    filter's support, motion and defocus included).  :meth:`dilate` grows a set of
-    samples by ``radius`` pixels around their footprints.
+    Each sample has a home pixel: the pixel of its largest IFB weight (ties: its first
+    such entry).  :meth:`dilate` grows a set of samples by ``radius`` pixels around
+    their home pixels.  Until 2026-12-21 it grew the whole footprint (every pixel whose
+    list holds the sample: the filter's support, 3-4 pixels across), then took every
+    sample of the grown pixels, footprints included, so a radius of 2 reached 5-6
+    pixels: at 160x90 1.4 % of the demo's spot-light samples that disagreed became
+    51 % uncertain.
     """
 
     def __init__(self, ifb: Any, n: int) -> None:
         counts = np.diff(np.asarray(ifb.offsets, np.int64))
         self.width, self.height, self.n = int(ifb.width), int(ifb.height), int(n)
-        self.entry_pixel = np.repeat(np.arange(len(counts), dtype=np.int32), counts)
-        self.entry_sample = np.asarray(ifb.sample, np.int64)
+        pixel = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
+        sample = np.asarray(ifb.sample, np.int64)
+        weight = getattr(ifb, "weight", None)
+        w = np.ones(len(sample)) if weight is None else np.abs(
+            np.asarray(weight, np.float64).reshape(len(sample), -1)).sum(axis=1)
+        # Ascending weight, ties by descending entry: the last write per sample is its
+        # largest weight's first entry.
+        order = np.lexsort((-np.arange(len(sample)), w))
+        self.home = np.full(self.n, -1, np.int64)  # -1: in no pixel's list
+        self.home[sample[order]] = pixel[order]
 
     def dilate(self, flags: np.ndarray, radius: int) -> np.ndarray:
-        """``flags`` (per sample, bool) and every sample within ``radius`` pixels of one."""
+        """``flags`` (per sample, bool) and every sample whose home pixel lies within
+        ``radius`` pixels (a square window) of a flagged sample's."""
         flags = np.asarray(flags, bool)
-        if not flags.any():
+        if not flags.any() or radius <= 0:
             return flags.copy()
+        placed = self.home >= 0
         pix = np.zeros(self.width * self.height, bool)
-        pix[self.entry_pixel[flags[self.entry_sample]]] = True
+        pix[self.home[flags & placed]] = True
         img = pix.reshape(self.height, self.width)
         for axis in (0, 1):  # a square window, separably
             grown = img.copy()
@@ -102,7 +116,7 @@ class PixelNeighbours:
                     grown[:, :-s] |= img[:, s:]
             img = grown
         out = flags.copy()
-        out[self.entry_sample[img.reshape(-1)[self.entry_pixel]]] = True
+        out[placed] |= img.reshape(-1)[self.home[placed]]
         return out
 
 

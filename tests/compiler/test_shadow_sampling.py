@@ -86,12 +86,18 @@ def test_pixel_neighbours_dilate() -> None:
     out = nb.dilate(flags, 1).reshape(6, 8)
     assert out.sum() == 9 and out[1:4, 2:5].all()
     assert nb.dilate(flags, 0).sum() == 1
-    # Sample 0's footprint covers the last pixel too: its neighbours there come along.
+    # Sample 0 is in the last pixel's list too, with the same weight: its home is its
+    # first pixel, and only that pixel's neighbourhood comes along.
     f0 = np.zeros(48, bool)
     f0[0] = True
     out = nb.dilate(f0, 1).reshape(6, 8)
-    assert out[0:2, 0:2].all() and out[4:6, 6:8].all() and out.sum() == 8
+    assert out[0:2, 0:2].all() and out.sum() == 4
     assert not nb.dilate(np.zeros(48, bool), 3).any()
+    # Weights choose the home: with the last pixel's entry heavier, it is there.
+    ifb = _ifb(8, 6)
+    ifb.weight = np.concatenate([np.full(48, 0.5), [0.9]]).astype(np.float32)
+    out = PixelNeighbours(ifb, 48).dilate(f0, 1).reshape(6, 8)
+    assert out[0, 0] and out[4:6, 6:8].all() and out.sum() == 5
 
 
 def test_adaptive_visibility_fills_only_agreeing_samples() -> None:

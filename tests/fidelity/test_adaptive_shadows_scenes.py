@@ -8,6 +8,12 @@ session and the reference use) and by ``FULL_RULE``; both are shaded with the fu
 programs (lights whose visibility came out identical once, for both) and gathered.  The thin casters are in ``tests/compiler/test_shadow_sampling.py``.
 ``-s`` prints each scene's figures and the share of shading samples found uncertain.
 
+Measured (2026-12-21, every light with an extent at 16 samples, the dilation around each
+sample's home pixel: ``PixelNeighbours``): p99 0 on every scene, means 0-0.0022 %
+(fine_geometry; max_rel 0.021 there, one pixel), uncertain shares at 160x90 basic 0.22-
+0.58, demo 0.24-0.35, many_lights 0.10-0.50, fine_geometry 0.83 / 0.91 (0.51-0.55 on the
+demo with the footprint dilation before).
+
 Measured (2026-12-20): adaptive equals full to 8 bits on every scene (mean and p99 0;
 many_lights max_rel 3.3e-6, detail_textures mean 2.7e-5 %).  Uncertain shares at this
 size are high (basic 0.76, demo 0.42, many_lights 0.27-0.68): the two-pixel dilation is
@@ -37,7 +43,7 @@ RES = (160, 90)
 MEAN_PCT, P99_PCT = 0.1, 1.0  # issue #15's bound on adaptive vs full
 #: The share of shading samples found uncertain must stay under this (the rule saves
 #: rays); fine_geometry's strands shadow almost everything at 160x90 (its point and spot
-#: lights have 16 samples since 2026-12-21: Key 0.89, Rim 0.95 uncertain).
+#: lights have 16 samples since 2026-12-21: Key 0.83, Rim 0.91 uncertain).
 MAX_UNCERTAIN = {"fine_geometry": 0.97}
 
 
