@@ -442,7 +442,7 @@ class Session:
         (``shadow_sampling.adaptive_visibility``: every light sample only where the
         shadow is uncertain), which the reference applies too."""
         light = vis.light
-        if not light.cast_shadow or self.shadow_mode == "maps":
+        if not light.cast_shadow or self._maps_in_use():
             return self._trace(vis, None)
         total = vis.instance.samples
         if not adaptable(vis.instance, self.shadow_rule):
@@ -561,6 +561,15 @@ class Session:
             self.stats["shadow_rays"] += len(part) * inst.samples
         self.stats["shadow_s"] = self.stats.get("shadow_s", 0.0) + time.perf_counter() - t0
         return part
+
+    def _maps_in_use(self) -> bool:
+        """Whether shadows come from the maps (decided before a trace: a scene that
+        needs rays falls back here, so its first light is traced as rays are)."""
+        if self.shadow_mode != "maps":
+            return False
+        if self._shadow_ctx is None:
+            self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
+        return self._shadow_maps() is not None
 
     def _shadow_maps(self) -> Any:
         """The shadow maps (None, with a note, when the scene needs rays instead)."""
