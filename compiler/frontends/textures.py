@@ -29,6 +29,7 @@
 
 from __future__ import annotations
 
+import atexit
 import math
 import os
 import tempfile
@@ -630,11 +631,29 @@ def _image_path(img: Image) -> str | None:
     return None
 
 
+#: Temporary files holding packed images' data, written by this process: removed when
+#: it exits (they were left in the temporary folder, one per packed image per process).
+_PACKED_FILES: list[str] = []
+
+
+@atexit.register
+def remove_packed_files() -> None:
+    """Delete the temporary files this process wrote for packed images."""
+    while _PACKED_FILES:
+        path = _PACKED_FILES.pop()
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+    _packed_file.cache_clear()
+
+
 @lru_cache(maxsize=64)
 def _packed_file(name: str, fmt: str, data: bytes) -> str:
     ext = {"PNG": ".png", "JPEG": ".jpg", "OPEN_EXR": ".exr", "HDR": ".hdr", "TARGA": ".tga",
            "BMP": ".bmp", "TIFF": ".tif"}.get(fmt, ".img")
     fd, path = tempfile.mkstemp(prefix="lightspeed-packed-", suffix=ext)
+    _PACKED_FILES.append(path)
     with os.fdopen(fd, "wb") as f:
         f.write(data)
     return path
