@@ -278,7 +278,9 @@ class Session:
             # A light that starts or stops casting gains or loses its shadow node.
             self._replace_light_nodes(name, trial)
         st.light = trial
-        st.instance = self._instance_for(st.light, st.instance.samples)
+        # Samples re-derived: a light given a radius, size or angle becomes soft
+        # (lights.default_light_samples; a change of extent is a shape edit).
+        st.instance = self._instance_for(st.light, None)
         self._unfreeze(name)
         if moved:
             aspect = graphgen.SHAPE_ASPECT

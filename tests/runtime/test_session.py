@@ -131,3 +131,20 @@ def test_a_session_without_a_given_context_makes_its_own(cache) -> None:
                          timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["gl", "False", "True"], out.stdout + out.stderr
+
+
+def test_a_light_given_a_radius_becomes_soft_and_back(cache, backend, backend_ctx) -> None:
+    """Samples follow the light's extent through edits (``lights.default_light_samples``):
+    a point light given a radius is sampled over it, as a fresh reference samples it
+    (with the count kept from before it was 10 % off), and one sample again at radius 0."""
+    path, result = cache
+    s = Session(path, backend=backend, ctx=backend_ctx)
+    try:
+        for radius, samples in ((0.0, 1), (0.4, 16), (0.0, 1), (0.3, 16)):
+            s.set_light("Key", radius=radius)
+            img = s.render(3).image
+            assert s._lights["Key"].instance.samples == samples
+            ref = _reference(result, s)
+            assert np.abs(img - ref).max() <= 1e-4 * np.abs(ref).max(), radius
+    finally:
+        s.release()
