@@ -45,13 +45,13 @@ from typing import Any
 import numpy as np
 
 from lightspeed.cli.bench import dir_bytes, time_levels
-from lightspeed.cli.common import parse_res
+from lightspeed.cli.common import add_light_samples_argument, parse_res
 from lightspeed.cli.demo import build_demo_blend
 from lightspeed.compiler.bake.baker import BakeOptions, bake
 from lightspeed.compiler.bake.cache_io import write_bake
 from lightspeed.compiler.gl_context import create_context
 from lightspeed.compiler.blendfile import load_scene
-from lightspeed.compiler.lights import LIGHT_SAMPLES_HELP, light_instance
+from lightspeed.compiler.lights import light_instance
 from lightspeed.runtime.session import Session
 
 DEMO_DYNAMIC = "AppleSkin.Principled BSDF.Roughness"
@@ -286,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--levels", default="0,1,2,3", help="refinement levels, in order")
     p.add_argument("--backends", default="gl,numpy")
     p.add_argument("--light", help="the light of the one-light edits (default Key/first)")
-    p.add_argument("--light-samples", type=int, default=None, help=LIGHT_SAMPLES_HELP)
+    add_light_samples_argument(p)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--move-repeats", type=int, default=2)
     p.add_argument("--numpy-repeats", type=int, default=2)

@@ -52,6 +52,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from lightspeed.cli.common import add_light_samples_argument
 from lightspeed.compiler import lights
 from lightspeed.compiler import scene as sc
 from lightspeed.compiler.backends import numpy_backend as nb
@@ -387,8 +388,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--res", type=_parse_res, default=(480, 270),
                     help="bake size WIDTHxHEIGHT (default 480x270, the demo's)")
     ap.add_argument("--spp", type=int, default=4, help="bake samples per pixel")
-    ap.add_argument("--light-samples", type=int, default=None,
-                    help=lights.LIGHT_SAMPLES_HELP)
+    add_light_samples_argument(ap)
     ap.add_argument("--threads", type=int, default=None,
                     help="Embree's threads for the all-threads row (default: every core)")
     ap.add_argument("--repeat", type=int, default=3)

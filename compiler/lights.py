@@ -360,6 +360,12 @@ def emitted_color(light: Any) -> tuple[float, float, float]:
     return c  # type: ignore[return-value]
 
 
+def area_size_y(light: Any) -> float:
+    """An area light's second side before scaling: ``size`` for the square and disk
+    shapes, ``size_y`` for the rectangle and ellipse."""
+    return float(light.size if light.shape in ("SQUARE", "DISK") else light.size_y)
+
+
 def light_params(light: Any) -> dict[str, Any]:
     """Parameter values of a :class:`compiler.scene.Light` for its light program."""
     m = np.asarray(light.matrix_world, dtype=np.float64)
@@ -381,11 +387,10 @@ def light_params(light: Any) -> dict[str, Any]:
         values["spot_blend"] = float(light.spot_blend)
     if light.type == "AREA":
         su, sv = np.linalg.norm(m[:3, 0]), np.linalg.norm(m[:3, 1])
-        square = light.shape in ("SQUARE", "DISK")
         values.update(
             axis_u=tuple(m[:3, 0] / max(su, 1e-30)), axis_v=tuple(m[:3, 1] / max(sv, 1e-30)),
             size=float(light.size) * su,
-            size_y=float(light.size if square else light.size_y) * sv,
+            size_y=area_size_y(light) * sv,
             ellipse=1.0 if light.shape in ("DISK", "ELLIPSE") else 0.0,
             normalize=1.0 if getattr(light, "normalize", True) else 0.0)
     if light.type == "SUN":
@@ -410,8 +415,7 @@ def light_extent(light: Any) -> float:
     """What makes a light soft: an area light's larger side, a point or spot light's
     radius (m), a sun's angular diameter (radians); 0 for a light without extent."""
     if light.type == "AREA":
-        square = light.shape in ("SQUARE", "DISK")
-        return float(max(light.size, light.size if square else light.size_y))
+        return max(float(light.size), area_size_y(light))
     if light.type == "SUN":
         return float(light.angle)
     return float(light.radius)

@@ -536,8 +536,7 @@ class Session:
         light = vis.light
         if not light.cast_shadow and vis.receive is None:
             return None
-        if self._shadow_ctx is None:
-            self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
+        self._shadow_context()
         t0 = time.perf_counter()
         pts = self._points if idx is None else self._points_at(idx)
         recv = vis.receive if idx is None or vis.receive is None else vis.receive[idx]
@@ -567,16 +566,19 @@ class Session:
     def _maps_in_use(self) -> bool:
         """Whether shadows come from the maps (decided before a trace: a scene that
         needs rays falls back here, so its first light is traced as rays are)."""
-        if self.shadow_mode != "maps":
-            return False
+        return self.shadow_mode == "maps" and self._shadow_maps() is not None
+
+    def _shadow_context(self) -> Any:
+        """The shadow rays' geometry (made on first use; None: nothing casts)."""
         if self._shadow_ctx is None:
             self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
-        return self._shadow_maps() is not None
+        return self._shadow_ctx
 
     def _shadow_maps(self) -> Any:
         """The shadow maps (None, with a note, when the scene needs rays instead)."""
         if self._maps is None and self.shadow_mode == "maps":
-            if self._shadow_ctx is not None and self._shadow_ctx.transparent is not None:
+            ctx = self._shadow_context()
+            if ctx is not None and ctx.transparent is not None:
                 self.shadow_mode = "rays"
                 self._note("shadow maps hold no transparency: this scene casts "
                            "transparent shadows, so they are ray-traced")
@@ -637,10 +639,8 @@ class Session:
         out = self._shade_surfaces(level, lights, vis, emission, materials, coarse_vis,
                                    first_rows)
         if self._translucency is not None:  # issue #16: subsurface materials only
-            if self._shadow_ctx is None:
-                self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
             extra = self._translucency.colors(
-                level, lights, self.material_params, self._shadow_ctx, materials,
+                level, lights, self.material_params, self._shadow_context(), materials,
                 {n: st.light for n, st in self._lights.items()},
                 self._point_visibility if self._gl is not None else None)
             if extra is not None:
@@ -688,7 +688,7 @@ class Session:
     def _run_shadow_geometry(self, nodes: list[NodeDesc], level: int) -> None:
         if self._shadow_ctx is None:
             t0 = time.perf_counter()
-            self._shadow_ctx = bshade.shadow_context(self.scene, self.bake, world=True)
+            self._shadow_context()
             self._tick("shadow_s", t0)
 
     def _run_shadows(self, nodes: list[NodeDesc], level: int) -> None:

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from ..lights import light_instance
+from ..lights import area_size_y, light_instance
 from .compress import FLOAT, HALF
 from ..scene import Light, SceneSnapshot
 
@@ -274,8 +274,7 @@ def _shader_variants(result: Any) -> dict[str, Any]:
 def _describe(lt: Light) -> str:
     """A light's kind and extent, in the report's words."""
     if lt.type == "AREA":
-        return f"{lt.shape.lower()} area light {lt.size:g} x " \
-            f"{lt.size_y if lt.shape in ('RECTANGLE', 'ELLIPSE') else lt.size:g}"
+        return f"{lt.shape.lower()} area light {lt.size:g} x {area_size_y(lt):g}"
     if lt.type == "SUN":
         return f"sun of angle {math.degrees(lt.angle):.3g} deg"
     return f"{lt.type.lower()} light of radius {lt.radius:g}"

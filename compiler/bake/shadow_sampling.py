@@ -86,9 +86,7 @@ class PixelNeighbours:
         self.width, self.height, self.n = int(ifb.width), int(ifb.height), int(n)
         pixel = np.repeat(np.arange(len(counts), dtype=np.int64), counts)
         sample = np.asarray(ifb.sample, np.int64)
-        weight = getattr(ifb, "weight", None)
-        w = np.ones(len(sample)) if weight is None else np.abs(
-            np.asarray(weight, np.float64).reshape(len(sample), -1)).sum(axis=1)
+        w = np.abs(np.asarray(ifb.weight, np.float64).reshape(len(sample), -1)).sum(axis=1)
         # Ascending weight, ties by descending entry: the last write per sample is its
         # largest weight's first entry.
         order = np.lexsort((-np.arange(len(sample)), w))

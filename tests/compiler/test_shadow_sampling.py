@@ -76,7 +76,8 @@ def _ifb(width: int, height: int, wide: bool = True) -> SimpleNamespace:
     sample = np.concatenate([np.arange(npix), [0] if wide else []]).astype(np.uint32)
     offsets = np.arange(npix + 1, dtype=np.int64)
     offsets[-1] = len(sample)
-    return SimpleNamespace(width=width, height=height, offsets=offsets, sample=sample)
+    return SimpleNamespace(width=width, height=height, offsets=offsets, sample=sample,
+                           weight=np.ones(len(sample), np.float32))
 
 
 def test_pixel_neighbours_dilate() -> None:
