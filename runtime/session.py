@@ -47,6 +47,7 @@ why.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any, Iterator
@@ -272,7 +273,9 @@ class Session:
         st = self._state(name)
         if name == bshade.WORLD_LIGHT:
             raise NeedsRebake("the world's colour is baked into the background; bake again")
-        trial = copy.deepcopy(st.light)
+        # A shallow copy: apply_light_props assigns fields (a new matrix, never one
+        # written in place), and a deep copy was a sixth of a small scene's edit.
+        trial = dataclasses.replace(st.light)
         moved = apply_light_props(trial, props)  # validate everything before changing
         if trial.cast_shadow != st.light.cast_shadow:
             # A light that starts or stops casting gains or loses its shadow node.

@@ -247,10 +247,22 @@ def ray_offset(P: np.ndarray, Ng: np.ndarray, L: np.ndarray) -> np.ndarray:
     in proportion to float precision far from the origin (``1e-5 |P|`` was 1 m at 1e5 m
     and lost every contact shadow there).
     """
-    side = np.sign(np.sum(Ng * L, axis=1, keepdims=True))
+    # Reductions over 3 columns written out (the same sums, left to right, and maxima):
+    # numpy's axis reductions cost more than the rest of the ray setup.
+    side = np.sign(_sum3(Ng * L))[:, None]
     side = np.where(side == 0, 1.0, side)
-    scale = np.maximum(1e-5, 1e-6 * np.abs(P).max(axis=1, keepdims=True))
+    scale = np.maximum(1e-5, 1e-6 * _max3(np.abs(P)))[:, None]
     return P + Ng * side * scale
+
+
+def _sum3(v: np.ndarray) -> np.ndarray:
+    """``v.sum(axis=1)`` of ``(n, 3)`` values, summed left to right as numpy does."""
+    return (v[:, 0] + v[:, 1]) + v[:, 2]
+
+
+def _max3(v: np.ndarray) -> np.ndarray:
+    """``v.max(axis=1)`` of ``(n, 3)`` values (NaN propagates, as there)."""
+    return np.maximum(np.maximum(v[:, 0], v[:, 1]), v[:, 2])
 
 
 #: How far each shadow ray starts along itself past the lifted origin, relative to the
@@ -271,7 +283,7 @@ def shadow_rays(P: np.ndarray, Ng: np.ndarray, L: np.ndarray, distance: np.ndarr
     short of the light and shortened by the same amount. Every tracer traces these."""
     dist = np.where(np.isfinite(distance), distance, 1e30)
     o = ray_offset(P, Ng, L)
-    tn = RAY_TNEAR * np.abs(o).max(axis=1)
+    tn = RAY_TNEAR * _max3(np.abs(o))
     o = o + L * tn[:, None]
     return (o.astype(np.float32), L.astype(np.float32),
             (dist * RAY_SHORTEN - tn).astype(np.float32))
