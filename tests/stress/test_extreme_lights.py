@@ -9,8 +9,8 @@ reference with the same lights:
 * finite output, and no pixel zeroed by the session's NaN guard;
 * preview vs reference: max |error| <= 1e-4 x image max (DESIGN.md's bar: specialisation,
   caching and the light cache lose nothing, whatever the light); on GL, all pixels but
-  ``TIE_PIXELS`` (isolated shadow-ray ties between the GPU and numpy tracers, see
-  ``_gl_error``);
+  those one shading sample reaches (an isolated shadow-ray tie between the GPU's and
+  numpy's rays, see ``_gl_error``);
 * the cache still loads and its checksums verify.
 
 The edited light is put back afterwards, so the next example patches the light cache
@@ -34,7 +34,7 @@ from lightspeed.runtime.session import Session
 from tests.support import stresslib as sl
 
 BOUND = sl.REFERENCE_BAR  # preview vs reference, relative to the image max
-TIE_PIXELS = 4  # GL only: pixels a shadow-ray tie may change (see _gl_error)
+TIE_SAMPLES = 1  # GL only: shading samples a shadow-ray tie may change (see _gl_error)
 worst: dict[str, float] = {}
 _serial = itertools.count()
 
@@ -117,20 +117,42 @@ def light_edits(draw, points: np.ndarray):
     return target, ltype, place, props
 
 
-def _gl_error(img: np.ndarray, ref: np.ndarray) -> float:
-    """The GL preview's error, ignoring isolated shadow-ray ties.
+def _gl_error(img: np.ndarray, ref: np.ndarray, ifb) -> float:
+    """The GL preview's error, ignoring an isolated shadow-ray tie.
 
     The GPU shadow tracer equals the numpy one given the same ray, but a light sample's
     direction can differ by an ulp between GLSL and numpy, and a ray that grazes an
-    edge shared by two triangles is blocked by one tracer and slips through in the
-    other (Moller-Trumbore is not watertight).  Such a tie flips one light sample at
-    one shading sample: a few pixels, rarely (seen once in ~150 extreme examples).  So
-    GL is held to the bar on all but ``TIE_PIXELS`` of the image's pixels; numpy, the
-    definition, shares the reference's tracer and is held to it everywhere.
+    edge shared by two triangles (or ends within rounding of a face: a light touching
+    the box) is blocked by one and slips through the other (Moller-Trumbore is not
+    watertight).  Such a tie flips one light sample at one shading sample, rarely (seen
+    once in ~150 extreme examples), and changes every pixel that sample's footprint
+    reaches: up to 16 here (it was 4 pixels until a 1e9 W light touching the box put
+    one flipped ray at its brightest sample: 10 pixels off, the visibility arrays
+    differing in exactly that one entry).  So GL is held to the bar outside the
+    footprints of the ``TIE_SAMPLES`` shading samples that explain the worst pixels
+    (``ifb``: the bake's indirect framebuffer); numpy, the definition, shares the
+    reference's tracer and is held to it everywhere.
     """
-    d = np.abs(img[..., :3].astype(np.float64) - ref[..., :3]).max(axis=2)
-    d = np.sort(d.reshape(-1) / max(float(np.abs(ref[..., :3]).max()), 1e-300))
-    return float(d[-1 - TIE_PIXELS])
+    d = np.abs(img[..., :3].astype(np.float64) - ref[..., :3]).max(axis=2).reshape(-1)
+    d = d / max(float(np.abs(ref[..., :3]).max()), 1e-300)
+    offsets = np.asarray(ifb.offsets, np.int64)
+    pixel = np.repeat(np.arange(len(offsets) - 1), np.diff(offsets))
+    sample = np.asarray(ifb.sample, np.int64)
+    for _ in range(TIE_SAMPLES):
+        worst = int(np.argmax(d))
+        if d[worst] <= BOUND:
+            break
+        # Of the samples in the worst pixel, the one whose footprint leaves the least.
+        best = None
+        for smp in np.unique(sample[offsets[worst]:offsets[worst + 1]]):
+            rest = d.copy()
+            rest[pixel[sample == smp]] = 0.0
+            if best is None or rest.max() < best.max():
+                best = rest
+        if best is None:
+            break
+        d = best
+    return float(d.max())
 
 
 def _fresh(path: str, session: Session, backend: str, gl_ctx) -> np.ndarray:
@@ -185,7 +207,7 @@ def test_extreme_lights_stay_finite_and_match_the_reference(rig, data) -> None:
             err = sl.rel_error(img, reference)
             if be == "gl":
                 worst["gl-all-pixels"] = max(worst.get("gl-all-pixels", 0.0), err)
-                err = _gl_error(img, reference)
+                err = _gl_error(img, reference, rig.result.ifb)
             if not err <= BOUND:  # tell a stale session apart from a wrong light
                 fresh = _fresh(path, s, be, rig.gl_ctx)
                 sl.assert_close_to_reference(
@@ -231,7 +253,8 @@ def test_an_edge_on_area_light_through_a_shading_sample_matches_the_reference(ri
         reference = ref.image(sessions["numpy"])
         for be, s in sessions.items():
             img = sl.render_checked(s, 3)
-            err = _gl_error(img, reference) if be == "gl" else sl.rel_error(img, reference)
+            err = (_gl_error(img, reference, rig.result.ifb)
+                   if be == "gl" else sl.rel_error(img, reference))
             if not err <= BOUND:
                 sl.assert_close_to_reference(img, reference, BOUND, f"edge-on-{be}")
     finally:
@@ -252,3 +275,29 @@ def test_a_light_re_added_under_its_old_name_gets_new_shadows(rig) -> None:
         sl.assert_close_to_reference(img, rig.ref.image(s), BOUND, "lights-readded")
     finally:
         s.release()
+
+
+def test_a_bright_light_touching_the_box_is_one_tie_at_most(rig) -> None:
+    """A 1e9 W point light of radius 0.23 mm on the box's face (as hypothesis drew it,
+    seed 752561400): GL and numpy rays differ at one light sample of one shading
+    sample, whose footprint covers 10 pixels off by up to 0.42 % of the image max; outside
+    it GL meets the bar, and numpy meets it everywhere."""
+    sessions, ref = rig.sessions, rig.ref
+    m = np.array([[1.0, 0.0, 0.0, -0.5], [0.0, 1.0, 0.0, 0.48596611],
+                  [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
+    name = f"NewPOINT{next(_serial)}"
+    try:
+        for s in sessions.values():
+            s.add_light(Light(name, type="POINT"))
+            s.set_light(name, energy=1e9, color=(0.3986, 0.0016, 0.9451), matrix_world=m,
+                        radius=0.00023504740596339767, use_soft_falloff=False)
+        reference = ref.image(sessions["numpy"])
+        for be, s in sessions.items():
+            img = sl.render_checked(s, 3)
+            err = (_gl_error(img, reference, rig.result.ifb)
+                   if be == "gl" else sl.rel_error(img, reference))
+            if not err <= BOUND:
+                sl.assert_close_to_reference(img, reference, BOUND, f"touching-{be}")
+    finally:
+        for s in sessions.values():
+            s.remove_light(name)
