@@ -175,7 +175,7 @@ class GLBackendBase:
     # ------------------------------------------------------------------ shadows
 
     def _cpu_visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
-                        index: np.ndarray | None) -> np.ndarray:
+                        index: np.ndarray | None, first_sample: int = 0) -> np.ndarray:
         """Visibility through the CPU tracer (``shade.trace_rays``: Embree, else the
         numpy BVH), of rays made here by the GLSL light function
         (``shadow_rays.GpuLightRays``): the same rays the GPU tracer would trace, and
@@ -190,11 +190,12 @@ class GLBackendBase:
         mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
         record = module.pack(st.instance.params)
         n = len(P)
-        vis = np.ones((n, st.instance.samples), dtype=np.float32)
+        count = st.instance.samples - first_sample
+        vis = np.ones((n, count), dtype=np.float32)
         step = self._rays_chunk(n)
 
         def trace(a: int, b: int, j: int, o, d, tmax) -> None:
-            vis[a:b, j] = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)
+            vis[a:b, j - first_sample] = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)
 
         # GL makes sample j + 1's rays (on this thread: the context is current here)
         # while the CPU tracer, which releases the GIL, traces sample j's.
@@ -203,8 +204,9 @@ class GLBackendBase:
             for a in range(0, n, step):
                 b = min(a + step, n)
                 for j, o, d, tmax in self._light_rays.light_rays(
-                        module, record, st.instance.samples, P[a:b], Ng[a:b],
-                        index=a if index is None else index[a:b]):
+                        module, record, count, P[a:b], Ng[a:b],
+                        index=a if index is None else index[a:b],
+                        first_sample=first_sample):
                     if pending is not None:
                         pending.result()
                     pending = pool.submit(trace, a, b, j, o, d, tmax)
@@ -227,9 +229,10 @@ class GLBackendBase:
         return max(points, 1)
 
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
-                   subset: bool = False, index: np.ndarray | None = None
-                   ) -> np.ndarray | None:
-        """Visibility ``(n, samples)`` of one light at the shading points ``points``.
+                   subset: bool = False, index: np.ndarray | None = None,
+                   first_sample: int = 0) -> np.ndarray | None:
+        """Visibility ``(n, samples - first_sample)`` of one light's samples
+        ``first_sample ..`` at the shading points ``points``.
 
         Traced on the GPU (``shadow_rays.GpuShadowTracer``, equal to the numpy tracer)
         when :meth:`traces_on_gpu`, else by the CPU tracer on rays the GLSL light
@@ -244,9 +247,11 @@ class GLBackendBase:
             raise ValueError("a subset of the shading samples needs their bake indices")
         if shadow_ctx is None or not st.light.cast_shadow:
             return bshade.light_visibility(None, self.bake.scene, st.light, st.instance,
-                                           points["P"], points["Ng"], receive, index)
+                                           points["P"], points["Ng"], receive, index,
+                                           first_sample)
         if not self.traces_on_gpu(st.light, shadow_ctx):
-            return self._cpu_visibility(st, points, shadow_ctx, receive, index)
+            return self._cpu_visibility(st, points, shadow_ctx, receive, index,
+                                        first_sample)
         from .shadow_rays import GpuShadowTracer
 
         if self._tracer is None:
@@ -262,7 +267,7 @@ class GLBackendBase:
         module = glsl.generate_light_glsl(st.instance.program)
         record = module.pack(st.instance.params)
         mask = bshade.blocker_mask(shadow_ctx, self.bake.scene, st.light)
-        samples = st.instance.samples
+        samples = st.instance.samples - first_sample
         n = len(P)
         step = self._visibility_chunk(samples, n)
         parts = []
@@ -271,7 +276,8 @@ class GLBackendBase:
             recv = receive if receive is None or (a == 0 and b == n) else receive[a:b]
             res = self._tracer.light_visibility(module, record, samples, P[a:b], Ng[a:b],
                                                 blocker_mask=mask, receiver_mask=recv,
-                                                index=a if index is None else index[a:b])
+                                                index=a if index is None else index[a:b],
+                                                first_sample=first_sample)
             try:
                 parts.append(np.ascontiguousarray(res.read().T))
             finally:

@@ -464,9 +464,9 @@ class Session:
         # and per-pixel levels): its rows are reused, the rest traced.
         reuse = self._traced_below(vis, LEVELS - 1, first)
 
-        def trace(idx: np.ndarray | None, k: int) -> np.ndarray | None:
+        def trace(idx: np.ndarray | None, k: int, start: int = 0) -> np.ndarray | None:
             if idx is not None or k != first or reuse is None:
-                return self._trace_part(vis, idx, k)
+                return self._trace_part(vis, idx, k, start)
             done, rest = self._prefix_index(reuse), self._outside_index(reuse)
             head = np.empty((self.n, k), np.float32)
             head[done] = vis.partial[reuse][done, :k]
@@ -532,10 +532,11 @@ class Session:
         return full
 
     def _trace_part(self, vis: LevelVisibility, idx: np.ndarray | None,
-                    light_samples: int | None = None) -> np.ndarray | None:
-        """Visibility ``(len(idx), light_samples)`` of one light's first
-        ``light_samples`` samples (None: all) at the shading samples ``idx`` (None: all),
-        or None when the light reaches every sample unshadowed."""
+                    light_samples: int | None = None, start: int = 0
+                    ) -> np.ndarray | None:
+        """Visibility ``(len(idx), light_samples - start)`` of one light's samples
+        ``start .. light_samples - 1`` (None: to the last) at the shading samples
+        ``idx`` (None: all), or None when the light reaches every sample unshadowed."""
         light = vis.light
         if not light.cast_shadow and vis.receive is None:
             return None
@@ -550,19 +551,22 @@ class Session:
         st = _LightState(light, inst)
         if (self.shadow_mode == "maps" and light.cast_shadow
                 and light.name != bshade.WORLD_LIGHT and self._shadow_maps() is not None):
+            if start:  # the maps answer whole prefixes (adaptive rays never use them)
+                raise ValueError("shadow maps trace light samples from the first")
             # Full arrays and the index: the maps keep the points resident, and the
             # sun's map is fitted to every receiver, not to one level's subset.
             part = self._shadow_maps().visibility(light, inst, self._points, vis.receive, idx)
         elif self._gl is not None and light.cast_shadow:
             part = self._gl.visibility(st, pts, self._shadow_ctx, recv,
-                                       subset=idx is not None, index=idx)
+                                       subset=idx is not None, index=idx,
+                                       first_sample=start)
         else:
             part = bshade.light_visibility(self._shadow_ctx, self.scene, light, inst,
                                            pts["P"].astype(np.float64),
-                                           pts["Ng"].astype(np.float64), recv, idx)
+                                           pts["Ng"].astype(np.float64), recv, idx, start)
         self.stats["shadow_passes"] += 1
         if part is not None and light.cast_shadow:
-            self.stats["shadow_rays"] += len(part) * inst.samples
+            self.stats["shadow_rays"] += len(part) * (inst.samples - start)
         self.stats["shadow_s"] = self.stats.get("shadow_s", 0.0) + time.perf_counter() - t0
         return part
 

@@ -417,8 +417,11 @@ class GpuShadowTracer:
                          P: Any, Ng: Any, n: int | None = None,
                          blocker_mask: np.ndarray | None = None,
                          receiver_mask: Any = None, out: Any = None,
-                         out_offset: int = 0, index: Any = 0) -> ShadowVisibility:
-        """Shadow-ray visibility of one light's ``samples`` samples at ``n`` points.
+                         out_offset: int = 0, index: Any = 0,
+                         first_sample: int = 0) -> ShadowVisibility:
+        """Shadow-ray visibility of one light's ``samples`` samples at ``n`` points:
+        light samples ``first_sample .. first_sample + samples - 1`` (row ``j`` of the
+        result is sample ``first_sample + j``).
 
         The GPU twin of :func:`lightspeed.compiler.bake.shade.light_visibility` (which
         returns the transpose): sample ``j`` of point ``i`` uses the shading kernel's
@@ -444,6 +447,8 @@ class GpuShadowTracer:
         samples = int(samples)
         if samples < 1:
             raise ShadowRayError(f"samples must be >= 1, got {samples}")
+        if first_sample < 0:
+            raise ShadowRayError(f"first_sample must be >= 0, got {first_sample}")
         if n is None:
             n = P.size // 12 if _is_buffer(P) else len(np.asarray(P))
         n = int(n)
@@ -499,6 +504,7 @@ class GpuShadowTracer:
                 self._set(prog, "u_use_index", 1)
             self._set(prog, "u_n", n)
             self._set(prog, "u_rays", rays)
+            self._set(prog, "u_first_sample", int(first_sample))
             self._set(prog, "u_out_offset", int(out_offset))
             self._set(prog, "u_use_receivers", 0 if receiver_mask is None else 1)
             self._dispatch(prog, rays)
@@ -529,11 +535,12 @@ class GpuLightRays:
         self._unused = ctx.buffer(b"\0\0\0\0")
 
     def light_rays(self, module: GlslLightModule, record: np.ndarray, samples: int,
-                   P: Any, Ng: Any, n: int | None = None, index: Any = 0
+                   P: Any, Ng: Any, n: int | None = None, index: Any = 0,
+                   first_sample: int = 0
                    ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
         """The shadow rays of :meth:`GpuShadowTracer.light_visibility`, for a CPU
-        tracer: per light sample ``j``, ``(j, origins (n, 3), directions (n, 3),
-        tmax (n,))`` float32.
+        tracer: per light sample ``j`` (``first_sample .. first_sample + samples - 1``),
+        ``(j, origins (n, 3), directions (n, 3), tmax (n,))`` float32.
 
         The light function runs here (its numpy twin is slow at a frame's points);
         the origins are lifted and ``tmax`` shortened exactly as for the GPU's own rays,
@@ -576,7 +583,7 @@ class GpuLightRays:
             d_buf = temps.reserve(max(12 * n, 4))
             t_buf = temps.reserve(max(4 * n, 4))
             _set(prog, "u_n", n)
-            for j in range(int(samples)):
+            for j in range(int(first_sample), int(first_sample) + int(samples)):
                 if n == 0:
                     z = np.zeros((0, 3), np.float32)
                     yield j, z, z, np.zeros(0, np.float32)

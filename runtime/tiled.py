@@ -479,15 +479,17 @@ class TiledGLBackend(GLBackendBase):
         return step
 
     def visibility(self, st: Any, points: dict, shadow_ctx: Any, receive,
-                   subset: bool = False, index: np.ndarray | None = None
-                   ) -> np.ndarray | None:
-        """Visibility ``(n, samples)`` of one light, traced in budget-sized chunks: on
-        the GPU, or on the CPU from rays the GPU makes in chunks (the arena is released
-        meanwhile either way; the next stage makes it again)."""
+                   subset: bool = False, index: np.ndarray | None = None,
+                   first_sample: int = 0) -> np.ndarray | None:
+        """Visibility ``(n, samples - first_sample)`` of one light, traced in
+        budget-sized chunks: on the GPU, or on the CPU from rays the GPU makes in chunks
+        (the arena is released meanwhile either way; the next stage makes it again)."""
         if shadow_ctx is None or not st.light.cast_shadow:
-            return super().visibility(st, points, shadow_ctx, receive, subset, index)
+            return super().visibility(st, points, shadow_ctx, receive, subset, index,
+                                      first_sample)
         self._drop_arena()
         try:
-            return super().visibility(st, points, shadow_ctx, receive, subset, index)
+            return super().visibility(st, points, shadow_ctx, receive, subset, index,
+                                      first_sample)
         finally:
             self._temp_bytes = 0

@@ -53,21 +53,24 @@ class GpuTracer:
 
     def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
                    light: Light, blockers: np.ndarray | None,
-                   receivers: np.ndarray | None, index: np.ndarray | None = None
-                   ) -> np.ndarray:
+                   receivers: np.ndarray | None, index: np.ndarray | None = None,
+                   first_sample: int = 0) -> np.ndarray:
         """See :meth:`lightspeed.compiler.reference.ShadowTracer.visibility`."""
         module = glsl.generate_light_glsl(instance.program)  # cheap; programs cached by source
+        count = instance.samples - first_sample
         if index is None:  # every point: the resident arrays
             pbuf, nbuf = self._resident(P, Ng)
             res = self._tracer.light_visibility(module, module.pack(instance.params),
-                                                instance.samples, pbuf, nbuf, n=len(P),
+                                                count, pbuf, nbuf, n=len(P),
                                                 blocker_mask=blockers,
-                                                receiver_mask=receivers)
+                                                receiver_mask=receivers,
+                                                first_sample=first_sample)
         else:  # a subset (adaptive sampling's second pass): uploaded for this call
             res = self._tracer.light_visibility(
-                module, module.pack(instance.params), instance.samples,
+                module, module.pack(instance.params), count,
                 np.ascontiguousarray(P, np.float32), np.ascontiguousarray(Ng, np.float32),
-                blocker_mask=blockers, receiver_mask=receivers, index=np.asarray(index))
+                blocker_mask=blockers, receiver_mask=receivers, index=np.asarray(index),
+                first_sample=first_sample)
         try:
             return np.ascontiguousarray(res.read().T)  # the tracer's is sample-major
         finally:

@@ -289,10 +289,20 @@ def shadow_rays(P: np.ndarray, Ng: np.ndarray, L: np.ndarray, distance: np.ndarr
             (dist * RAY_SHORTEN - tn).astype(np.float32))
 
 
+def _sample_count(li: nb.LightInstance, first_sample: int) -> int:
+    """Light samples ``first_sample .. li.samples - 1``: how many (checked)."""
+    if not 0 <= first_sample <= li.samples:
+        raise ValueError(f"light '{li.name}': first sample {first_sample} outside "
+                         f"0..{li.samples}")
+    return li.samples - first_sample
+
+
 def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
-                blockers: np.ndarray | None, index: np.ndarray | None = None) -> np.ndarray:
-    """Shadow-ray visibility ``(n, samples)`` of one light through the CPU tracer
-    (``ctx.rays()``: Embree, or the numpy BVH).
+                blockers: np.ndarray | None, index: np.ndarray | None = None,
+                first_sample: int = 0) -> np.ndarray:
+    """Shadow-ray visibility ``(n, samples - first_sample)`` of one light's samples
+    ``first_sample ..`` through the CPU tracer (``ctx.rays()``: Embree, or the numpy
+    BVH).
 
     Sample ``j`` of point ``i`` goes toward the light's ``L`` (:func:`shadow_rays`:
     lifted origins, tnear, ``tmax`` just short of the light); transparent triangles attenuate by the
@@ -302,17 +312,17 @@ def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.
     """
     n = len(P)
     index = np.arange(n) if index is None else np.asarray(index)
-    vis = np.ones((n, li.samples), dtype=np.float32)
+    vis = np.ones((n, _sample_count(li, first_sample)), dtype=np.float32)
     if not n:
         return vis
     rays = ctx.rays()
     P32 = P.astype(np.float32)
-    for j in range(li.samples):
+    for c, j in enumerate(range(first_sample, li.samples)):
         lo = nb.evaluate_light(li, P32, j, index, Ng)
         L = nb.full(np.asarray(lo["L"], np.float64), n)
         dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
         o, d, tmax = shadow_rays(P, Ng, L, dist)
-        vis[:, j] *= rays.transmittance(o, d, tmax, blocker_mask=blockers,
+        vis[:, c] *= rays.transmittance(o, d, tmax, blocker_mask=blockers,
                                         transparent=ctx.transparent,
                                         transparency=ctx.transparency).astype(np.float32)
     return vis
@@ -330,9 +340,10 @@ def trace_rays(ctx: ShadowContext, origin: np.ndarray, direction: np.ndarray,
 
 def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Light,
                      li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
-                     receive: np.ndarray | None, index: np.ndarray | None = None
-                     ) -> np.ndarray | None:
-    """Visibility ``(n, samples)`` of one light at points P (None when fully visible).
+                     receive: np.ndarray | None, index: np.ndarray | None = None,
+                     first_sample: int = 0) -> np.ndarray | None:
+    """Visibility ``(n, samples - first_sample)`` of one light's samples
+    ``first_sample .. samples - 1`` at points P (None when fully visible).
 
     Shadows by :func:`trace_light` when ``ctx`` is given and the light casts them;
     ``receive`` (light linking) zeroes the points the light does not reach.
@@ -344,9 +355,10 @@ def light_visibility(ctx: ShadowContext | None, scene: SceneSnapshot, light: Lig
     if ctx is None and receive is None:
         return None
     if ctx is not None:
-        vis = trace_light(ctx, li, P, Ng, blocker_mask(ctx, scene, light), index)
+        vis = trace_light(ctx, li, P, Ng, blocker_mask(ctx, scene, light), index,
+                          first_sample)
     else:
-        vis = np.ones((len(P), li.samples), dtype=np.float32)
+        vis = np.ones((len(P), _sample_count(li, first_sample)), dtype=np.float32)
     if receive is not None:
         vis[~receive] = 0.0
     return vis

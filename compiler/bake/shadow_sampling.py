@@ -16,7 +16,8 @@ in-house reference (``compiler.reference``), so that both make the same decision
    sequences are rotated, so neighbours test different subsets of the light: a caster
    that one sample's prefix misses is found by another's, and the dilation hands the
    answer to every sample around it (thin poles, small balls under a big light).
-3. Uncertain samples trace every light sample; the others take the agreed value.
+3. Uncertain samples trace the rest of their light samples (the prefix is kept); the
+   others take the agreed value.
 
 Lights with too few samples for a prefix to say anything (a point, spot or sun light
 without extent has one), lights of unknown shape and the world (half of its sphere
@@ -31,9 +32,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-#: ``trace(index, samples)``: visibility ``(len(index), samples)`` float32 of light samples
-#: ``0 .. samples - 1`` at the shading samples ``index`` (bake order; None: all of them).
-TraceFn = Callable[[np.ndarray | None, int], np.ndarray]
+#: ``trace(index, stop, start=0)``: visibility ``(len(index), stop - start)`` float32 of
+#: light samples ``start .. stop - 1`` at the shading samples ``index`` (bake order; None:
+#: all of them).
+TraceFn = Callable[..., np.ndarray]
 
 
 @dataclass(frozen=True)
@@ -180,6 +182,6 @@ def adaptive_visibility(trace: TraceFn, instance: Any, P: np.ndarray, Ng: np.nda
     vis = np.empty((n, total), np.float32)
     vis[:, :k] = head
     vis[:, k:] = head[:, :1]  # the agreed value
-    if len(idx):
-        vis[idx] = np.asarray(trace(idx, total), np.float32)
-    return AdaptiveResult(vis, n * k + len(idx) * total, int(len(idx)), k)
+    if len(idx):  # the rest of their samples: the prefix's rays are not traced again
+        vis[idx, k:] = np.asarray(trace(idx, total, start=k), np.float32)
+    return AdaptiveResult(vis, n * k + len(idx) * (total - k), int(len(idx)), k)

@@ -135,16 +135,17 @@ def reference_visibility(result: BakeResult, instances: Sequence[nb.LightInstanc
             use = fallback
         blockers = shade.blocker_mask(use.shadows, scene, lt)
 
-        def trace(idx: np.ndarray | None, k: int, use=use, li=li, lt=lt, blockers=blockers,
-                  recv=recv) -> np.ndarray:
+        def trace(idx: np.ndarray | None, k: int, start: int = 0, use=use, li=li, lt=lt,
+                  blockers=blockers, recv=recv) -> np.ndarray:
             sub = nb.LightInstance(li.program, li.params, k, li.name)
             if idx is None:
-                v = use.visibility(P, Ng, sub, lt, blockers, recv)
+                v = use.visibility(P, Ng, sub, lt, blockers, recv, first_sample=start)
             else:
                 v = use.visibility(P[idx], Ng[idx], sub, lt, blockers,
-                                   None if recv is None else recv[idx], index=idx)
+                                   None if recv is None else recv[idx], index=idx,
+                                   first_sample=start)
             v = np.asarray(v, np.float32)
-            want = (len(P) if idx is None else len(idx), k)
+            want = (len(P) if idx is None else len(idx), k - start)
             if v.shape != want:
                 raise ValueError(f"tracer {use.name!r} returned visibility {v.shape} for "
                                  f"light {li.name!r}, expected {want}")

@@ -46,9 +46,10 @@ class ShadowTracer(Protocol):
 
     def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
                    light: Light, blockers: np.ndarray | None,
-                   receivers: np.ndarray | None, index: np.ndarray | None = None
-                   ) -> np.ndarray:
-        """Visibility ``(n, instance.samples)`` float32 of one shadow-casting light.
+                   receivers: np.ndarray | None, index: np.ndarray | None = None,
+                   first_sample: int = 0) -> np.ndarray:
+        """Visibility ``(n, instance.samples - first_sample)`` float32 of one
+        shadow-casting light's samples ``first_sample ..`` (the rest of a prefix).
 
         ``P``/``Ng``: ``(n, 3)`` float32 shading points (terminator-lifted) and their
         geometric normals; ``index``: their shading-sample indices, whose rotated light
@@ -90,11 +91,11 @@ class CpuTracer:
 
     def visibility(self, P: np.ndarray, Ng: np.ndarray, instance: LightInstance,
                    light: Light, blockers: np.ndarray | None,
-                   receivers: np.ndarray | None, index: np.ndarray | None = None
-                   ) -> np.ndarray:
+                   receivers: np.ndarray | None, index: np.ndarray | None = None,
+                   first_sample: int = 0) -> np.ndarray:
         """See :meth:`ShadowTracer.visibility`."""
         vis = shade.trace_light(self.shadows, instance, np.asarray(P, np.float64),
-                                np.asarray(Ng, np.float64), blockers, index)
+                                np.asarray(Ng, np.float64), blockers, index, first_sample)
         if receivers is not None:
             vis[~np.asarray(receivers, bool)] = 0.0
         return vis

@@ -16,6 +16,7 @@ uniform uint u_out_offset;
 uniform int u_use_receivers;
 uniform uint u_first_index;  // the bake index of point 0 (its light-sample rotation)
 uniform int u_use_index;     // 1: the bake index of point i is index_data[i]
+uniform uint u_first_sample; // light sample of the dispatch's first row (j counts from it)
 ${light_function}
 ${ray_start}
 void main() {
@@ -31,7 +32,7 @@ void main() {
         vec3 Ng = vec3(ng_data[3u * i], ng_data[3u * i + 1u], ng_data[3u * i + 2u]);
         // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
         uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;
-        vec2 u = ls_sample_u(int(j), gi);
+        vec2 u = ls_sample_u(int(j + u_first_sample), gi);
         LightSample ls = ${function}(P, Ng, u, 0);
         vec3 o;
         float tmax;

@@ -63,13 +63,14 @@ class Recording:
     def supports(self, light: Light) -> bool:
         return self.only is None or light.name in self.only
 
-    def visibility(self, P, Ng, instance, light, blockers, receivers, index=None
-                   ) -> np.ndarray:
+    def visibility(self, P, Ng, instance, light, blockers, receivers, index=None,
+                   first_sample=0) -> np.ndarray:
         # The call over every point (adaptive sampling's second call is a subset).
         if index is None:
             self.calls[light.name] = {"samples": instance.samples, "blockers": blockers,
                                       "receivers": receivers, "n": len(P)}
-        vis = self.inner.visibility(P, Ng, instance, light, blockers, receivers, index)
+        vis = self.inner.visibility(P, Ng, instance, light, blockers, receivers, index,
+                                    first_sample)
         return np.zeros_like(vis) if self.dark else vis
 
     def release(self) -> None:
@@ -144,8 +145,8 @@ def test_the_tracer_decides_and_unsupported_lights_fall_back_to_numpy(baked) -> 
 
 def test_a_wrong_shape_is_refused(baked) -> None:
     class Short(Recording):
-        def visibility(self, *args) -> np.ndarray:
-            return super().visibility(*args)[:-1]
+        def visibility(self, *args, **kwargs) -> np.ndarray:
+            return super().visibility(*args, **kwargs)[:-1]
 
     result = baked["opaque"]
     with pytest.raises(ValueError, match="returned visibility"):

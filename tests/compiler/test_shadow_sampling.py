@@ -102,8 +102,8 @@ def test_pixel_neighbours_dilate() -> None:
 
 
 def test_adaptive_visibility_fills_only_agreeing_samples() -> None:
-    """Certain samples take the agreed value, uncertain ones and their neighbours the
-    full trace; the cost is counted."""
+    """Certain samples take the agreed value, uncertain ones and their neighbours trace
+    the rest of their samples (the prefix is not traced again); the cost is counted."""
     w, h = 10, 1
     nb = PixelNeighbours(_ifb(w, h, wide=False), w)
     li = light_instance(_area())
@@ -112,24 +112,24 @@ def test_adaptive_visibility_fills_only_agreeing_samples() -> None:
     truth[7, 2] = 0.0  # ... and one they see at sample 7
     calls = []
 
-    def trace(idx, k):
-        calls.append((None if idx is None else idx.tolist(), k))
+    def trace(idx, k, start=0):
+        calls.append((None if idx is None else idx.tolist(), start, k))
         rows = truth if idx is None else truth[idx]
-        return rows[:, :k].copy()
+        return rows[:, start:k].copy()
 
     P = np.tile([0.0, 0.0, 0.0], (w, 1))
     Ng = np.tile([0.0, 0.0, 1.0], (w, 1))
     res = adaptive_visibility(trace, li, P, Ng, nb, AdaptiveRule(radius=2))
-    assert calls == [(None, 4), ([5, 6, 7, 8, 9], 16)]
+    assert calls == [(None, 0, 4), ([5, 6, 7, 8, 9], 4, 16)]
     assert np.array_equal(res.visibility, truth)  # 5's miss is 2 pixels from 7
-    assert res.uncertain == 5 and res.rays == 10 * 4 + 5 * 16 and res.first == 4
+    assert res.uncertain == 5 and res.rays == 10 * 4 + 5 * 12 and res.first == 4
     calls.clear()
     res = adaptive_visibility(trace, li, P, Ng, nb, AdaptiveRule(radius=1))
-    assert calls[1] == ([6, 7, 8], 16)
+    assert calls[1] == ([6, 7, 8], 4, 16)
     assert res.visibility[5, 9] == 1.0  # what a radius too small loses
     calls.clear()
     res = adaptive_visibility(trace, li, P, Ng, nb, FULL_RULE)
-    assert calls == [(None, 16)] and np.array_equal(res.visibility, truth)
+    assert calls == [(None, 0, 16)] and np.array_equal(res.visibility, truth)
 
 
 # ----------------------------------------------------------------------- break-it scenes

@@ -445,3 +445,50 @@ def test_light_rays_for_a_cpu_tracer(toy_tracer, toy, name):
 
     check_agreement(f"{name} light, Embree on the GPU's rays", got, gpu, graze,
                     min_agreement=0.999)
+
+
+@pytest.mark.parametrize("name", ["POINT", "AREA_rect"])
+def test_tracing_from_a_later_sample_gives_the_rest_of_the_trace(toy_tracer, toy, name):
+    """Adaptive sampling traces the rest of an uncertain sample's light samples, not
+    the prefix again: every tracer's rows from ``first_sample`` on are those of the
+    whole trace, bit for bit (the same rays: sample ``j`` keeps its numbers)."""
+    scene, ctx = toy
+    lt = LIGHTS[name]
+    P, Ng, _ = scene_points(scene, np.random.default_rng(5), 1500)
+    li = lights.light_instance(lt, SAMPLES)
+    mod = glsl.generate_light_glsl(li.program)
+    rec = mod.pack(li.params)
+    mask = shade.blocker_mask(ctx, scene, lt)
+    index = np.arange(7, 7 + 3 * len(P), 3)  # a subset's bake indices
+    start = 2
+
+    def gpu(first: int) -> np.ndarray:
+        vis = toy_tracer.light_visibility(mod, rec, SAMPLES - first, P, Ng,
+                                          blocker_mask=mask, index=index,
+                                          first_sample=first)
+        try:
+            return vis.read()
+        finally:
+            vis.release()
+
+    whole, rest = gpu(0), gpu(start)
+    assert 0.02 < (whole == 0).mean() < 0.98
+    assert rest.shape == (SAMPLES - start, len(P))
+    assert np.array_equal(rest, whole[start:])
+    gen = GpuLightRays(toy_tracer.ctx)
+    try:
+        all_rays = list(gen.light_rays(mod, rec, SAMPLES, P, Ng, index=index))
+        later = list(gen.light_rays(mod, rec, SAMPLES - start, P, Ng, index=index,
+                                    first_sample=start))
+    finally:
+        gen.release()
+    assert [r[0] for r in later] == list(range(start, SAMPLES))
+    for (j, o, d, t), (j2, o2, d2, t2) in zip(all_rays[start:], later):
+        assert j == j2 and np.array_equal(o, o2) and np.array_equal(d, d2) \
+            and np.array_equal(t, t2)
+    P64, Ng64 = P.astype(np.float64), Ng.astype(np.float64)
+    cpu = shade.trace_light(ctx, li, P64, Ng64, mask, index)
+    cpu_rest = shade.trace_light(ctx, li, P64, Ng64, mask, index, first_sample=start)
+    assert np.array_equal(cpu_rest, cpu[:, start:])
+    with pytest.raises(ValueError, match="first sample"):
+        shade.trace_light(ctx, li, P64, Ng64, mask, index, first_sample=SAMPLES + 1)
