@@ -41,6 +41,8 @@ from .gl_device import SHADOW_DEVICES, ShadowDevice, resolve_shadow_device
 #: Byte alignment of storage-buffer binding offsets we rely on (the largest
 #: GL_SHADER_STORAGE_BUFFER_OFFSET_ALIGNMENT of common drivers).
 SSBO_ALIGN = 256
+#: Rows per block when visibility is transposed into its GL layout (sample-major).
+TRANSPOSE_ROWS = 8192
 
 
 class GLBackendBase:
@@ -361,12 +363,19 @@ class GLBackend(GLBackendBase):
         for r in rows:
             offsets.append(total)
             total += -(-(samples * r * 4) // SSBO_ALIGN) * SSBO_ALIGN
-        data = np.zeros(max(total // 4, 1), np.float32)
+        data = np.empty(max(total // 4, 1), np.float32)
+        end = 0
         for off, r, mb in zip(offsets, rows, self.bake.materials):
+            data[end:off // 4] = 0.0  # the alignment padding before this block
             blk = v32[mb.start:mb.start + r]
-            blk = blk.T if blk.ndim == 2 else np.broadcast_to(blk[None, :], (samples, r))
-            # Transposed straight into place (one pass, no flattened copy).
-            data[off // 4:off // 4 + samples * r].reshape(samples, r)[...] = blk
+            dst = data[off // 4:off // 4 + samples * r].reshape(samples, r)
+            # Transposed straight into place, in row blocks that stay in cache (2-3x
+            # faster than one strided pass over a million rows).
+            for a in range(0, r, TRANSPOSE_ROWS):
+                b = min(a + TRANSPOSE_ROWS, r)
+                dst[:, a:b] = blk[a:b].T if blk.ndim == 2 else blk[None, a:b]
+            end = off // 4 + samples * r
+        data[end:] = 0.0
         buf = self.ctx.buffer(data)  # the array itself: no 4 bytes x rows x samples copy
         self._vis_gpu[key] = (weakref.ref(v), buf, offsets, rows)
         return buf, offsets, rows

@@ -174,7 +174,11 @@ def adaptive_visibility(trace: TraceFn, instance: Any, P: np.ndarray, Ng: np.nda
         return AdaptiveResult(vis, n * total, n, total)
     k = rule.first(total)
     head = np.asarray(trace(None, k), np.float32)
-    uncertain = head.max(axis=1) != head.min(axis=1)
+    # Some column differs from the first (max != min; NaN counts as a difference),
+    # column by column: numpy's reductions over 4 columns of 1M rows cost 50 ms.
+    uncertain = np.zeros(n, bool)
+    for c in range(1, k):
+        uncertain |= head[:, c] != head[:, 0]
     uncertain |= horizon_straddles(instance, P, Ng)
     if neighbours is not None and rule.radius > 0:
         uncertain = neighbours.dilate(uncertain, rule.radius)
