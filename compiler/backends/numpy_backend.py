@@ -407,22 +407,41 @@ def _smoothstep(e0: np.ndarray, e1: np.ndarray, x: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- evaluation
 
 
-def _apply(node: Node, args: Sequence[Any], env: Env) -> Any:
+#: One node's evaluation, looked up once: (impl, node, argument positions in a plan,
+#: which arguments widen over a vector result or None, result dtype or None for tuples).
+Step = tuple[Any, Node, tuple[int, ...], "tuple[bool, ...] | None", Any]
+
+
+def _step(node: Node, argpos: tuple[int, ...] = ()) -> Step:
+    """What evaluating ``node`` needs from the tables (raises for an op without one)."""
     impl = NUMPY_OPS.get(node.op)
     if impl is None:
         if node.op in ir.CLOSURE_OPS:
             raise EvaluationError(f"closure op '{node.op}' must be lowered before evaluation "
                                   f"(closures.lower_surface)")
         raise EvaluationError(f"numpy backend has no op '{node.op}'")
+    widen = None
     if ir.OPS[node.op].elementwise and ir.is_vector(node.type):
-        args = [_vec(x) if not ir.is_vector(a.type) else x for x, a in zip(args, node.args)]
+        flags = tuple(not ir.is_vector(a.type) for a in node.args)
+        widen = flags if any(flags) else None
+    dtype = None if node.type == TUPLE else DTYPES[node.type]
+    return impl, node, argpos, widen, dtype
+
+
+def _run_step(step: Step, args: list, env: Env) -> Any:
+    """One node's value from its arguments' (``step`` from :func:`_step`)."""
+    impl, node, _, widen, dtype = step
+    if widen is not None:
+        args = [_vec(x) if w else x for x, w in zip(args, widen)]
     out = impl(args, node, env)
-    if node.type == TUPLE:
+    if dtype is None:
         return out
     out = np.asarray(out)
-    if out.dtype != DTYPES[node.type]:
-        out = out.astype(DTYPES[node.type])
-    return out
+    return out if out.dtype == dtype else out.astype(dtype)
+
+
+def _apply(node: Node, args: Sequence[Any], env: Env) -> Any:
+    return _run_step(_step(node), list(args), env)
 
 
 def run(nodes: Iterable[Node], env: Env, memo: dict[Node, Any]) -> dict[Node, Any]:
@@ -441,15 +460,14 @@ _UNSET = object()
 class Plan:
     """Some outputs of a program flattened for evaluation: its distinct nodes,
     arguments first (structurally equal nodes once, as :func:`ir.topo_order`), each
-    with what :func:`_apply` looks up per call, and the arguments as positions.
+    with what :func:`_step` looks up once, and the arguments as positions.
 
     Made once per program and outputs (:func:`plan_for`): evaluating by position
     skips what a node-keyed memo pays on every call (hashing, and the structural
     comparison of equal nodes built apart)."""
 
     nodes: tuple[Node, ...]
-    #: Per node: (impl, node, argument positions, which arguments widen, dtype or None).
-    steps: tuple[tuple[Any, Node, tuple[int, ...], tuple[bool, ...] | None, Any], ...]
+    steps: tuple[Step, ...]  # per node (:func:`_step`), arguments as positions
     roots: tuple[int, ...]  # the positions of the roots, in the order given
     #: Per node, whether it depends on the light inputs (:func:`light_dependent`).
     light_dep: tuple[bool, ...]
@@ -473,20 +491,7 @@ def make_plan(roots: Sequence[Node]) -> Plan:
     pos: dict[Node, int] = {}
     for i, node in enumerate(order):
         pos[node] = i
-    steps = []
-    for node in order:
-        impl = NUMPY_OPS.get(node.op)
-        if impl is None:
-            if node.op in ir.CLOSURE_OPS:
-                raise EvaluationError(f"closure op '{node.op}' must be lowered before "
-                                      f"evaluation (closures.lower_surface)")
-            raise EvaluationError(f"numpy backend has no op '{node.op}'")
-        widen = None
-        if ir.OPS[node.op].elementwise and ir.is_vector(node.type):
-            flags = tuple(not ir.is_vector(a.type) for a in node.args)
-            widen = flags if any(flags) else None
-        dtype = None if node.type == TUPLE else DTYPES[node.type]
-        steps.append((impl, node, tuple(pos[a] for a in node.args), widen, dtype))
+    steps = [_step(node, tuple(pos[a] for a in node.args)) for node in order]
     dep: list[bool] = []
     for node, step in zip(order, steps):
         dep.append(node.op == "light" or any(dep[j] for j in step[2]))
@@ -525,16 +530,8 @@ def run_plan(plan: Plan, positions: Iterable[int], env: Env, values: list) -> li
         for i in positions:
             if values[i] is not _UNSET:
                 continue
-            impl, node, argpos, widen, dtype = steps[i]
-            args = [values[j] for j in argpos]
-            if widen is not None:
-                args = [x[..., None] if w else x for x, w in zip(args, widen)]
-            out = impl(args, node, env)
-            if dtype is not None:
-                out = np.asarray(out)
-                if out.dtype != dtype:
-                    out = out.astype(dtype)
-            values[i] = out
+            step = steps[i]
+            values[i] = _run_step(step, [values[j] for j in step[2]], env)
     return values
 
 

@@ -240,26 +240,11 @@ def test_an_edge_on_area_light_through_a_shading_sample_matches_the_reference(ri
     """A 1000 m x 3 um rectangle whose plane holds a shading sample: the corners'
     cosines there are float32 noise of either sign, and the bilinear warp must not be
     steered by it (GL was 0.398 off the reference before ``WARP_COS_EPSILON``)."""
-    sessions, ref = rig.sessions, rig.ref
     m = np.array([[0.19982029, 0.88988148, -0.41010096, -1 / 3],  # as hypothesis drew it
                   [-0.97983256, 0.18147629, -0.08363316, -1 / 3],
                   [0.0, 0.41854188, 0.9081975, 1.0], [0.0, 0.0, 0.0, 1.0]])
-    name = f"NewAREA{next(_serial)}"
-    try:
-        for s in sessions.values():
-            s.add_light(Light(name, type="AREA"))
-            s.set_light(name, energy=1115.9, color=(1.0, 0.114, 0.407), matrix_world=m,
-                        shape="RECTANGLE", size=1000.0, size_y=2.8e-6)
-        reference = ref.image(sessions["numpy"])
-        for be, s in sessions.items():
-            img = sl.render_checked(s, 3)
-            err = (_gl_error(img, reference, rig.result.ifb)
-                   if be == "gl" else sl.rel_error(img, reference))
-            if not err <= BOUND:
-                sl.assert_close_to_reference(img, reference, BOUND, f"edge-on-{be}")
-    finally:
-        for s in sessions.values():
-            s.remove_light(name)
+    _check_added_light(rig, "AREA", "edge-on", energy=1115.9, color=(1.0, 0.114, 0.407),
+                       matrix_world=m, shape="RECTANGLE", size=1000.0, size_y=2.8e-6)
 
 
 def test_a_light_re_added_under_its_old_name_gets_new_shadows(rig) -> None:
@@ -282,22 +267,28 @@ def test_a_bright_light_touching_the_box_is_one_tie_at_most(rig) -> None:
     seed 752561400): GL and numpy rays differ at one light sample of one shading
     sample, whose footprint covers 10 pixels off by up to 0.42 % of the image max; outside
     it GL meets the bar, and numpy meets it everywhere."""
-    sessions, ref = rig.sessions, rig.ref
     m = np.array([[1.0, 0.0, 0.0, -0.5], [0.0, 1.0, 0.0, 0.48596611],
                   [0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 0.0, 1.0]])
-    name = f"NewPOINT{next(_serial)}"
+    _check_added_light(rig, "POINT", "touching", energy=1e9, color=(0.3986, 0.0016, 0.9451),
+                       matrix_world=m, radius=0.00023504740596339767, use_soft_falloff=False)
+
+
+def _check_added_light(rig, ltype: str, tag: str, **props) -> None:
+    """Add a light of ``ltype`` with ``props`` to both sessions, hold level 3 to the
+    reference (GL outside one shadow-ray tie: :func:`_gl_error`), then remove it."""
+    sessions, ref = rig.sessions, rig.ref
+    name = f"New{ltype}{next(_serial)}"
     try:
         for s in sessions.values():
-            s.add_light(Light(name, type="POINT"))
-            s.set_light(name, energy=1e9, color=(0.3986, 0.0016, 0.9451), matrix_world=m,
-                        radius=0.00023504740596339767, use_soft_falloff=False)
+            s.add_light(Light(name, type=ltype))
+            s.set_light(name, **props)
         reference = ref.image(sessions["numpy"])
         for be, s in sessions.items():
             img = sl.render_checked(s, 3)
             err = (_gl_error(img, reference, rig.result.ifb)
                    if be == "gl" else sl.rel_error(img, reference))
             if not err <= BOUND:
-                sl.assert_close_to_reference(img, reference, BOUND, f"touching-{be}")
+                sl.assert_close_to_reference(img, reference, BOUND, f"{tag}-{be}")
     finally:
         for s in sessions.values():
             s.remove_light(name)
