@@ -331,8 +331,8 @@ def lookup_source(module: GlslLightModule, kind: int, local_size: int = LOCAL_SI
     r2 = f"vec2({float_literal(R2_STEP[0])}, {float_literal(R2_STEP[1])})"
     return shader_files.render(
         "shadow_map_lookup.glsl", local_size=int(local_size), kind=int(kind),
-        light_function=shader_files.light_function(module), function=module.function,
-        r2=r2, cube=KIND_CUBE, ortho=KIND_ORTHO, far=float_literal(FAR_VALUE),
+        light_function=shader_files.light_function(module), prep=module.prep_function,
+        prep_struct=module.prep_struct, sample=module.sample_function, r2=r2, cube=KIND_CUBE, ortho=KIND_ORTHO, far=float_literal(FAR_VALUE),
         bisect=BISECT_STEPS, wall=float_literal(WALL_TEXELS))
 
 

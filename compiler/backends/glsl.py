@@ -46,7 +46,7 @@ from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
 from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, light_dependent,
-                            light_reads_normal)
+                            light_reads_normal, sample_dependent)
 
 if TYPE_CHECKING:
     from ..passes.split import ChannelLayout
@@ -390,9 +390,10 @@ class LightParamInfo:
 
 @dataclass(frozen=True)
 class GlslLightModule:
-    """The GLSL of one light program:
-    ``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)`` (``Ng``: the shading
-    sample's geometric normal facing the viewer, read by lights that sample about it:
+    """The GLSL of one light program (:func:`generate_light_glsl`):
+    ``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)``, and its two halves
+    :attr:`prep_function` and :attr:`sample_function` (``Ng``: the shading sample's
+    geometric normal facing the viewer, read by lights that sample about it:
     ``reads_normal``)."""
 
     light_type: str
@@ -403,6 +404,22 @@ class GlslLightModule:
     program: Program
     lib_funcs: tuple[str, ...]
     reads_normal: bool = False
+
+    @property
+    def prep_struct(self) -> str:
+        """The struct of what a light's samples at one point share."""
+        return f"LP_{self.light_type}"
+
+    @property
+    def prep_function(self) -> str:
+        """``prep_struct <name>(vec3 P, vec3 Ng, int base)``: the part of the light
+        program that does not depend on the sample's numbers."""
+        return f"{self.function}_prep"
+
+    @property
+    def sample_function(self) -> str:
+        """``LightSample <name>(prep_struct p, vec3 P, vec3 Ng, vec2 u)``: the rest."""
+        return f"{self.function}_sample"
 
     def pack(self, values: Mapping[str, Any]) -> np.ndarray:
         """This light's parameter floats, defaults where ``values`` lacks a name."""
@@ -504,8 +521,18 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
 
 @lru_cache(maxsize=256)
 def generate_light_glsl(light: Program) -> GlslLightModule:
-    """``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)`` for a light program (made
-    once per program: a moved light asks for its module on every trace and shade)."""
+    """The GLSL of a light program (made once per program: a moved light asks for its
+    module on every trace and shade), split by dependence on the sample's numbers:
+
+    * ``LP_<type> light_<type>_prep(vec3 P, vec3 Ng, int base)``: what does not depend
+      on ``light_sample()`` (an area light's corner weights, a sphere's cone), once per
+      shading sample and light;
+    * ``LightSample light_<type>_sample(LP_<type> p, vec3 P, vec3 Ng, vec2 u)``: the rest,
+      once per light sample;
+    * ``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)``: the two together
+      (the shadow shaders, which make one light sample per dispatch).
+
+    The same expressions in the same order as without the split, so the values are."""
     ltype = identifier(str(light.get_meta("light_type", light.name)).lower())
     params = []
     offset = 0
@@ -527,13 +554,32 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
             return "u", False
         raise GlslError(f"unexpected leaf '{n.op}' in light '{light.name}'{_where(n)}")
 
+    per_sample = sample_dependent(light)
     em = _Emitter(leaf, "l")
-    em.emit(light.nodes)
-    body = "\n".join(em.lines)
+    em.emit(n for n in light.nodes if n not in per_sample)
+    prep_lines, em.lines = em.lines, []
+    em.emit(n for n in light.nodes if n in per_sample)
+    # The prepared values the per-sample code and the outputs read, by their names.
+    reads = [a for n in light.nodes if n in per_sample for a in n.args]
+    reads += [light.output(k) for k in ir.LIGHT_OUTPUTS]
+    fields: dict[str, str] = {}
+    for a in reads:
+        e = em.expr[a]
+        if a not in per_sample and a.op != "const" and a.op != "geom" and e not in fields:
+            fields[e] = GLSL_TYPES[a.type]
+    struct, fn = f"LP_{ltype}", f"light_{ltype}"  # GlslLightModule's names
+    members = "\n".join(f"    {t} {e};" for e, t in fields.items()) or "    float unused;"
+    stores = "".join(f"\n    p.{e} = {e};" for e in fields)
+    loads = "".join(f"    {t} {e} = p.{e};\n" for e, t in fields.items())
     sets = "\n".join(f"    r.{k} = {em.expr[light.output(k)]};" for k in ir.LIGHT_OUTPUTS)
-    fn = f"light_{ltype}"
-    src = (f"LightSample {fn}(vec3 P, vec3 Ng, vec2 u, int base) {{\n{body}\n"
-           f"    LightSample r;\n{sets}\n    r.visibility = 1.0;\n    return r;\n}}\n")
+    src = (f"struct {struct} {{\n{members}\n}};\n"
+           f"{struct} {fn}_prep(vec3 P, vec3 Ng, int base) {{\n" + "\n".join(prep_lines)
+           + f"\n    {struct} p;{stores}\n    return p;\n}}\n"
+           f"LightSample {fn}_sample({struct} p, vec3 P, vec3 Ng, vec2 u) {{\n{loads}"
+           + "\n".join(em.lines)
+           + f"\n    LightSample r;\n{sets}\n    r.visibility = 1.0;\n    return r;\n}}\n"
+           f"LightSample {fn}(vec3 P, vec3 Ng, vec2 u, int base) {{\n"
+           f"    return {fn}_sample({fn}_prep(P, Ng, base), P, Ng, u);\n}}\n")
     return GlslLightModule(ltype, fn, src, tuple(params), offset, light,
                            tuple(sorted(em.libs)), light_reads_normal(light))
 
@@ -609,8 +655,13 @@ def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
     dispatch = []
     for k, m in enumerate(lights):
         kw = "if" if k == 0 else "else if"
-        dispatch.append(f"                {kw} (type == {k}) "
-                        f"ls = {m.function}(P, Ng, u, base + 2);")
+        # The light's prepared part is made at its first sample not in full shadow.
+        dispatch.append(f"                {kw} (type == {k}) {{\n"
+                        f"                    if (!prepped) {{ lp{k} = {m.prep_function}(P, Ng, "
+                        f"base + 2); prepped = true; }}\n"
+                        f"                    ls = {m.sample_function}(lp{k}, P, Ng, u);\n"
+                        f"                }}")
+    preps = "".join(f"        {m.prep_struct} lp{k};\n" for k, m in enumerate(lights))
     # The lights' normal per row, as the channels (binding 6), only when one reads it.
     normals = any(m.reads_normal for m in lights)
     normal_decl = ("layout(std430, binding = 6) readonly buffer LightNormals "
@@ -661,7 +712,8 @@ void main() {{
         int type = int(light_data[base]);
         int ns = int(light_data[base + 1]);
         vec3 acc = vec3(0.0);
-        for (int j = 0; j < ns; ++j) {{
+        bool prepped = false;
+{preps}        for (int j = 0; j < ns; ++j) {{
             float vis_j = {vis};
             // A sample in full shadow adds 0 (numpy: 0 x a finite value): skip its light
             // function and lobes (shadowed regions, light-linking non-receivers).

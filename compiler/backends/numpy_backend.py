@@ -471,6 +471,8 @@ class Plan:
     roots: tuple[int, ...]  # the positions of the roots, in the order given
     #: Per node, whether it depends on the light inputs (:func:`light_dependent`).
     light_dep: tuple[bool, ...]
+    #: Per node, whether it depends on a light sample's numbers (:func:`sample_dependent`).
+    sample_dep: tuple[bool, ...]
 
     def reached(self, roots: Iterable[int]) -> list[int]:
         """Positions the given root positions depend on (themselves included), in
@@ -493,9 +495,12 @@ def make_plan(roots: Sequence[Node]) -> Plan:
         pos[node] = i
     steps = [_step(node, tuple(pos[a] for a in node.args)) for node in order]
     dep: list[bool] = []
+    per_sample: list[bool] = []
     for node, step in zip(order, steps):
         dep.append(node.op == "light" or any(dep[j] for j in step[2]))
-    return Plan(tuple(order), tuple(steps), tuple(pos[r] for r in roots), tuple(dep))
+        per_sample.append(node.op == "light_sample" or any(per_sample[j] for j in step[2]))
+    return Plan(tuple(order), tuple(steps), tuple(pos[r] for r in roots), tuple(dep),
+                tuple(per_sample))
 
 
 _PLANS: "OrderedDict[tuple[int, tuple[str, ...]], tuple[Program, Plan]]" = OrderedDict()
@@ -602,28 +607,65 @@ def light_dependent(program: Program) -> set[Node]:
     return dep
 
 
+def sample_dependent(program: Program) -> set[Node]:
+    """Nodes of a light program that depend on the sample's numbers
+    (``light_sample()``): the rest is the same for every sample of a shading point."""
+    dep: set[Node] = set()
+    for n in program.nodes:
+        if n.op == "light_sample" or any(a in dep for a in n.args):
+            dep.add(n)
+    return dep
+
+
 def light_reads_normal(program: Program) -> bool:
     """Whether a light program samples about the shading sample's normal
     (``geom('Ng')``: the world light); its callers must then pass one."""
     return any(n.op == "geom" and n.attr("name") == "Ng" for n in program.nodes)
 
 
+class LightSamples:
+    """One light's samples at positions ``P`` ``(N, 3)``: what does not depend on the
+    sample's numbers (:func:`sample_dependent`: an area light's corner weights, a
+    sphere's cone) is evaluated once, and :meth:`at` evaluates the rest for sample ``j``
+    (the GLSL light module's ``_prep`` and ``_sample`` functions).  The values are those
+    of evaluating the whole program per sample.
+
+    ``index``: the points' shading-sample indices (their rotation; None: the unrotated
+    pattern, the same numbers at every point); ``Ng``: their geometric normals facing
+    the viewer ``(N, 3)`` (``shade.shading_points``), for lights that sample about it."""
+
+    def __init__(self, light: LightInstance, P: np.ndarray,
+                 index: np.ndarray | None = None, Ng: np.ndarray | None = None):
+        geom = {"P": P}
+        if Ng is not None:
+            geom["Ng"] = np.asarray(Ng, np.float32)
+        elif light_reads_normal(light.program):
+            raise EvaluationError(f"light '{light.name or light.program.name}' samples "
+                                  f"about the shading normal: pass Ng")
+        self.light, self.index, self.n = light, index, len(P)
+        self._geom = geom
+        self._names = tuple(light.program.output_names)
+        self._plan = plan = plan_for(light.program, self._names)
+        self._per_sample = [i for i, d in enumerate(plan.sample_dep) if d]
+        env = Env(n=self.n, geom=geom, params=light.params)
+        self._base = run_plan(plan, [i for i, d in enumerate(plan.sample_dep) if not d],
+                              env, [_UNSET] * len(plan.nodes))
+
+    def at(self, j: int) -> dict[str, np.ndarray]:
+        """The light program's outputs for sample ``j``, each of length ``N``."""
+        env = Env(n=self.n, geom=self._geom, params=self.light.params,
+                  light_sample=light_sample_uv(j, self.index))
+        values = run_plan(self._plan, self._per_sample, env, self._base.copy())
+        return {k: full(values[r], self.n) for k, r in zip(self._names, self._plan.roots)}
+
+
 def evaluate_light(light: LightInstance, P: np.ndarray, j: int,
                    index: np.ndarray | None = None,
                    Ng: np.ndarray | None = None) -> dict[str, np.ndarray]:
-    """Light program outputs for sample ``j`` at positions ``P`` ``(N, 3)``; ``index``:
-    the points' shading-sample indices (their rotation; None: the unrotated pattern,
-    the same numbers at every point); ``Ng``: their geometric normals facing the viewer
-    ``(N, 3)`` (``shade.shading_points``), for lights that sample about it."""
-    geom = {"P": P}
-    if Ng is not None:
-        geom["Ng"] = np.asarray(Ng, np.float32)
-    elif light_reads_normal(light.program):
-        raise EvaluationError(f"light '{light.name or light.program.name}' samples about "
-                              f"the shading normal: pass Ng")
-    env = Env(n=len(P), geom=geom, params=light.params,
-              light_sample=light_sample_uv(j, index))
-    return evaluate(light.program, env)
+    """Light program outputs for sample ``j`` at positions ``P`` ``(N, 3)`` (one sample:
+    :class:`LightSamples` evaluates several at the same points); ``index`` and ``Ng``
+    as there."""
+    return LightSamples(light, P, index, Ng).at(j)
 
 
 def shade(program: Program, env: Env, lights: Sequence[LightInstance],
@@ -663,8 +705,9 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
             # Visibility is per shading sample, or per shading and light sample.
             v = None if vis is None else np.asarray(vis, np.float32)
             acc = np.zeros((n, 3), np.float32)
+            samples = LightSamples(light, P, index, normals)
             for j in range(light.samples):
-                lo = evaluate_light(light, P, j, index, normals)
+                lo = samples.at(j)
                 lin = {k: lo[k] for k in ir.LIGHT_INPUTS if k in lo}
                 lin["visibility"] = (np.ones(n, np.float32) if v is None
                                      else (v[:, j] if v.ndim == 2 else v))

@@ -316,9 +316,9 @@ def trace_light(ctx: ShadowContext, li: nb.LightInstance, P: np.ndarray, Ng: np.
     if not n:
         return vis
     rays = ctx.rays()
-    P32 = P.astype(np.float32)
+    samples = nb.LightSamples(li, P.astype(np.float32), index, Ng)
     for c, j in enumerate(range(first_sample, li.samples)):
-        lo = nb.evaluate_light(li, P32, j, index, Ng)
+        lo = samples.at(j)
         L = nb.full(np.asarray(lo["L"], np.float64), n)
         dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
         o, d, tmax = shadow_rays(P, Ng, L, dist)

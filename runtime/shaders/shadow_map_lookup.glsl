@@ -230,6 +230,7 @@ void main() {
         if (project(P, t, d0, tw)) Po = P + Ng * (side * u_normal_offset * tw * sine);
         // The shading kernel's sample numbers (numpy_backend.light_sample_uv).
         vec2 uj = ls_sample_u(j, p);
+        ${prep_struct} lp = ${prep}(P, Ng, 0);  // what the taps share
         float acc = 0.0;
         for (int k = 0; k < u_taps; ++k) {
             vec2 u = uj;
@@ -239,7 +240,7 @@ void main() {
                 u = uj + o * u_stratum;
                 u = u - floor(u);
             }
-            LightSample ls = ${function}(P, Ng, u, 0);
+            LightSample ls = ${sample}(lp, P, Ng, u);
             acc += ray(Po, ls.L, ls.distance, slope);
         }
         v = acc / float(u_taps);

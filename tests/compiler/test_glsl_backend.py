@@ -416,6 +416,30 @@ def test_module_interface_and_uniforms() -> None:
     assert "local_size_x = 256" in kernel.source and kernel.record_size % 4 == 0
 
 
+def test_light_modules_prepare_what_their_samples_share() -> None:
+    """Each light function is split by dependence on the sample's numbers: the prepared
+    part reads every parameter, the per-sample part none, and the kernel makes the
+    prepared part once per point and light, not once per sample."""
+    for prog in ALL_LIGHTS:
+        lm = glsl.generate_light_glsl(prog)
+        prep = lm.source.split(f"{lm.prep_function}(")[1].split(f"{lm.sample_function}(")[0]
+        sample = lm.source.split(f"LightSample {lm.sample_function}(")[1].split("\n}\n")[0]
+        assert "ls_light(" in prep and "ls_light(" not in sample, prog.name
+        assert "u[" in sample and "u[" not in prep, prog.name
+    area = glsl.generate_light_glsl(lights.area_light())
+    sample = area.source.split(f"LightSample {area.sample_function}(")[1].split("\n}\n")[0]
+    # The four corners' weights (a square root each) are shared by the samples; what is
+    # left per sample is the two warps' roots and the direction's.
+    assert area.source.count("sqrt(") - sample.count("sqrt(") == 4
+    kernel = glsl.build_kernel(glsl.generate_glsl(compile_material(_principled_like()).dynamic,
+                                                  compile_material(_principled_like()).layout,
+                                                  "m"), [area])
+    loop = kernel.source.split("for (int j = 0; j < ns; ++j)")[1]
+    assert loop.count(f"{area.prep_function}(") == 1 and "if (!prepped)" in loop
+    assert f"{area.function}(" not in loop.replace(area.prep_function, "").replace(
+        area.sample_function, "")
+
+
 def test_light_subsets_sum_to_the_whole(gl_ctx) -> None:
     """Shading lights separately (a light cache) and adding emission once is exact."""
     cm = compile_material(_principled_like())

@@ -282,3 +282,30 @@ def test_world_light_samples_about_the_normal_without_bias() -> None:
     assert np.all(est.std(axis=1) < 0.11), est.std(axis=1)
     with pytest.raises(nb.EvaluationError, match="pass Ng"):
         nb.evaluate_light(nb.LightInstance(lights.world_light(), {}), P, 0)
+
+
+def test_a_lights_shared_part_evaluated_once_gives_every_sample_exactly() -> None:
+    """:class:`LightSamples` evaluates what the samples share once; each sample equals
+    evaluating the whole light program for it, bit for bit."""
+    rng = np.random.default_rng(3)
+    P = rng.uniform(-2.0, 2.0, (257, 3)).astype(np.float32)
+    Ng = rng.normal(size=(257, 3)).astype(np.float32)
+    Ng /= np.linalg.norm(Ng, axis=1, keepdims=True)
+    index = rng.integers(0, 10**6, 257)
+    cases = [(lights.area_light(), {"size": 1.5, "size_y": 0.5, "location": (0.0, 0.0, 3.0)}),
+             (lights.area_light(), {"ellipse": 1.0, "location": (0.3, 0.0, 2.0)}),
+             (lights.point_light(), {"radius": 0.3, "location": (0.0, 1.0, 3.0)}),
+             (lights.spot_light(), {"radius": 0.2, "location": (0.0, 0.0, 4.0)}),
+             (lights.sun_light(), {"angle": 0.2}), (lights.world_light(), {})]
+    for prog, params in cases:
+        li = nb.LightInstance(prog, params, 8)
+        samples = nb.LightSamples(li, P, index, Ng)
+        for j in (0, 3, 7):
+            env = nb.Env(n=len(P), geom={"P": P, "Ng": Ng}, params=params,
+                         light_sample=nb.light_sample_uv(j, index))
+            whole = nb.evaluate(prog, env)
+            got = samples.at(j)
+            assert got.keys() == whole.keys()
+            for k in whole:
+                np.testing.assert_array_equal(got[k], nb.full(whole[k], len(P)), err_msg=k)
+

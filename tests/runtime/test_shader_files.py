@@ -67,10 +67,15 @@ def test_every_shadow_shader_has_the_one_light_struct() -> None:
     struct = light_struct()
     for t in LIGHT_TYPES:
         m = _module(t)
-        for src in (shadow_rays.light_source(m),
-                    shadow_maps.lookup_source(m, shadow_maps.KIND_PERSPECTIVE)):
+        ray_src = shadow_rays.light_source(m)
+        map_src = shadow_maps.lookup_source(m, shadow_maps.KIND_PERSPECTIVE)
+        for src in (ray_src, map_src):
             assert src.count("struct LightSample") == 1 and struct in src
-            assert f"LightSample ls = {m.function}(P, Ng, u, 0);" in src
+            assert src.count(f"struct {m.prep_struct} ") == 1
+        assert f"LightSample ls = {m.function}(P, Ng, u, 0);" in ray_src
+        # The map's taps share one point: its light's prepared part is made once.
+        assert f"LightSample ls = {m.sample_function}(lp, P, Ng, u);" in map_src
+        assert map_src.count(f"{m.prep_function}(P, Ng, 0)") == 1
 
 
 def test_a_template_and_its_values_must_match() -> None:
