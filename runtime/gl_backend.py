@@ -37,6 +37,7 @@ from lightspeed.compiler.bake.ifb import LEVELS
 
 from .gather import GpuGather
 from .gl_device import SHADOW_DEVICES, ShadowDevice, resolve_shadow_device
+from .shadow_rays import RAY_BATCH
 
 #: Byte alignment of storage-buffer binding offsets we rely on (the largest
 #: GL_SHADER_STORAGE_BUFFER_OFFSET_ALIGNMENT of common drivers).
@@ -196,31 +197,33 @@ class GLBackendBase:
         vis = np.ones((n, count), dtype=np.float32)
         step = self._rays_chunk(n)
 
-        def trace(a: int, b: int, j: int, o, d, tmax) -> None:
-            vis[a:b, j - first_sample] = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)
+        def trace(a: int, b: int, j: int, samples: int, o, d, tmax) -> None:
+            v = bshade.trace_rays(shadow_ctx, o, d, tmax, mask)  # sample-major
+            c = j - first_sample
+            vis[a:b, c:c + samples] = v.reshape(samples, b - a).T
 
-        # GL makes sample j + 1's rays (on this thread: the context is current here)
-        # while the CPU tracer, which releases the GIL, traces sample j's.
+        # GL makes the next batch of samples' rays (on this thread: the context is
+        # current here) while the CPU tracer, which releases the GIL, traces this one's.
         with ThreadPoolExecutor(1) as pool:
             pending = None
             for a in range(0, n, step):
                 b = min(a + step, n)
-                for j, o, d, tmax in self._light_rays.light_rays(
+                for j, samples, o, d, tmax in self._light_rays.light_ray_batches(
                         module, record, count, P[a:b], Ng[a:b],
                         index=a if index is None else index[a:b],
                         first_sample=first_sample):
                     if pending is not None:
                         pending.result()
-                    pending = pool.submit(trace, a, b, j, o, d, tmax)
+                    pending = pool.submit(trace, a, b, j, samples, o, d, tmax)
             if pending is not None:
                 pending.result()
         if receive is not None:
             vis[~np.asarray(receive, bool)] = 0.0
         return vis
 
-    #: GL bytes per point while making CPU rays: P, Ng, origin, direction (12 each),
-    #: tmax and the bake index (4 each).
-    RAY_BYTES = 56
+    #: GL bytes per point while making CPU rays: P, Ng (12 each) and the bake index
+    #: (4), then per light sample of a batch an origin, a direction (12 each) and tmax.
+    RAY_BYTES = 28 + RAY_BATCH * 28
 
     def _rays_chunk(self, points: int) -> int:
         """Points per GLSL ray-making call for the CPU tracer (all of them here)."""

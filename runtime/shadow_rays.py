@@ -47,6 +47,10 @@ from . import shader_files
 LOCAL_SIZE = 256
 STACK_DEPTH = 64  # as the numpy tracer's (bvh.STACK_DEPTH)
 MAX_GROUPS = 65535  # the GL minimum for GL_MAX_COMPUTE_WORK_GROUP_COUNT[0]
+#: Light samples per ray-making call for a CPU tracer (:meth:`GpuLightRays.
+#: light_ray_batches`): a point's samples share the light's prepared part, and one
+#: batch is the adaptive rule's first samples (``shadow_sampling``), traced in one call.
+RAY_BATCH = 4
 NODE_BYTES = 32  # struct BvhNode in std430: vec3 + int, vec3 + int
 TRIANGLE_BYTES = 48  # struct Tri in std430: three vec3 padded to 16 bytes
 
@@ -97,10 +101,11 @@ def light_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
 
 
 def ray_setup_source(module: GlslLightModule, local_size: int = LOCAL_SIZE) -> str:
-    """The compute shader of :meth:`GpuShadowTracer.light_rays` for one light type."""
+    """The compute shader of :meth:`GpuLightRays.light_ray_batches` for one light type."""
     return shader_files.render("shadow_ray_setup.glsl", local_size=int(local_size),
                                light_function=shader_files.light_function(module),
-                               function=module.function, ray_start=_ray_start_source())
+                               prep=module.prep_function, prep_struct=module.prep_struct,
+                               sample=module.sample_function, ray_start=_ray_start_source())
 
 
 # --------------------------------------------------------------------------- packing
@@ -540,13 +545,30 @@ class GpuLightRays:
                    ) -> Iterator[tuple[int, np.ndarray, np.ndarray, np.ndarray]]:
         """The shadow rays of :meth:`GpuShadowTracer.light_visibility`, for a CPU
         tracer: per light sample ``j`` (``first_sample .. first_sample + samples - 1``),
-        ``(j, origins (n, 3), directions (n, 3), tmax (n,))`` float32.
+        ``(j, origins (n, 3), directions (n, 3), tmax (n,))`` float32 (the rows of
+        :meth:`light_ray_batches`, one sample at a time)."""
+        for j0, count, o, d, tmax in self.light_ray_batches(
+                module, record, samples, P, Ng, n, index, first_sample):
+            m = len(tmax) // max(count, 1)
+            for k in range(count):
+                yield j0 + k, o[k * m:(k + 1) * m], d[k * m:(k + 1) * m], tmax[k * m:(k + 1) * m]
 
-        The light function runs here (its numpy twin is slow at a frame's points);
-        the origins are lifted and ``tmax`` shortened exactly as for the GPU's own rays,
-        so a CPU tracer given them traces what this tracer would. Arguments as for
-        :meth:`GpuShadowTracer.light_visibility`; no masks (blockers and receivers are the CPU
-        tracer's and the caller's).
+    def light_ray_batches(self, module: GlslLightModule, record: np.ndarray, samples: int,
+                          P: Any, Ng: Any, n: int | None = None, index: Any = 0,
+                          first_sample: int = 0, batch: int = RAY_BATCH
+                          ) -> Iterator[tuple[int, int, np.ndarray, np.ndarray, np.ndarray]]:
+        """The shadow rays of :meth:`GpuShadowTracer.light_visibility`, for a CPU
+        tracer, ``batch`` light samples at a time: ``(j0, count, origins (count n, 3),
+        directions (count n, 3), tmax (count n,))`` float32, ray ``k n + i`` being
+        sample ``j0 + k`` of point ``i``, for samples ``first_sample ..
+        first_sample + samples - 1``.
+
+        The light function runs here (its numpy twin is slow at a frame's points), its
+        prepared part once per point and batch; the origins are lifted and ``tmax``
+        shortened exactly as for the GPU's own rays, so a CPU tracer given them traces
+        what this tracer would. Arguments as for
+        :meth:`GpuShadowTracer.light_visibility`; no masks (blockers and receivers are
+        the CPU tracer's and the caller's).
         """
         rec = np.asarray(record, np.float32).reshape(-1)
         if len(rec) != module.size:
@@ -555,8 +577,10 @@ class GpuLightRays:
         if n is None:
             n = P.size // 12 if _is_buffer(P) else len(np.asarray(P))
         n = int(n)
-        if n >= 2 ** 31:
-            raise ShadowRayError(f"{n} points is too many for one call (expected < 2**31)")
+        batch = max(1, min(int(batch), int(samples)))
+        if n * batch * 3 >= 2 ** 32:
+            raise ShadowRayError(f"{n} points x {batch} samples is too many for one call "
+                                 f"(expected 3 x rays < 2**32)")
         temps = _Temps(self.ctx)
         try:
             pbuf = _points(temps, P, n, "P")
@@ -579,23 +603,28 @@ class GpuLightRays:
                 temps.upload(ix.astype(np.uint32)).bind_to_storage_buffer(8)
                 _set(prog, "u_first_index", 0)
                 _set(prog, "u_use_index", 1)
-            o_buf = temps.reserve(max(12 * n, 4))
-            d_buf = temps.reserve(max(12 * n, 4))
-            t_buf = temps.reserve(max(4 * n, 4))
+            o_buf = temps.reserve(max(12 * n * batch, 4))
+            d_buf = temps.reserve(max(12 * n * batch, 4))
+            t_buf = temps.reserve(max(4 * n * batch, 4))
             _set(prog, "u_n", n)
-            for j in range(int(first_sample), int(first_sample) + int(samples)):
-                if n == 0:
-                    z = np.zeros((0, 3), np.float32)
-                    yield j, z, z, np.zeros(0, np.float32)
-                    continue
-                o_buf.bind_to_storage_buffer(6)
-                d_buf.bind_to_storage_buffer(7)
-                t_buf.bind_to_storage_buffer(9)
-                _set(prog, "u_sample", j)
-                _dispatch(prog, n, self.local_size)
-                yield (j, np.frombuffer(o_buf.read(), np.float32)[:3 * n].reshape(n, 3),
-                       np.frombuffer(d_buf.read(), np.float32)[:3 * n].reshape(n, 3),
-                       np.frombuffer(t_buf.read(), np.float32)[:n])
+            end = int(first_sample) + int(samples)
+            for j0 in range(int(first_sample), end, batch):
+                count = min(batch, end - j0)
+                rays = count * n
+                o = np.empty((rays, 3), np.float32)
+                d = np.empty((rays, 3), np.float32)
+                tmax = np.empty(rays, np.float32)
+                if rays:
+                    o_buf.bind_to_storage_buffer(6)
+                    d_buf.bind_to_storage_buffer(7)
+                    t_buf.bind_to_storage_buffer(9)
+                    _set(prog, "u_sample", j0)
+                    _set(prog, "u_samples", count)
+                    _dispatch(prog, n, self.local_size)
+                    o_buf.read_into(o, size=12 * rays)
+                    d_buf.read_into(d, size=12 * rays)
+                    t_buf.read_into(tmax, size=4 * rays)
+                yield j0, count, o, d, tmax
         finally:
             temps.release()
 

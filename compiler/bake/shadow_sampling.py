@@ -148,7 +148,13 @@ def horizon_straddles(instance: Any, P: np.ndarray, Ng: np.ndarray) -> np.ndarra
         corners = np.stack([c + su * u + sv * v for su in (-1, 1) for sv in (-1, 1)], 1)
         d = Ng @ corners.astype(np.float32)  # (n, 4): Ng . corner
         d -= np.einsum("ij,ij->i", P, Ng)[:, None]  # minus Ng . P
-        return (d.max(axis=1) > 0) & (d.min(axis=1) < 0)
+        # A corner above and one below, column by column (numpy's reductions along
+        # 4 columns cost ~15 ms per 1M rows each); NaN is on neither side, as max/min.
+        above, below = d[:, 0] > 0, d[:, 0] < 0
+        for c in range(1, 4):
+            above |= d[:, c] > 0
+            below |= d[:, c] < 0
+        return above & below
     if kind in ("POINT", "SPOT"):
         c = np.asarray(p["location"], np.float32)
         r = np.float32(p.get("radius", 0.0))
