@@ -42,8 +42,6 @@ from .shadow_rays import RAY_BATCH
 #: Byte alignment of storage-buffer binding offsets we rely on (the largest
 #: GL_SHADER_STORAGE_BUFFER_OFFSET_ALIGNMENT of common drivers).
 SSBO_ALIGN = 256
-#: Rows per block when visibility is transposed into its GL layout (sample-major).
-TRANSPOSE_ROWS = 8192
 
 
 class GLBackendBase:
@@ -154,11 +152,14 @@ class GLBackendBase:
     def _dispatch(self, prog, kern: glsl.GlslKernel, count: int, out_offset: int,
                   light_count: int, vis_stride: int, emission: bool,
                   first_index: int | None = None, use_index: bool = False,
-                  first_row: int = 0) -> None:
+                  first_row: int = 0, vis_row: tuple[int, int] = (0, 0)) -> None:
         """Run a material kernel over rows ``first_row..count`` (buffers already bound).
 
         ``first_index``: the bake index of row 0 (its light-sample rotation; default
-        ``out_offset``); ``use_index``: the indices are in the buffer bound at 5.
+        ``out_offset``); ``use_index``: the indices are in the buffer bound at 5;
+        ``vis_row``: ``(light samples per row, row of row 0)`` of a visibility buffer
+        with a row per shading sample (``(0, 0)``: a row per light sample, of
+        ``vis_stride`` values).
         """
         self._set(prog, "u_n", count)
         self._set(prog, "u_first_row", first_row)
@@ -169,6 +170,8 @@ class GLBackendBase:
         self._set(prog, "u_light_count", light_count)
         self._set(prog, "u_vis_first", 0)
         self._set(prog, "u_vis_stride", vis_stride)
+        self._set(prog, "u_vis_row_size", vis_row[0])
+        self._set(prog, "u_vis_row0", vis_row[1])
         self._set(prog, "u_emission", 1 if emission else 0)
         self._set(prog, "u_use_base", 0)
         self._set(prog, "u_scale", 1.0)
@@ -345,43 +348,37 @@ class GLBackend(GLBackendBase):
                 for mb in self.bake.materials]
 
     def _resident_visibility(self, v: np.ndarray, samples: int, level: int | None = None
-                             ) -> tuple[Any, list[int], list[int]]:
-        """The GL copy of visibility ``v`` (``(n, samples)`` or ``(n,)``), made once.
+                             ) -> tuple[Any, list[int]]:
+        """The GL copy of visibility ``v`` (``(n, samples)`` or ``(n,)``), made once,
+        and per material the buffer row of its first sample.
 
-        Per material, the block ``v[start:start + rows].T`` (row stride ``rows``) at an
-        aligned byte offset, ``rows`` the material's sample count -- or, for an array
-        traced for a coarse ``level`` only, that level's prefix (a moved light's 4x4
-        level uploads a sixteenth of the rows).  Kept while ``v`` is alive; visibility
-        arrays are never changed in place (a moved light gets a new one).
+        A row per shading sample (the kernel's ``u_vis_row_size`` layout), so the
+        array is uploaded as it is, without a transpose: all of it, or, for an array
+        traced for a coarse ``level`` only, each material's prefix of that level (a
+        moved light's 4x4 level uploads a sixteenth of the rows).  Kept while ``v`` is
+        alive; visibility arrays are never changed in place (a moved light gets a new
+        one).
         """
         for key in [k for k, e in self._vis_gpu.items() if e[0]() is None]:
             self._vis_gpu.pop(key)[1].release()  # its array is gone
         key = (id(v), level)
         entry = self._vis_gpu.get(key)
         if entry is not None and entry[0]() is v:
-            return entry[1], entry[2], entry[3]
+            return entry[1], entry[2]
         v32 = np.asarray(v, np.float32)
-        rows = self._counts(level)
-        offsets, total = [], 0
-        for r in rows:
-            offsets.append(total)
-            total += -(-(samples * r * 4) // SSBO_ALIGN) * SSBO_ALIGN
-        data = np.empty(max(total // 4, 1), np.float32)
-        end = 0
-        for off, r, mb in zip(offsets, rows, self.bake.materials):
-            data[end:off // 4] = 0.0  # the alignment padding before this block
-            blk = v32[mb.start:mb.start + r]
-            dst = data[off // 4:off // 4 + samples * r].reshape(samples, r)
-            # Transposed straight into place, in row blocks that stay in cache (2-3x
-            # faster than one strided pass over a million rows).
-            for a in range(0, r, TRANSPOSE_ROWS):
-                b = min(a + TRANSPOSE_ROWS, r)
-                dst[:, a:b] = blk[a:b].T if blk.ndim == 2 else blk[None, a:b]
-            end = off // 4 + samples * r
-        data[end:] = 0.0
-        buf = self.ctx.buffer(data)  # the array itself: no 4 bytes x rows x samples copy
-        self._vis_gpu[key] = (weakref.ref(v), buf, offsets, rows)
-        return buf, offsets, rows
+        if v32.ndim == 1:  # one value for every light sample
+            v32 = np.repeat(v32[:, None], samples, axis=1)
+        if level is None:
+            data = np.ascontiguousarray(v32)
+            first = [mb.start for mb in self.bake.materials]
+        else:
+            rows = self._counts(level)
+            first = [int(x) for x in np.cumsum([0] + rows[:-1])]
+            data = np.concatenate([v32[mb.start:mb.start + r]
+                                   for mb, r in zip(self.bake.materials, rows)])
+        buf = self.ctx.buffer(data if data.size else np.zeros(1, np.float32))
+        self._vis_gpu[key] = (weakref.ref(v), buf, first)
+        return buf, first
 
     def shade(self, level: int, lights: Sequence[nb.LightInstance],
               vis: Sequence[np.ndarray | None], params: dict, emission: bool,
@@ -420,14 +417,15 @@ class GLBackend(GLBackendBase):
                 self.channels[k].bind_to_storage_buffer(0)
                 lbuf.bind_to_storage_buffer(1)
                 self.out.bind_to_storage_buffer(2)
+                vis_row = (0, 0)
                 if not lights or (single and vis[0] is None):
                     self.ones.bind_to_storage_buffer(3)
                     stride = 0
                 elif resident is not None:
-                    buf, offsets, rows = resident
-                    buf.bind_to_storage_buffer(
-                        3, offset=offsets[k], size=max(lights[0].samples * rows[k] * 4, 4))
-                    stride = rows[k]
+                    buf, first_vis = resident
+                    buf.bind_to_storage_buffer(3)
+                    vis_row = (lights[0].samples, first_vis[k])
+                    stride = 0
                 else:
                     rows = glsl.visibility_rows(
                         lights, [None if v is None else v[mb.start:mb.start + count]
@@ -444,7 +442,7 @@ class GLBackend(GLBackendBase):
                             or b"\0" * 12)) for m in self.bake.materials]
                     self._normal_bufs[k].bind_to_storage_buffer(6)
                 self._dispatch(prog, kern, count, mb.start, len(lights), stride, emission,
-                               first_row=first)
+                               first_row=first, vis_row=vis_row)
                 done.append((mb.start + first, count - first))
             for a, count in done:  # the first read waits for every dispatch
                 self.out.read_into(out, size=count * 12, offset=a * 12, write_offset=a * 12)

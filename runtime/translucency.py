@@ -390,7 +390,8 @@ class GLIrradiance:
         values = {"u_n": n, "u_first_row": 0, "u_out_offset": 0, "u_first_index": 0,
                   "u_use_index": 1,
                   "u_light_first": 0, "u_light_count": 1, "u_vis_first": 0,
-                  "u_vis_stride": n, "u_emission": 0, "u_use_base": 0, "u_scale": 1.0}
+                  "u_vis_stride": n, "u_vis_row_size": 0, "u_emission": 0, "u_use_base": 0,
+                  "u_scale": 1.0}
         for name, v in values.items():
             set_uniform(prog, name, v)
         data = [self._channels[index], kernel.pack_lights([li]), np.zeros(3 * n, np.float32),

@@ -669,8 +669,12 @@ def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
     normal_read = ("vec3(ln_data[3u * i], ln_data[3u * i + 1u], ln_data[3u * i + 2u])"
                    if normals else "vec3(0.0)")
     # Visibility is stored per light sample: row (u_vis_first + samples of the lights
-    # before this one + j), one value per shading sample.
-    vis = "shadow_data[(vrow + j) * int(u_vis_stride) + int(i)]" if shadows else "1.0"
+    # before this one + j), one value per shading sample; or, when u_vis_row_size > 0,
+    # per shading sample: row u_vis_row0 + i holds its light samples' values (a
+    # runtime's array uploaded as it is, without a transpose).
+    vis = ("shadow_data[u_vis_row_size != 0u ? (u_vis_row0 + i) * u_vis_row_size + "
+           "uint(vrow + j) : uint((vrow + j) * int(u_vis_stride) + int(i))]"
+           if shadows else "1.0")
     shadow_decl = ("layout(std430, binding = 3) readonly buffer Shadow { float shadow_data[]; };\n"
                    if shadows else "")
     s = surface
@@ -690,6 +694,8 @@ uniform int u_light_first;
 uniform int u_light_count;
 uniform int u_vis_first;
 uniform uint u_vis_stride;  // shading samples per row of the shadow buffer
+uniform uint u_vis_row_size;  // 0, or light samples per row of a per-sample buffer
+uniform uint u_vis_row0;      // that buffer's row of this dispatch's row 0
 uniform int u_emission;
 uniform int u_use_base;     // out = base + u_scale * shading (light cache updates)
 uniform float u_scale;
@@ -831,6 +837,7 @@ class GlslRunner:
         self._set("u_light_count", count)
         self._set("u_vis_first", sum(li.samples for li in lights[:first]))
         self._set("u_vis_stride", n)
+        self._set("u_vis_row_size", 0)
         self._set("u_emission", 1 if include_emission else 0)
         self._set("u_use_base", 0)
         self._set("u_scale", 1.0)

@@ -196,7 +196,10 @@ def test_a_moved_light_is_retraced_on_the_chosen_device_coarse_rows_only(cache, 
             coarse = s._visibility("Panel", 0)
             uploaded = [e for e in s._gl._vis_gpu.values() if e[0]() is coarse]
             prefix = [mb.prefix[0] for mb in s.bake.materials]
-            assert uploaded and all(e[3] == prefix for e in uploaded)  # its rows only
+            # Its rows only: each material's prefix, one row of light samples each.
+            row_bytes = 4 * (coarse.shape[1] if coarse.ndim == 2 else 1)
+            assert uploaded and all(e[1].size == row_bytes * sum(prefix) for e in uploaded)
+            assert all(e[2] == [0, *np.cumsum(prefix)[:-1]] for e in uploaded)
             assert sum(prefix) < s.n
             s.render(3)
             assert s.stats["shadow_passes"] == passes + 2  # then every ray, once
