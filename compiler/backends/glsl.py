@@ -16,7 +16,9 @@ Surface and light code are generated separately and combined at load time:
   (:class:`UniformInfo`).
 * :func:`generate_light_glsl` (one light program) -> :class:`GlslLightModule` with
   ``LightSample light_<type>(vec3 P, vec3 Ng, vec2 u, int base)`` reading its parameters
-  from the light record at ``base`` through ``ls_light(k)``.
+  from the light record at ``base`` through ``ls_light(k)``, split as a material is:
+  ``light_<type>_prep`` (what does not depend on the sample's numbers ``u``, once per
+  point and light) and ``light_<type>_sample`` (the rest, once per light sample).
 * :func:`build_kernel` combines one surface with light modules into the compute kernel
   (local size 256) that loops over lights and light samples; :class:`GlslKernel` knows
   the buffer bindings and packs light records (:meth:`GlslKernel.pack_lights`).
