@@ -111,23 +111,24 @@ def area_profile(r: np.ndarray, d: np.ndarray) -> np.ndarray:
 DISK_RINGS = 8
 
 
-def disk_weight(r: np.ndarray, area: np.ndarray, d: np.ndarray) -> np.ndarray:
+def disk_weight(r: np.ndarray, area: np.ndarray, d: np.ndarray,
+                rings: int = DISK_RINGS) -> np.ndarray:
     """The profile integrated over a disk of ``area`` whose centre is ``r`` away.
 
     With ``rho`` the disk's radius, a circle of radius ``t`` around the shading point
     lies inside the disk for the share ``acos((t^2 + r^2 - rho^2) / (2 t r)) / pi`` when
     ``|r - rho| < t < r + rho`` (all of it for ``t < rho - r``).  The weight is
     ``F(rho - r)`` (when the disk covers the point) plus that share integrated against
-    the radial CDF ``F`` over :data:`DISK_RINGS` equal rings, each at its mid-radius share:
-    exact for any ``d``, however small or large against the disk.  Broadcasts; ``d`` per
-    channel (last axis) when ``r`` and ``area`` carry one.
+    the radial CDF ``F`` over ``rings`` (:data:`DISK_RINGS`) equal rings, each at its
+    mid-radius share: exact for any ``d``, however small or large against the disk.
+    Broadcasts; ``d`` per channel (last axis) when ``r`` and ``area`` carry one.
     """
     r = np.asarray(r, dtype=np.float64)
     rho = np.sqrt(np.asarray(area, dtype=np.float64) / math.pi)
     t0, t1 = np.abs(r - rho), r + rho
     out = np.where(r < rho, radial_cdf(np.maximum(rho - r, 0.0), d), 0.0)
-    step = (t1 - t0) / DISK_RINGS
-    for k in range(DISK_RINGS):
+    step = (t1 - t0) / rings
+    for k in range(rings):
         tm = t0 + (k + 0.5) * step
         cos_a = (tm * tm + r * r - rho * rho) / np.maximum(2.0 * tm * r, 1e-300)
         share = np.arccos(np.clip(cos_a, -1.0, 1.0)) / math.pi
@@ -161,15 +162,11 @@ const float BURLEY_TRUNCATE = {BURLEY_TRUNCATE:.1f};
 const float BURLEY_INV_CDF = {1.0 / BURLEY_TRUNCATE_CDF:.9f};
 const float BSSRDF_MIN_RADIUS = {BSSRDF_MIN_RADIUS:.1e};
 const float D_DIFFUSE = {D_DIFFUSE:.1e};
+uniform int u_disk_rings;  // rings of burley_disk_weight (disk_weight's ``rings``)
 
 vec3 burley_d(vec3 radius) {{
     vec3 d = radius * {0.25 / math.pi:.9f};
     return mix(d, vec3(D_DIFFUSE), lessThan(radius, vec3(BSSRDF_MIN_RADIUS)));
-}}
-
-vec3 burley_tail(vec3 x, vec3 d) {{
-    vec3 e = exp(-min(x, BURLEY_TRUNCATE * d) / (3.0 * d));
-    return (0.25 * e * e * e + 0.75 * e - {_TAIL:.9e}) * BURLEY_INV_CDF;
 }}
 
 float burley_reach(float s, float r, vec3 d) {{
@@ -181,37 +178,44 @@ float burley_reach(float s, float r, vec3 d) {{
     return total > 0.0 ? (hit.x + hit.y + hit.z) / total : 1.0;
 }}
 
-vec3 burley_expm1(vec3 a) {{
-    // exp(a) - 1 without the cancellation near 0 (a <= 0 here).
+vec3 burley_expm1(vec3 a, vec3 e) {{
+    // exp(a) - 1 from e = exp(a) without the cancellation near 0 (a <= 0 here).
     vec3 series = a * (1.0 + a * (0.5 + a * (1.0 / 6.0 + a * (1.0 / 24.0))));
-    return mix(exp(a) - 1.0, series, lessThan(abs(a), vec3(1e-2)));
+    return mix(e - 1.0, series, lessThan(abs(a), vec3(1e-2)));
 }}
 
-vec3 burley_cdf(vec3 x, vec3 d) {{
-    vec3 xc = min(x, BURLEY_TRUNCATE * d);
-    return (-0.25 * burley_expm1(-xc / d) - 0.75 * burley_expm1(-xc / (3.0 * d)))
-        * BURLEY_INV_CDF;
-}}
-
-vec3 burley_ring(float t0, float t1, vec3 d) {{
-    vec3 c1 = burley_cdf(vec3(t1), d);
-    vec3 near = c1 - burley_cdf(vec3(t0), d);
-    vec3 far = burley_tail(vec3(t0), d) - burley_tail(vec3(t1), d);
-    return mix(far, near, lessThan(c1, vec3(0.5)));
+// The radial CDF and the tail 1 - CDF at x, from one pair of exponentials.
+void burley_at(float x, vec3 d, out vec3 cdf, out vec3 tail) {{
+    vec3 xc = min(vec3(x), BURLEY_TRUNCATE * d);
+    vec3 a1 = -xc / d;
+    vec3 a3 = -xc / (3.0 * d);
+    vec3 e3 = exp(a3);
+    cdf = (-0.25 * burley_expm1(a1, exp(a1)) - 0.75 * burley_expm1(a3, e3)) * BURLEY_INV_CDF;
+    tail = (0.25 * e3 * e3 * e3 + 0.75 * e3 - {_TAIL:.9e}) * BURLEY_INV_CDF;
 }}
 
 vec3 burley_disk_weight(float r, float area, vec3 d) {{
     float rho = sqrt(area * {1.0 / math.pi:.9f});
     float t0 = abs(r - rho);
     float t1 = r + rho;
-    vec3 acc = r < rho ? burley_cdf(vec3(max(rho - r, 0.0)), d) : vec3(0.0);
-    float step = (t1 - t0) / {DISK_RINGS}.0;
-    for (int k = 0; k < {DISK_RINGS}; ++k) {{
+    vec3 c_lo, f_lo, c_hi, f_hi;
+    // The innermost radius, t0 = rho - r when the disk covers the point (all of the
+    // CDF there is inside); then a ring's outer radius is the next one's inner, so each
+    // radius is evaluated once.
+    burley_at(t0, d, c_lo, f_lo);
+    vec3 acc = r < rho ? c_lo : vec3(0.0);
+    float step = (t1 - t0) / float(u_disk_rings);
+    for (int k = 0; k < u_disk_rings; ++k) {{
         float tm = t0 + (float(k) + 0.5) * step;
         float cos_a = (tm * tm + r * r - rho * rho) / max(2.0 * tm * r, 1e-30);
         float c = clamp(cos_a, -1.0, 1.0);
         float share = atan(sqrt(max(1.0 - c * c, 0.0)), c) * {1.0 / math.pi:.9f};
-        acc += share * burley_ring(t0 + float(k) * step, t0 + float(k + 1) * step, d);
+        burley_at(t0 + float(k + 1) * step, d, c_hi, f_hi);
+        // The ring's share of the CDF: a difference of CDFs near the centre, of tails
+        // far out (both lose digits the other keeps).
+        acc += share * mix(f_lo - f_hi, c_hi - c_lo, lessThan(c_hi, vec3(0.5)));
+        c_lo = c_hi;
+        f_lo = f_hi;
     }}
     return acc;
 }}

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from lightspeed.compiler.bake.translucency import WSUM_MIN, Translucency
-from lightspeed.compiler.subsurface import BURLEY_GLSL
+from lightspeed.compiler.subsurface import BURLEY_GLSL, DISK_RINGS
 
 LOCAL_SIZE = 256
 
@@ -245,12 +245,14 @@ class GLTranslucency:
             self._gather_cached = ctx.compute_shader(_GATHER_CACHED)
         self.stats = {"rows_weighed": 0, "rows_gathered": 0, "accumulations_reused": 0}
 
-    def _run(self, prog: Any, buffers: tuple, n: int) -> None:
+    def _run(self, prog: Any, buffers: tuple, n: int, rings: int = DISK_RINGS) -> None:
         for b, buf in enumerate(buffers):
             buf.bind_to_storage_buffer(b)
         prog["n_samples"] = n
         if prog.get("spacing", None) is not None:
             prog["spacing"] = float(self.tr.stats["spacing"])
+        if prog.get("u_disk_rings", None) is not None:
+            prog["u_disk_rings"] = int(rings)
         prog.run(max(1, -(-n // LOCAL_SIZE)))
         self.ctx.memory_barrier()
 
@@ -283,14 +285,16 @@ class GLTranslucency:
 
     def colors(self, point_values: np.ndarray, weight: np.ndarray, radius: np.ndarray,
                rows: np.ndarray | None = None, inputs_key: Any = None,
-               values_key: Any = None) -> np.ndarray:
+               values_key: Any = None, rings: int | None = None) -> np.ndarray:
         """Per subsurface sample (or per sample of ``rows``, indices into
         ``tr.samples``), the pass's RGB (as ``gather_samples(tr, node_values(tr,
-        point_values), weight, radius, rows)``).  ``inputs_key``: what identifies the
-        scattering inputs for the weight cache (None: ``weight`` and ``radius``
+        point_values), weight, radius, rows, rings)``).  ``inputs_key``: what identifies
+        the scattering inputs for the weight cache (None: ``weight`` and ``radius``
         themselves; a caller that fills them row by row passes a version);
         ``values_key``: what identifies ``point_values`` (the last
-        :data:`NODE_VALUE_BUFFERS` accumulations are kept by it; None: accumulate)."""
+        :data:`NODE_VALUE_BUFFERS` accumulations are kept by it; None: accumulate);
+        ``rings``: of the disk weights (None: every ring, the weights kept; fewer: a
+        coarse level's, evaluated in the gather and not kept)."""
         tr = self.tr
         node_val = self._node_values(point_values, values_key)
         s = self._static
@@ -308,9 +312,10 @@ class GLTranslucency:
         lists = (s["offsets"], s["lookup_node"], s["lookup_dist"], s["node_area"],
                  self._params, s["lookup_g"], self._rows)
         self.stats["rows_gathered"] += n
-        if self._weights is None:
+        rings = DISK_RINGS if rings is None else int(rings)
+        if self._weights is None or rings != DISK_RINGS:
             self._rows.write(np.ascontiguousarray(rows, np.int32).tobytes())
-            self._run(self._gather, lists + (node_val, self._out), n)
+            self._run(self._gather, lists + (node_val, self._out), n, rings)
         else:
             new = rows[~self._weighed[rows]]
             if len(new):
@@ -547,6 +552,10 @@ class SessionTranslucency:
         self._params_key: Any = None
         self._params: tuple[np.ndarray, np.ndarray] | None = None
         self._params_done = np.zeros(0, bool)
+        # Rows gathered at a full level since the inputs changed: their weights are
+        # exact (kept by the GL twin), and the coarse levels use them too.
+        self._exact = np.zeros(0, bool)
+        self._exact_version = 0
         self._scattering: ScatteringInputs | None = None
         self._inputs_version = 0
         self._mats = {k for k, m in enumerate(bake.materials) if m.name in self.tr.programs}
@@ -574,6 +583,7 @@ class SessionTranslucency:
             self._params = (np.zeros((n, 3)), np.zeros((n, 3)))
             self._params_key = key
             self._params_done = np.zeros(n, bool)
+            self._exact = np.zeros(n, bool)
             self._inputs_version += 1
         todo = rows[~self._params_done[rows]]
         if len(todo):
@@ -650,7 +660,7 @@ class SessionTranslucency:
         what it had (read-only arrays)."""
         import time
 
-        from lightspeed.compiler.bake.translucency import (coarse_point_stride,
+        from lightspeed.compiler.bake.translucency import (coarse_point_stride, disk_rings,
                                                            gather_samples, node_values)
 
         if materials is not None and not (materials & self._mats):
@@ -667,22 +677,35 @@ class SessionTranslucency:
             keep = keep & mine[self.tr.samples]  # not in place: the mask is kept
         rows = np.flatnonzero(keep)  # gather only what the level shows
         w, r = self._inputs(params, rows)
+        # A coarse level evaluates fewer rings of the disk weights where it has no exact
+        # ones yet (after a scattering edit: the profile is most of its cost).
+        rings = disk_rings(level)
+        approx = rows[~self._exact[rows]] if rings != DISK_RINGS else rows[:0]
+        exact = rows[self._exact[rows]] if len(approx) else rows
         ckey = (tuple(self._light_key(li, light_objects) for li in lights), level,
-                None if materials is None else tuple(sorted(materials)), self._inputs_version)
+                None if materials is None else tuple(sorted(materials)), self._inputs_version,
+                self._exact_version if len(approx) else None)
         hit = self._colors.take(ckey)
         if hit is not None:
             self.stats["translucency_colors_reused"] += 1
             return hit
         e = self.irradiance(level, lights, shadows, light_objects, visibility)
-        if self._gl is not None:
-            vkey = (tuple(self._light_key(li, light_objects) for li in lights),
-                    coarse_point_stride(level))
-            got = self._gl.colors(e, w, r, rows, inputs_key=self._inputs_version,
-                                  values_key=vkey)
-        else:
-            got = gather_samples(self.tr, node_values(self.tr, e), w, r, rows)
+        vkey = (tuple(self._light_key(li, light_objects) for li in lights),
+                coarse_point_stride(level))
+        nodes = node_values(self.tr, e) if self._gl is None else None
         out = np.zeros((len(self.bake.sample_triangle), 3), np.float32)
-        out[self.tr.samples[rows]] = got
+        for part, part_rings in ((exact, None), (approx, rings)):
+            if not len(part):
+                continue
+            if self._gl is not None:
+                got = self._gl.colors(e, w, r, part, inputs_key=self._inputs_version,
+                                      values_key=vkey, rings=part_rings)
+            else:
+                got = gather_samples(self.tr, nodes, w, r, part, part_rings)
+            out[self.tr.samples[part]] = got
+        if rings == DISK_RINGS and not self._exact[rows].all():
+            self._exact[rows] = True
+            self._exact_version += 1
         out.flags.writeable = False
         self._colors.keep(ckey, out)
         self.stats["translucency_passes"] += 1

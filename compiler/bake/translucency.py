@@ -567,6 +567,21 @@ def coarse_point_stride(level: int) -> int:
     return 1 if level >= LEVELS - 1 else LEVEL_BLOCKS[level] ** 2
 
 
+#: Rings of each lookup's disk weight at the coarse levels (levels 0 and 1), instead of
+#: :data:`subsurface.DISK_RINGS`: after a scattering edit the profile is most of a coarse
+#: level's cost (measured at 480x270, the bundled scene: 912 rows x 416 lookups at
+#: level 0, 30 ms with 8 rings); the full levels keep every ring.
+COARSE_DISK_RINGS = 2
+
+
+def disk_rings(level: int) -> int:
+    """Rings of the disk weights ``level`` evaluates (fewer at the coarse levels, as
+    its irradiance is at fewer points: :func:`coarse_point_stride`)."""
+    from ..subsurface import DISK_RINGS
+
+    return COARSE_DISK_RINGS if level < 2 else DISK_RINGS
+
+
 def point_subset(tr: Translucency, stride: int) -> tuple[np.ndarray, np.ndarray]:
     """``(subset, owner)``: the points a coarse level shades and, per point, the index
     into ``subset`` of the one that stands for it.
@@ -655,11 +670,13 @@ def lookup_rows(tr: Translucency, rows: np.ndarray) -> np.ndarray:
 
 
 def gather_samples(tr: Translucency, node_vals: np.ndarray, weight: np.ndarray,
-                   radius: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+                   radius: np.ndarray, rows: np.ndarray | None = None,
+                   rings: int | None = None) -> np.ndarray:
     """Per subsurface shading sample, ``weight * sum over its lookups of the profile
     integrated over the node's disk times the node's E / pi`` (RGB): the numpy
     definition of the run-time gather, the profile evaluated from the current inputs.
-    ``rows``: only these samples (indices into ``tr.samples``; their rows, in order)."""
+    ``rows``: only these samples (indices into ``tr.samples``; their rows, in order);
+    ``rings``: of each disk weight (:func:`disk_rings`; None: all of them)."""
     if rows is None:
         rows = np.arange(len(tr.samples))
         which = slice(None)
@@ -677,7 +694,7 @@ def gather_samples(tr: Translucency, node_vals: np.ndarray, weight: np.ndarray,
     # The disk radius Cycles divides by (regularised as disk_mis_factor's): r / G.
     s_eff = np.sqrt(dist * dist + area / (4.0 * math.pi)) / np.maximum(np.abs(g), 1e-30)
     phi = channel_reach(s_eff, dist, d[owner])
-    w = disk_weight_rows(dist, area, d[owner]) * (np.abs(g) * phi)[:, None]
+    w = disk_weight_rows(dist, area, d[owner], rings) * (np.abs(g) * phi)[:, None]
     g = g[:, None]
     contrib = w * node_vals[lnode]
     facing = g > 0
@@ -706,11 +723,14 @@ def coarse_share(spacing: float, d: np.ndarray) -> np.ndarray:
     return np.clip(2.0 * spacing / np.maximum(d, 1e-300) - 1.0, 0.0, 1.0)
 
 
-def disk_weight_rows(dist: np.ndarray, area: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """:func:`subsurface.disk_weight` per lookup row, per channel (``d``: (L, 3))."""
-    from ..subsurface import disk_weight
+def disk_weight_rows(dist: np.ndarray, area: np.ndarray, d: np.ndarray,
+                     rings: int | None = None) -> np.ndarray:
+    """:func:`subsurface.disk_weight` per lookup row, per channel (``d``: (L, 3));
+    ``rings`` as there (None: :data:`subsurface.DISK_RINGS`)."""
+    from ..subsurface import DISK_RINGS, disk_weight
 
-    return disk_weight(dist.astype(np.float64)[:, None], area.astype(np.float64)[:, None], d)
+    return disk_weight(dist.astype(np.float64)[:, None], area.astype(np.float64)[:, None], d,
+                       DISK_RINGS if rings is None else int(rings))
 
 
 def translucency_colors(result: Any, tr: Translucency, lights: Sequence[nb.LightInstance],

@@ -245,3 +245,49 @@ def test_scattering_edits_reuse_the_accumulation_and_split_inputs(gl_ctx, tmp_pa
                 fresh.release()
     finally:
         s.release()
+
+
+def test_coarse_levels_weigh_fewer_rings_until_a_full_level_has_exact_weights(
+        gl_ctx, tmp_path, few_points, monkeypatch) -> None:
+    """After a scattering edit, levels 0 and 1 evaluate ``COARSE_DISK_RINGS`` rings of
+    each disk weight (the profile is most of their cost); once a full level has
+    gathered a row its exact weights serve every level, until the inputs change again.
+    GL and numpy follow the same rule, to the usual 1e-4 of the image max."""
+    from lightspeed.compiler.bake.translucency import COARSE_DISK_RINGS
+    from lightspeed.runtime import translucency as rt
+
+    rings_asked: list = []
+    gl_colors = rt.GLTranslucency.colors
+
+    def spy(self, *args, **kwargs):
+        rings_asked.append(kwargs.get("rings"))
+        return gl_colors(self, *args, **kwargs)
+
+    monkeypatch.setattr(rt.GLTranslucency, "colors", spy)
+    path, result, back = _bake(gl_ctx, tmp_path, sss_scene(), "sss", dynamic=(SCALE,))
+    images: dict = {}
+    for backend in ("gl", "numpy"):
+        s = Session(path, backend=backend, ctx=gl_ctx if backend == "gl" else None)
+        try:
+            for level in range(4):
+                s.render(level)
+            s.set_material_input(SCALE, 0.2)
+            rings_asked.clear()
+            coarse = s.render(0).image
+            if backend == "gl":
+                assert rings_asked and set(rings_asked) == {COARSE_DISK_RINGS}, rings_asked
+            assert not s._translucency._exact.any()
+            s.render(3)
+            assert s._translucency._exact.any()
+            key = s.light("Key")
+            s.set_light("Key", location=tuple(float(v) + 0.2 for v in key.location))
+            rings_asked.clear()
+            exact = s.render(0).image
+            if backend == "gl":
+                assert rings_asked and set(rings_asked) == {None}, rings_asked
+            images[backend] = (coarse, exact)
+        finally:
+            s.release()
+    for k in range(2):
+        gl, ref = images["gl"][k][..., :3], images["numpy"][k][..., :3]
+        assert np.abs(gl - ref).max() <= TOLERANCE * ref.max(), k
