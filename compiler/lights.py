@@ -211,12 +211,16 @@ def area_light() -> Program:
     """Blender's area light (rectangle, or ellipse when ``ellipse`` > 0.5), one-sided.
 
     Rectangles are sampled by area through a bilinear warp whose corner weights are
-    what each corner would give, ``cos / t^2`` (plus :data:`BILINEAR_FLOOR` of the
-    largest, and :data:`WARP_UNIFORM` so that an edge-on light is sampled uniformly):
-    near a big light radiance/pdf then varies several times less than under
-    uniform sampling, at the cost of a few multiplies, and with no step whose float32
-    rounding differs between backends more than plain arithmetic does (solid-angle
-    sampling, Cycles' choice, loses that at small or grazing lights).  Ellipses are
+    what each corner would give a receiver, ``cos cos' / t^2`` with ``cos'`` the
+    receiver's ``|cos|`` about its geometric normal ``geom('Ng')`` (plus
+    :data:`BILINEAR_FLOOR` of the largest, and :data:`WARP_UNIFORM` so that an edge-on
+    light is sampled uniformly): near a big light radiance/pdf then varies several
+    times less than under uniform sampling, at the cost of a few multiplies, and with
+    no step whose float32 rounding differs between backends more than plain arithmetic
+    does (solid-angle sampling, Cycles' choice, loses that at small or grazing lights).
+    The receiver's cosine halved the demo's Key-light noise (16 against 256 samples,
+    diffuse part: 0.21 -> 0.09 ``mean_8bit_pct``); its absolute value keeps the warp for
+    lobes lit from behind (translucent) and makes the normal's side irrelevant.  Ellipses are
     warped the same way before the concentric disk map (area-preserving), with the
     weights of the points the square's corners map to."""
     P, u = ir.geom("P"), ir.light_sample()
@@ -231,17 +235,25 @@ def area_light() -> Program:
     corner = ir.select(ellipse, ir.const(0.5 * math.sqrt(0.5)), ir.const(0.5))
     half_u, half_v = axis_u * (corner * size), axis_v * (corner * size_y)
 
+    Ng = ir.geom("Ng")
+
     def cos_and_t2(c: Node) -> tuple[Node, Node]:
         d = P - c
         t2 = ir.maximum(ir.dot(d, d), 1e-30)
-        cos = ir.dot(d, direction) / ir.sqrt(t2)
-        return ir.maximum(cos - WARP_COS_EPSILON, 0.0), t2
+        t = ir.sqrt(t2)
+        cos = ir.dot(d, direction) / t
+        # The receiver's |cos| toward the corner: the product with the light's cosine
+        # follows what a diffuse receiver gets from each part of the light (on either
+        # side of it: translucent lobes), where the light's cosine alone does not.
+        receiver = ir.abs_(ir.dot(d, Ng)) / t
+        return ir.maximum(cos - WARP_COS_EPSILON, 0.0) * receiver, t2
 
     corners = [cos_and_t2(location + su * half_u + sv * half_v)
                for su, sv in ((-1.0, -1.0), (1.0, -1.0), (-1.0, 1.0), (1.0, 1.0))]
     nearest = ir.minimum(ir.minimum(corners[0][1], corners[1][1]),
                          ir.minimum(corners[2][1], corners[3][1]))
-    # cos / t^2 scaled by the nearest corner's t^2: in [0, 1], no division by its max.
+    # cos cos' / t^2 scaled by the nearest corner's t^2: in [0, 1], no division by
+    # its max.
     raw = tuple(cos * (nearest / t2) for cos, t2 in corners)
     top = ir.maximum(ir.maximum(raw[0], raw[1]), ir.maximum(raw[2], raw[3]))
     w = tuple(r + (BILINEAR_FLOOR * top + WARP_UNIFORM) for r in raw)

@@ -611,7 +611,7 @@ def _light_probe(scene: SceneSnapshot, shadows: Any) -> Callable | None:
         lit = np.ones((n, len(lights)), bool)
         nn = N / np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-12)
         for k, li in enumerate(lights):
-            lo = nb.evaluate_light(li, P.astype(np.float32), 0)
+            lo = nb.evaluate_light(li, P.astype(np.float32), 0, None, Ng.astype(np.float32))
             L = np.asarray(nb.full(lo["L"], n), np.float64).reshape(n, 3)
             rad = np.asarray(nb.full(lo["radiance"], n), np.float64).reshape(n, 3)
             cos = np.maximum(np.einsum("ij,ij->i", nn, L), 0.0)

@@ -140,7 +140,7 @@ def _instance(name: str) -> nb.LightInstance:
 def _light_rays(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray, j: int):
     """The rays trace_light casts for sample j (to check grazing where tracers differ)."""
     n = len(P)
-    lo = nb.evaluate_light(li, P.astype(np.float32), j, np.arange(n))
+    lo = nb.evaluate_light(li, P.astype(np.float32), j, np.arange(n), Ng.astype(np.float32))
     L = nb.full(np.asarray(lo["L"], np.float64), n)
     dist = nb.full(np.asarray(lo["distance"], np.float64), n).reshape(n)
     return shade.shadow_rays(P.astype(np.float64), Ng.astype(np.float64), L, dist)

@@ -102,7 +102,9 @@ def test_every_material_lowers_validates_and_compiles(scene_name, tmp_path):
         images = {n.attr("image"): load_image(snap, n.attr("image"))
                   for n in low.nodes if n.op == "tex2d"}
         env = Env(n=8, geom=_geom_inputs(low, 8, rng), images=images)
-        rgb = shade(low, env, lights)
+        up = np.tile(np.array([[0.0, 0.0, 1.0]], np.float32), (8, 1))
+        ng = np.asarray(env.geom.get("Ng", env.geom.get("N", up)), np.float32)
+        rgb = shade(low, env, lights, normals=ng)  # the light normal: area lights read it
         assert np.isfinite(rgb).all(), f"{scene_name}/{name}"
         assert (rgb >= -1e-6).all(), f"{scene_name}/{name}"
     world, diags = bn.lower_world(snap)

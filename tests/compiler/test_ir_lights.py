@@ -12,10 +12,12 @@ from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.scene import Light
 
 P = np.array([[0.0, 0.0, 0.0], [1.0, -0.5, 0.2]], np.float32)
+#: The points' geometric normals: up-facing patches (area lights warp toward them).
+UP = np.array([[0.0, 0.0, 1.0]] * len(P), np.float32)
 
 
 def sample(program: ir.Program, params: dict, j: int = 0) -> dict[str, np.ndarray]:
-    return nb.evaluate_light(nb.LightInstance(program, params), P, j)
+    return nb.evaluate_light(nb.LightInstance(program, params), P, j, None, UP)
 
 
 def average(program: ir.Program, params: dict, n: int) -> np.ndarray:
@@ -102,7 +104,9 @@ def test_area_light_far_field() -> None:
     d = np.array([0.0, 0.0, 5.0]) - P
     d2 = (d * d).sum(-1)
     cos_l = d[:, 2] / np.sqrt(d2)
-    np.testing.assert_allclose(s["radiance"][:, 0], 40.0 / math.pi * cos_l / d2, rtol=1e-5)
+    # Sample 0 is where the warp puts the square's centre, not the light's centre: for
+    # this 0.1 x 0.2 light 5 m away it is within 1.5e-5 of the point formula.
+    np.testing.assert_allclose(s["radiance"][:, 0], 40.0 / math.pi * cos_l / d2, rtol=3e-5)
     unnorm = sample(lights.area_light(), {**params, "normalize": 0.0})
     np.testing.assert_allclose(unnorm["radiance"], s["radiance"] * 0.02, rtol=1e-5)
     disk = average(lights.area_light(), {**params, "ellipse": 1.0}, 64)
@@ -112,9 +116,11 @@ def test_area_light_far_field() -> None:
     assert np.all(back["radiance"] == 0)  # one-sided
 
 
-def _rect_irradiance(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
-    """Closed-form irradiance per unit radiance on up-facing patches from a polygon
-    above them (Lambert's formula, in float64): the oracle for the sampled estimate."""
+def _rect_irradiance(points: np.ndarray, corners: np.ndarray,
+                     normal: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """Closed-form irradiance per unit radiance on patches facing ``normal`` from a
+    polygon wholly in front of them (Lambert's formula, in float64): the oracle for the
+    sampled estimate."""
     v = corners[None] - points[:, None]
     v /= np.linalg.norm(v, axis=-1, keepdims=True)
     total = np.zeros(len(points))
@@ -122,18 +128,21 @@ def _rect_irradiance(points: np.ndarray, corners: np.ndarray) -> np.ndarray:
         a, b = v[:, i], v[:, (i + 1) % len(corners)]
         c = np.cross(a, b)
         angle = np.arctan2(np.linalg.norm(c, axis=-1), (a * b).sum(-1))
-        total += angle * c[:, 2] / np.linalg.norm(c, axis=-1)
+        total += angle * (c @ np.asarray(normal)) / np.linalg.norm(c, axis=-1)
     return np.abs(total) / 2
 
 
-def _irradiance_samples(params: dict, points: np.ndarray, n: int) -> np.ndarray:
-    """``n`` samples per point of radiance/pdf times cos toward +Z, ``(n, points)``: one
-    evaluation over ``n`` copies of the points, each copy's light numbers rotated by its
-    own shading-sample index."""
+def _irradiance_samples(params: dict, points: np.ndarray, n: int,
+                        normal: tuple[float, float, float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """``n`` samples per point of radiance/pdf times cos toward ``normal`` (the points'
+    geometric normal), ``(n, points)``: one evaluation over ``n`` copies of the points,
+    each copy's light numbers rotated by its own shading-sample index."""
     li = nb.LightInstance(lights.area_light(), params, 1)
     many = np.tile(points.astype(np.float32), (n, 1))
-    s = nb.evaluate_light(li, many, 0, np.arange(len(many)))
-    return (s["radiance"][:, 0] * np.maximum(s["L"][:, 2], 0.0)).reshape(n, len(points))
+    ng = np.tile(np.array([normal], np.float32), (len(many), 1))
+    s = nb.evaluate_light(li, many, 0, np.arange(len(many)), ng)
+    cos = np.maximum(s["L"] @ np.asarray(normal, np.float32), 0.0)
+    return (s["radiance"][:, 0] * cos).reshape(n, len(points))
 
 
 def _warped_and_uniform(params: dict, points: np.ndarray, monkeypatch, n: int = 65536
@@ -167,9 +176,30 @@ def test_rectangles_are_sampled_without_bias_and_with_less_noise(monkeypatch) ->
     np.testing.assert_allclose(warped.mean(axis=0), exact, rtol=1e-2)
     np.testing.assert_allclose(uniform.mean(axis=0), exact, rtol=2e-2)
     ratio = warped.std(axis=0) / uniform.std(axis=0)
-    # Measured 0.876 / 0.509 / 0.355 / 0.305 (without the uniform part, WARP_UNIFORM = 0,
-    # 0.875 / 0.504 / 0.340 / 0.275: it costs the grazing, far point most).
-    assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.4 and ratio[3] < 0.33, ratio
+    # Measured 0.852 / 0.483 / 0.275 / 0.267 (the corners' light cosine alone, before
+    # the receiver's: 0.876 / 0.509 / 0.355 / 0.305).
+    assert np.all(ratio[:3] < 0.9) and ratio[2] < 0.3 and ratio[3] < 0.3, ratio
+
+
+def test_rectangles_are_sampled_without_bias_for_a_receiver_facing_sideways() -> None:
+    """The warp's weights include the receiver's cosine toward each corner (its
+    geometric normal): on a wall beside the light the estimate still converges to
+    Lambert's closed form for that wall (a pdf that follows the normal must be the one
+    radiance is divided by)."""
+    params = {"location": (0.0, 0.0, 1.0), "direction": (0.0, 0.0, -1.0),
+              "axis_u": (1.0, 0.0, 0.0), "axis_v": (0.0, 1.0, 0.0), "size": 2.0,
+              "size_y": 1.0, "energy": 100.0}
+    wall = (-1.0, 0.0, 0.0)
+    points = np.array([[1.2, 0.0, 0.5], [1.05, 0.2, 0.9], [1.5, -0.4, 0.2]])
+    corners = np.array([(sx, sy * 0.5, 1.0) for sx, sy in
+                        ((-1, -1), (1, -1), (1, 1), (-1, 1))], float)
+    exact = 100.0 / (math.pi * 2.0) * _rect_irradiance(points, corners, wall)
+    got = _irradiance_samples(params, points, 65536, wall)
+    # Relative standard errors 0.2 % / 1 % / 0.1 % (the second point is 5 cm from the
+    # light's edge, where its light peaks).
+    np.testing.assert_allclose(got.mean(axis=0), exact, rtol=4e-3)
+    up = _irradiance_samples(params, points, 4096)  # the same points, facing up
+    assert not np.allclose(up.mean(axis=0), got.mean(axis=0), rtol=0.1)
 
 
 def _disk_irradiance(points: np.ndarray, centre: np.ndarray, r: float) -> np.ndarray:

@@ -43,7 +43,8 @@ def test_split_matches_full_shader(data, seed) -> None:
     cache = cm.layout.pack(static, n)
     assert cache.dtype == np.float32 and cache.shape == (n, cm.layout.scalars)
     channels = cm.layout.unpack(cache)
-    split = cm.shade(channels, n, case.lights, values)
+    split = cm.shade(channels, n, case.lights, values,
+                     normals=np.asarray(geom["N"], np.float32))
     scale = max(float(np.abs(full).max()), 1e-3)
     np.testing.assert_allclose(split, full, rtol=1e-5, atol=1e-6 * scale, equal_nan=True)
     # The dynamic program reads exactly the channels, never geometry or textures.
@@ -82,5 +83,7 @@ def test_demoted_inputs_still_match(monkeypatch) -> None:
     values = {f"{MATERIAL}.Gain.In": 0.8}
     full = reference(case, geom, images, values)
     chans = cm.layout.unpack(cm.layout.pack(cm.bake(nb.Env(16, geom, images=images)), 16))
-    np.testing.assert_allclose(cm.shade(chans, 16, light, values), full, rtol=1e-6)
+    np.testing.assert_allclose(cm.shade(chans, 16, light, values,
+                                        normals=np.asarray(geom["N"], np.float32)),
+                               full, rtol=1e-6)
     assert math.isfinite(float(full.sum()))

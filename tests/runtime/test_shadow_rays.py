@@ -273,7 +273,8 @@ def _numpy_rays(li, P, Ng, pairs):
     """numpy's shadow rays (origin, direction, tmax) for (point, sample) pairs."""
     o, d, t = [], [], []
     for i, j in pairs:
-        lo = nb.evaluate_light(li, P[i:i + 1], int(j), np.array([i]))
+        lo = nb.evaluate_light(li, P[i:i + 1], int(j), np.array([i]),
+                               np.asarray(Ng[i:i + 1], np.float32))
         L = nb.full(np.asarray(lo["L"], np.float64), 1)
         dist = nb.full(np.asarray(lo["distance"], np.float64), 1).reshape(1)
         oo, dd, tt = shade.shadow_rays(P[i:i + 1].astype(np.float64),

@@ -444,4 +444,6 @@ def reference(case: Case, geom: dict, images: dict, values: dict) -> np.ndarray:
 
     full = lower_surface(case.program)
     env = nb.Env(n=len(geom["P"]), geom=geom, params=values, images=images)
-    return nb.shade(full, env, case.lights)
+    # The light normal (area lights warp toward the receiver): the geometry's N, as
+    # the GLSL twin is given.
+    return nb.shade(full, env, case.lights, normals=np.asarray(geom["N"], np.float32))
