@@ -281,8 +281,11 @@ def eval_oren_nayar(lobe: Node, sh: Shading) -> Node:
     single = a + b * t
     albedo = ir.saturate(col)
     e_avg = a * PI + ((2 * PI - 5.6) / 3.0) * b
-    e_ms = (INV_PI * (e_avg / (1.0 - e_avg))) * (albedo * albedo) \
-        / (ir.const((1.0, 1.0, 1.0), COLOR) - albedo * (1.0 - e_avg))
+    # 1 - e_avg is b (pi/2 - 2/3 - (2 pi - 5.6) / 3) exactly (a pi = 1 - b (pi/2 - 2/3)):
+    # written so, a tiny roughness whose e_avg rounds to 1 gives no 1 / 0.
+    one_minus_avg = b * (PI / 2 - 2.0 / 3.0 - (2 * PI - 5.6) / 3.0)
+    e_ms = (INV_PI * (e_avg / one_minus_avg)) * (albedo * albedo) \
+        / (ir.const((1.0, 1.0, 1.0), COLOR) - albedo * one_minus_avg)
     e_v = a * PI + b * oren_nayar_G(nv)
     e_l = a * PI + b * oren_nayar_G(nl)
     multi = e_ms * ((1.0 - e_v) * (1.0 - e_l))
