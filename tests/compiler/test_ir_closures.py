@@ -147,6 +147,20 @@ def test_oren_nayar_matches_lambert_at_zero_roughness_and_keeps_energy() -> None
         assert total == pytest.approx(1.0, abs=0.03)  # energy compensated (OpenPBR EON)
 
 
+def test_oren_nayar_is_finite_and_lambert_like_at_a_tiny_roughness() -> None:
+    """A roughness so small that ``e_avg`` rounds to 1 in float32 (but ``b > 0``, so the
+    Lambert branch is not taken) must not divide by ``1 - e_avg = 0``: it gives the
+    Lambert value, finite (found by the random split test, seed 238)."""
+    rng = np.random.default_rng(7)
+    L = unit(rng.normal(size=(32, 3)) + [0, 0, 1])
+    v = unit([0.5, 0.0, 0.8])
+    lam = direct(ir.bsdf_diffuse(ir.color(0.6, 0.6, 0.6), N_GEOM), Z, v, L)
+    for sigma in (1e-8, 3e-7, 1e-6):
+        on = direct(ir.bsdf_oren_nayar(ir.color(0.6, 0.6, 0.6), N_GEOM, sigma), Z, v, L)
+        assert np.isfinite(on).all(), sigma
+        np.testing.assert_allclose(on, lam, rtol=1e-4, atol=1e-6)
+
+
 def test_fresnel_models_closed_forms() -> None:
     prog = ir.Program("F", (
         ("diel", closures.fresnel_dielectric(ir.const(1.0), ir.const(1.5))),
