@@ -37,7 +37,7 @@ from lightspeed.compiler.bake.ifb import LEVELS
 
 from .gather import GpuGather
 from .gl_device import SHADOW_DEVICES, ShadowDevice, resolve_shadow_device
-from .shadow_rays import RAY_BATCH
+from .shadow_rays import RAY_BATCH, GpuLightRays, GpuShadowTracer
 
 #: Byte alignment of storage-buffer binding offsets we rely on (the largest
 #: GL_SHADER_STORAGE_BUFFER_OFFSET_ALIGNMENT of common drivers).
@@ -186,8 +186,6 @@ class GLBackendBase:
         numpy BVH), of rays made here by the GLSL light function
         (``shadow_rays.GpuLightRays``): the same rays the GPU tracer would trace, and
         far cheaper to make than with the light's numpy twin."""
-        from .shadow_rays import GpuLightRays
-
         if self._light_rays is None:
             self._light_rays = GpuLightRays(self.ctx)
         P = np.ascontiguousarray(points["P"], np.float32)
@@ -260,8 +258,6 @@ class GLBackendBase:
         if not self.traces_on_gpu(st.light, shadow_ctx):
             return self._cpu_visibility(st, points, shadow_ctx, receive, index,
                                         first_sample)
-        from .shadow_rays import GpuShadowTracer
-
         if self._tracer is None:
             self._tracer = GpuShadowTracer(self.ctx, shadow_ctx.bvh)
         if subset:  # a coarse level's samples only
