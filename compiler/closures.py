@@ -14,6 +14,11 @@ outputs
 * ``transparency``: summed weight of transparent closures (opacity is 1 - transparency),
 * ``holdout``: summed weight of holdout closures,
 * ``P``: the shading position, which the light programs read,
+* ``lambert`` and ``lambert_N`` (only where there are such lobes): the summed colour
+  weight of the unbumped Lambertian lobes that share the first one's normal, and that
+  normal; these lobes are left out of ``direct`` and the backends integrate them
+  against each light with :func:`lambert_estimate` (closed form where the light has
+  one),
 * and the material's other outputs (``alpha``, ``displacement``) unchanged.
 
 The models follow Cycles (Blender 4.x/5.x): Lambert ``albedo/pi * cos``; Oren-Nayar as
@@ -482,10 +487,19 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
     ns = ir.geom("N") if shading_normal is None else shading_normal
     by_class: dict[str, list[Node]] = {k: [] for k in (DIFFUSE, GLOSSY, EMISSIVE,
                                                          TRANSPARENT, HOLDOUT)}
+    lambert: list[Node] = []
+    lambert_n: Node | None = None
     for w, lobe in flatten(closure):
         cls, model = LOBES[lobe.op]
         if cls == SUBSURFACE:
             continue
+        if lobe.op == "bsdf_diffuse" and not _reads_light(lobe, w):
+            n = _arg(lobe, "N")
+            if not is_bumped(n, ns) and (lambert_n is None or n == lambert_n):
+                lambert_n = n
+                color = _arg(lobe, "color")
+                lambert.append(color if w is None else w * color)
+                continue
         with ir.origin_scope(lobe.origin or ir.Origin()):
             if model is not None:
                 value = model(lobe, sh)
@@ -505,12 +519,75 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
         direct = _sum(light_terms) * ir.light_input("radiance") * ir.light_input("visibility")
     else:
         direct = _zero_color()
-    return {
+    out = {
         "direct": direct,
         "emission": _sum(by_class[EMISSIVE]),
         "transparency": _sum(by_class[TRANSPARENT]),
         "holdout": _sum(by_class[HOLDOUT]),
     }
+    if lambert:
+        out[LAMBERT] = _sum(lambert)
+        out[LAMBERT_N] = lambert_n
+    return out
+
+
+#: The lowered outputs of the Lambertian lobes a backend integrates itself.
+LAMBERT, LAMBERT_N = "lambert", "lambert_N"
+
+
+def sampled_direct(lowered: Program) -> Node:
+    """What one light sample reflects off a lowered program, its Lambertian lobes
+    included: ``direct`` plus ``lambert / pi * max(N.L, 0) * diffuse_factor * radiance *
+    visibility`` (the term :func:`lambert_estimate` averages where it has no closed
+    form; the definition the closure tests check against Cycles' models)."""
+    direct = lowered.output("direct")
+    if not lowered.has_output(LAMBERT):
+        return direct
+    cos = ir.maximum(ir.dot(lowered.output(LAMBERT_N), ir.light_input("L")), 0.0)
+    term = lowered.output(LAMBERT) * (cos * INV_PI * ir.light_input("diffuse_factor")) \
+        * ir.light_input("radiance") * ir.light_input("visibility")
+    return direct + term
+
+
+def factor_inputs(program: Program) -> frozenset[str]:
+    """The light factors (``diffuse_factor``, ``specular_factor``) a lowered or dynamic
+    program's light reads: those ``direct`` reads, and the diffuse factor where it has
+    Lambertian lobes (:data:`LAMBERT`, integrated by the backends)."""
+    read = {n.attr("name") for n in program.nodes
+            if n.op == "light" and n.attr("name") in ("diffuse_factor", "specular_factor")}
+    if program.has_output(LAMBERT):
+        read.add("diffuse_factor")
+    return frozenset(read)
+
+
+def _reads_light(lobe: Node, w: Node | None) -> bool:
+    """Whether a lobe's arguments or weight read a light input (no Blender node does:
+    a closure's weight cannot see the light; an IR program could)."""
+    roots = list(lobe.args) + ([w] if w is not None else [])
+    return any(n.op == "light" for n in ir.topo_order(roots))
+
+
+def lambert_estimate(lambert: np.ndarray, E: np.ndarray | None, exact: np.ndarray | None,
+                     sampled: np.ndarray, w_vis: np.ndarray, w_all: np.ndarray,
+                     samples: int) -> np.ndarray:
+    """What the Lambertian lobes of weight ``lambert`` ``(n, 3)`` reflect from one light
+    (numpy; the GLSL kernel's lines are the same arithmetic in the same order).
+
+    Per shading sample, over the light's ``samples``: ``sampled`` is the sum of
+    ``visibility * w_j`` and ``w_vis``/``w_all`` the sums of ``visibility * |w_j|`` and
+    of ``|w_j|`` over all samples, shadowed ones included, with
+    ``w_j = max(N.L_j, 0) * diffuse_factor * radiance_j`` and ``|w| = w.r + w.g + w.b``.
+    Where the light's irradiance ``E`` is ``exact``, the ratio estimator
+    ``E * w_vis / w_all`` (the closed form times the sampled share that is visible:
+    exactly ``E`` when every sample is visible, 0 when none is); elsewhere the plain
+    average ``sampled / samples``.  Times ``lambert / pi``."""
+    avg = sampled / np.float32(samples)
+    if E is not None:
+        use = exact & (w_all > 0.0)
+        with np.errstate(all="ignore"):
+            ratio = E * (w_vis / w_all)[:, None]
+        avg = np.where(use[:, None], ratio, avg)
+    return lambert * np.float32(INV_PI) * avg
 
 
 #: Outputs of :func:`subsurface_terms`, the translucency pass's per-sample inputs.
@@ -538,7 +615,7 @@ def subsurface_terms(program: Program) -> Program | None:
 
 
 #: Outputs of a lowered surface the relighting evaluates (the rest are bake outputs).
-SHADING_OUTPUTS = ("direct", "emission", "P")
+SHADING_OUTPUTS = ("direct", "emission", "P", "lambert", "lambert_N")
 
 
 #: An optional output of a surface program: the normal its nodes see as N when it is

@@ -649,6 +649,16 @@ LIGHT_OUTPUTS: dict[str, str] = {
     "diffuse_factor": FLOAT,
     "specular_factor": FLOAT,
 }
+#: Optional outputs of a light program whose Lambertian irradiance has a closed form:
+#: what the light gives a cosine-weighted receiver with normal ``geom("N")`` at
+#: ``geom("P")``, unshadowed and times its diffuse factor, and whether that value is
+#: exact there (1) or the light must be sampled (0: part of it behind the horizon,
+#: too small for float32).  Read by :func:`compiler.closures.lower_closure`'s
+#: ``lambert`` outputs through the backends' ratio estimator.
+IRRADIANCE_OUTPUTS: dict[str, str] = {
+    "irradiance": COLOR,
+    "irradiance_exact": FLOAT,
+}
 
 
 def geom_type(name: str) -> str:
@@ -1243,8 +1253,10 @@ def surface_program(name: str, surface: Node, alpha: Node | None = None,
 
 def light_program(light_type: str, *, L: Node, radiance: Node, distance: Node,
                   diffuse_factor: Node | None = None,
-                  specular_factor: Node | None = None) -> Program:
-    """A light shader: outputs :data:`LIGHT_OUTPUTS` for one light sample at ``geom('P')``."""
+                  specular_factor: Node | None = None,
+                  irradiance: tuple[Node, Node] | None = None) -> Program:
+    """A light shader: outputs :data:`LIGHT_OUTPUTS` for one light sample at ``geom('P')``,
+    and :data:`IRRADIANCE_OUTPUTS` when ``irradiance`` (value, exact) is given."""
     outs = {
         "L": L,
         "radiance": radiance,
@@ -1252,7 +1264,11 @@ def light_program(light_type: str, *, L: Node, radiance: Node, distance: Node,
         "diffuse_factor": diffuse_factor if diffuse_factor is not None else const(1.0),
         "specular_factor": specular_factor if specular_factor is not None else const(1.0),
     }
-    for k, t in LIGHT_OUTPUTS.items():
+    expected = dict(LIGHT_OUTPUTS)
+    if irradiance is not None:
+        outs["irradiance"], outs["irradiance_exact"] = irradiance
+        expected.update(IRRADIANCE_OUTPUTS)
+    for k, t in expected.items():
         if outs[k].type != t:
             raise IRTypeError(f"light '{light_type}': output {k} must be {t}, "
                               f"got {outs[k].type}")

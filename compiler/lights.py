@@ -143,26 +143,91 @@ def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
     return L, radiance, dist, d2
 
 
+#: Margin, in cosine units, by which a light's extent must clear the horizon of a
+#: Lambertian receiver (or a spot's cone edge) for its closed-form irradiance to be
+#: used: near grazing the two estimators are equal to a few float32 ulps anyway.
+EXACT_MARGIN = 1e-4
+
+#: Smallest side of an area light, over its distance, whose polygon irradiance is used.
+#: The formula sums four edge terms of size ``side/distance`` to a result of size
+#: ``(side/distance)^2``: float32 cancellation is ``~1e-7 distance/side`` relative (3e-6
+#: at this span); farther away the sampled estimate has little variance to remove.
+EXACT_MIN_SPAN = 0.02
+
+
+def _sphere_irradiance(P: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
+    """A point/spot light's unshadowed Lambertian irradiance at ``P`` about ``geom('N')``
+    (before the spot's cone and the diffuse factor), whether it is exact, the unit axis
+    toward the light and the sine^2 of the half angle its extent subtends.
+
+    Both of Blender's shapes present a cone of uniform radiance: the disk facing the
+    point (soft falloff, ``sin^2 = r^2 / (d^2 + r^2)``) and the sphere (``r^2 / d^2``);
+    with the cone wholly above the horizon the irradiance is ``pi Le sin^2 cos``, i.e.
+    ``strength cos / (4 pi (d^2 + r^2))`` and ``strength cos / (4 pi d^2)``, what the
+    samples average to.  Zero radius is one sample and not worth the ratio."""
+    N = ir.geom("N")
+    to_light = _safe_offset(_p("location", VEC3, (0.0, 0.0, 0.0)) - P,
+                            ir.const((0.0, 0.0, 1.0), VEC3))
+    d2 = ir.dot(to_light, to_light)
+    axis = to_light / ir.sqrt(d2)
+    radius = _p("radius", FLOAT, 0.0)
+    r2 = radius * radius
+    soft = ir.gt(_p("soft_falloff", FLOAT, 1.0), 0.5)
+    spread = ir.select(soft, d2 + r2, d2)
+    sin2 = r2 / spread
+    cos_n = ir.dot(axis, N)
+    E = strength * (ir.maximum(cos_n, 0.0) / (4.0 * PI * spread))
+    inside = ir.ge(r2, 0.999999 * d2)  # the sphere's cone is clamped there
+    clear = ir.and_(ir.gt(cos_n, EXACT_MARGIN), ir.gt(cos_n * cos_n, sin2 + EXACT_MARGIN))
+    exact = ir.and_(ir.and_(ir.gt(radius, 0.0), clear),
+                    ir.or_(soft, ir.not_(inside)))
+    return E, exact, axis, sin2
+
+
+def _exact_flag(b: Node) -> Node:
+    return ir.select(b, ir.const(1.0), ir.const(0.0))
+
+
 @lru_cache(maxsize=None)
 def point_light() -> Program:
     """Blender's point light (a sphere of radius ``radius``; a point when it is zero)."""
     P, u = ir.geom("P"), ir.light_sample()
-    L, radiance, d, _ = _sphere(P, u, _strength())
-    return ir.light_program("POINT", L=L, radiance=radiance, distance=d, **_factors())
+    strength = _strength()
+    L, radiance, d, _ = _sphere(P, u, strength)
+    E, exact, _, _ = _sphere_irradiance(P, strength)
+    factors = _factors()
+    return ir.light_program("POINT", L=L, radiance=radiance, distance=d, **factors,
+                            irradiance=(E * factors["diffuse_factor"], _exact_flag(exact)))
 
 
 @lru_cache(maxsize=None)
 def spot_light() -> Program:
     """Blender's spot light: a point light with Cycles' smoothstep cone attenuation."""
     P, u = ir.geom("P"), ir.light_sample()
-    L, radiance, d, _ = _sphere(P, u, _strength())
+    strength = _strength()
+    L, radiance, d, _ = _sphere(P, u, strength)
     direction = _p("direction", VEC3, (0.0, 0.0, -1.0))
     cos_half = ir.cos(0.5 * _p("spot_size", FLOAT, math.radians(45.0)))
     smooth = ir.maximum((1.0 - cos_half) * _p("spot_blend", FLOAT, 0.15), 1e-30)
     t = ir.saturate((ir.dot(-L, direction) - cos_half) / smooth)
     attenuation = t * t * (3.0 - 2.0 * t)
+    # Closed form where every sample's attenuation is the same: the light's cone of
+    # directions from P wholly inside the spot's full-strength core (1) or outside its
+    # cone (0); the blend ring is sampled.  The extremes over the cone of half angle a
+    # around the axis at angle b from the spot direction are cos(b -+ a).
+    E, exact, axis, sin2 = _sphere_irradiance(P, strength)
+    c = ir.dot(-axis, direction)
+    sin_b = ir.sqrt(ir.maximum(1.0 - c * c, 0.0))
+    cos_a = ir.sqrt(ir.maximum(1.0 - sin2, 0.0))
+    sin_a = ir.sqrt(ir.maximum(sin2, 0.0))
+    worst, best = c * cos_a - sin_b * sin_a, c * cos_a + sin_b * sin_a
+    core = ir.gt(worst, cos_half + smooth + EXACT_MARGIN)
+    dark = ir.lt(best, cos_half - EXACT_MARGIN)
+    factors = _factors()
+    E_spot = ir.select(core, E, ir.const((0.0, 0.0, 0.0), COLOR)) * factors["diffuse_factor"]
+    exact_spot = ir.and_(exact, ir.or_(core, dark))
     return ir.light_program("SPOT", L=L, radiance=radiance * attenuation, distance=d,
-                            **_factors())
+                            **factors, irradiance=(E_spot, _exact_flag(exact_spot)))
 
 
 #: Share of the bilinear warp's density kept uniform, relative to the largest corner
@@ -270,8 +335,55 @@ def area_light() -> Program:
     area = size * size_y * ir.select(ellipse, ir.const(PI / 4), ir.const(1.0))
     scale = ir.select(ir.gt(_p("normalize", FLOAT, 1.0), 0.5), ir.const(1.0), area)
     inv_pdf = 1.0 / pdf
-    radiance = _strength() * ((1.0 / PI) * cos_l / t2 * scale * inv_pdf)
-    return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **_factors())
+    strength = _strength()
+    radiance = strength * ((1.0 / PI) * cos_l / t2 * scale * inv_pdf)
+    factors = _factors()
+    E, exact = _rectangle_irradiance(P, location, half_u, half_v, direction, size, size_y,
+                                     ellipse)
+    E = strength * ((1.0 / PI) * scale / area) * E * factors["diffuse_factor"]
+    return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **factors,
+                            irradiance=(E, _exact_flag(exact)))
+
+
+def _rectangle_irradiance(P: Node, location: Node, half_u: Node, half_v: Node,
+                          direction: Node, size: Node, size_y: Node,
+                          ellipse: Node) -> tuple[Node, Node]:
+    """The projected solid angle of a rectangle light about ``geom('N')`` at ``P``
+    (Lambert's polygon formula: ``1/2 sum_i theta_i n_i . N`` over its edges, ``theta_i``
+    the angle an edge subtends and ``n_i`` the unit normal of the plane through P and
+    the edge), so the irradiance is the light's radiance times it, and whether that
+    is exact: the whole rectangle above the receiver's horizon (a convex polygon is when
+    its corners are), the light not edge-on or too far (:data:`EXACT_MIN_SPAN`), not an
+    ellipse.  Behind the one-sided light it is 0, exactly.
+
+    The edge planes' normals come from ``cross(corner - P, edge)`` and the angles from
+    ``atan2``, each accurate to float32 at small angles, where ``acos`` of a dot product
+    is not."""
+    N = ir.geom("N")
+    corners = [location + half_u * su + half_v * sv
+               for su, sv in ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))]
+    edges = [half_u * 2.0, half_v * 2.0, half_u * -2.0, half_v * -2.0]
+    ds = [c - P for c in corners]
+    total = None
+    above = None
+    for i in range(4):
+        d, e, nxt = ds[i], edges[i], ds[(i + 1) % 4]
+        cr = ir.cross(d, e)  # = cross(d, nxt), without the difference of large values
+        s = ir.length(cr)
+        theta = ir.atan2(s, ir.dot(d, nxt))
+        term = ir.select(ir.gt(s, 0.0), theta * (ir.dot(cr, N) / ir.maximum(s, 1e-30)),
+                         ir.const(0.0))
+        total = term if total is None else total + term
+        up = ir.gt(ir.dot(d, N), EXACT_MARGIN * ir.length(d))
+        above = up if above is None else ir.and_(above, up)
+    to_p = P - location
+    front = ir.gt(ir.dot(to_p, direction), 0.0)
+    span = ir.minimum(size, size_y)
+    near = ir.gt(span, EXACT_MIN_SPAN * ir.length(to_p))
+    value = ir.select(front, 0.5 * ir.abs_(total), ir.const(0.0))
+    exact = ir.and_(ir.not_(ellipse),
+                    ir.or_(ir.not_(front), ir.and_(above, near)))
+    return value, exact
 
 
 @lru_cache(maxsize=None)
@@ -283,9 +395,17 @@ def sun_light() -> Program:
     omc = 2.0 * s * s
     axis = -_p("direction", VEC3, (0.0, 0.0, -1.0))
     L = sample_cone(axis, omc, u)
-    radiance = _strength() * (2.0 / (1.0 + ir.cos(half)))
+    strength = _strength()
+    radiance = strength * (2.0 / (1.0 + ir.cos(half)))
+    # A cone of uniform radiance above the horizon gives pi Le sin^2 cos: ``strength cos``.
+    cos_n = ir.dot(axis, ir.geom("N"))
+    sin_h = ir.sin(half)
+    exact = ir.and_(ir.gt(half, 0.0), ir.and_(ir.gt(cos_n, EXACT_MARGIN),
+                                             ir.gt(cos_n * cos_n, sin_h * sin_h + EXACT_MARGIN)))
+    factors = _factors()
+    E = strength * (ir.maximum(cos_n, 0.0) * factors["diffuse_factor"])
     return ir.light_program("SUN", L=L, radiance=radiance, distance=ir.const(1e30),
-                            **_factors())
+                            **factors, irradiance=(E, _exact_flag(exact)))
 
 
 #: Share of a world light's samples spread uniformly over the sphere; the rest are

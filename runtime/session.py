@@ -61,6 +61,7 @@ from lightspeed.compiler.bake.cache_io import load_bake
 from lightspeed.compiler.bake.ifb import LEVELS
 from lightspeed.compiler.bake.shadow_sampling import (DEFAULT_RULE, FULL_RULE, PixelNeighbours,
                                                       adaptable, adaptive_visibility)
+from lightspeed.compiler.closures import factor_inputs
 from lightspeed.compiler.lights import emitted_color, light_instance
 from lightspeed.compiler.scene import LIGHT_TYPES, Light
 
@@ -149,10 +150,7 @@ class Session:
         # Per material, the light factors its shading reads: a factor no material a
         # light reaches reads (no glossy lobe, say) is a component that is identically
         # zero, never shaded nor gathered.
-        self._factor_inputs = [frozenset(
-            nd.attr("name") for nd in mb.dynamic.nodes
-            if nd.op == "light" and nd.attr("name") in FACTOR_PROPS)
-            for mb in self.bake.materials]
+        self._factor_inputs = [factor_inputs(mb.dynamic) for mb in self.bake.materials]
         self.unfrozen: str | None = None
         self._points = bshade.shading_points(self.bake)
         self._shadow_ctx = None

@@ -47,8 +47,9 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
-from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, light_dependent,
-                            light_reads_normal, sample_dependent)
+from ..closures import INV_PI, LAMBERT, LAMBERT_N
+from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, has_irradiance,
+                            light_dependent, light_reads_normal, sample_dependent)
 
 if TYPE_CHECKING:
     from ..passes.split import ChannelLayout
@@ -373,6 +374,9 @@ class GlslModule:
     prepare: str
     shade: str
     emission: str
+    #: Whether the program has the ``lambert`` outputs (``lambert_<m>(s)`` and
+    #: ``lambert_normal_<m>(s)``), which the kernel integrates per light itself.
+    lambert: bool = False
 
     @property
     def lines(self) -> int:
@@ -406,6 +410,7 @@ class GlslLightModule:
     program: Program
     lib_funcs: tuple[str, ...]
     reads_normal: bool = False
+    irradiance: bool = False  # has :attr:`irradiance_function` (ir.IRRADIANCE_OUTPUTS)
 
     @property
     def prep_struct(self) -> str:
@@ -422,6 +427,12 @@ class GlslLightModule:
     def sample_function(self) -> str:
         """``LightSample <name>(prep_struct p, vec3 P, vec3 Ng, vec2 u)``: the rest."""
         return f"{self.function}_sample"
+
+    @property
+    def irradiance_function(self) -> str:
+        """``vec4 <name>(vec3 P, vec3 N, int base)``: the light's closed-form Lambertian
+        irradiance about ``N`` (rgb) and whether it is exact there (w: 1 or 0)."""
+        return f"{self.function}_irradiance"
 
     def pack(self, values: Mapping[str, Any]) -> np.ndarray:
         """This light's parameter floats, defaults where ``values`` lacks a name."""
@@ -467,9 +478,10 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
         raise GlslError(f"unexpected leaf '{n.op}'{_where(n)}")
 
     dep = light_dependent(dynamic)
-    outputs = {k: dynamic.output(k) for k in ("direct", "emission", "P")
+    per_point = ("emission", "P", LAMBERT, LAMBERT_N)
+    outputs = {k: dynamic.output(k) for k in ("direct",) + per_point
                if dynamic.has_output(k)}
-    for k in ("emission", "P"):
+    for k in per_point:
         if k in outputs and outputs[k] in dep:
             raise GlslError(f"output '{k}' of '{dynamic.name}' depends on the light")
     prep = _Emitter(leaf, "p")
@@ -496,7 +508,7 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
         direct_expr = "vec3(0.0)"
     members = [f"    {GLSL_TYPES[a.type]} {f};" for a, f in fields.items()]
     extra = {}
-    for k in ("emission", "P"):
+    for k in per_point:
         if k in outputs:
             extra[k] = f"o_{k}"
             members.append(f"    vec3 o_{k};")
@@ -516,9 +528,13 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
     src.append(f"vec3 emission_{m}({struct} s) {{ return {em}; }}")
     pos = "s.o_P" if "P" in extra else "vec3(0.0)"
     src.append(f"vec3 position_{m}({struct} s) {{ return {pos}; }}")
+    lam = LAMBERT in extra and LAMBERT_N in extra
+    if lam:
+        src.append(f"vec3 lambert_{m}({struct} s) {{ return s.o_{LAMBERT}; }}")
+        src.append(f"vec3 lambert_normal_{m}({struct} s) {{ return s.o_{LAMBERT_N}; }}")
     return GlslModule(m, "\n".join(src) + "\n", tuple(uniforms.values()), layout,
                       tuple(sorted(prep.libs | per.libs)), struct, f"prepare_{m}",
-                      f"shade_{m}", f"emission_{m}")
+                      f"shade_{m}", f"emission_{m}", lam)
 
 
 @lru_cache(maxsize=256)
@@ -557,12 +573,13 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
         raise GlslError(f"unexpected leaf '{n.op}' in light '{light.name}'{_where(n)}")
 
     per_sample = sample_dependent(light)
+    nodes = ir.topo_order([light.output(k) for k in ir.LIGHT_OUTPUTS])
     em = _Emitter(leaf, "l")
-    em.emit(n for n in light.nodes if n not in per_sample)
+    em.emit(n for n in nodes if n not in per_sample)
     prep_lines, em.lines = em.lines, []
-    em.emit(n for n in light.nodes if n in per_sample)
+    em.emit(n for n in nodes if n in per_sample)
     # The prepared values the per-sample code and the outputs read, by their names.
-    reads = [a for n in light.nodes if n in per_sample for a in n.args]
+    reads = [a for n in nodes if n in per_sample for a in n.args]
     reads += [light.output(k) for k in ir.LIGHT_OUTPUTS]
     fields: dict[str, str] = {}
     for a in reads:
@@ -582,8 +599,26 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
            + f"\n    LightSample r;\n{sets}\n    r.visibility = 1.0;\n    return r;\n}}\n"
            f"LightSample {fn}(vec3 P, vec3 Ng, vec2 u, int base) {{\n"
            f"    return {fn}_sample({fn}_prep(P, Ng, base), P, Ng, u);\n}}\n")
+    libs = set(em.libs)
+    irradiance = has_irradiance(light)
+    if irradiance:
+        def irr_leaf(n: Node) -> tuple[str, bool]:
+            if n.op == "geom" and n.attr("name") in ("P", "N"):
+                return n.attr("name"), False
+            if n.op == "geom" or n.op == "light_sample":
+                raise GlslError(f"the irradiance of light '{light.name}' reads "
+                                f"'{ir.node_label(n)}'; it sees only P and N")
+            return leaf(n)
+
+        ie = _Emitter(irr_leaf, "e")
+        roots = [light.output(k) for k in ir.IRRADIANCE_OUTPUTS]
+        ie.emit(ir.topo_order(roots))
+        value, exact = (ie.expr[r] for r in roots)
+        src += (f"vec4 {fn}_irradiance(vec3 P, vec3 N, int base) {{\n"
+                + "\n".join(ie.lines) + f"\n    return vec4({value}, {exact});\n}}\n")
+        libs |= ie.libs
     return GlslLightModule(ltype, fn, src, tuple(params), offset, light,
-                           tuple(sorted(em.libs)), light_reads_normal(light))
+                           tuple(sorted(libs)), light_reads_normal(light), irradiance)
 
 
 # --------------------------------------------------------------------------- kernel
@@ -680,6 +715,7 @@ def build_kernel(surface: GlslModule, lights: Sequence[GlslLightModule], *,
     shadow_decl = ("layout(std430, binding = 3) readonly buffer Shadow { float shadow_data[]; };\n"
                    if shadows else "")
     s = surface
+    loop = _light_loop(s, lights, dispatch, preps, vis, record)
     src = f"""#version 430
 layout(local_size_x = {local_size}) in;
 layout(std430, binding = 0) readonly buffer Channels {{ float ch_data[]; }};
@@ -715,7 +751,33 @@ void main() {{
     vec3 rgb = vec3(0.0);
     int vrow = u_vis_first;
     uint gi = u_use_index != 0 ? index_data[i] : u_first_index + i;  // its light samples
-    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
+{loop}    if (u_emission != 0) rgb += {s.emission}(s);
+    uint o = u_out_offset + i;
+    if (u_use_base != 0) {{
+        rgb = vec3(base_rgb[3u * o], base_rgb[3u * o + 1u], base_rgb[3u * o + 2u]) + u_scale * rgb;
+    }}
+    out_rgb[3u * o] = rgb.x;
+    out_rgb[3u * o + 1u] = rgb.y;
+    out_rgb[3u * o + 2u] = rgb.z;
+}}
+"""
+    return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size,
+                      normals)
+
+
+def _light_loop(s: GlslModule, lights: Sequence[GlslLightModule], dispatch: list[str],
+                preps: str, vis: str, record: int) -> str:
+    """The kernel's loop over lights and their samples (``rgb +=`` each light's light).
+
+    With Lambertian outputs (``s.lambert``) the loop also sums, per light, what the
+    Lambertian lobes get from each sample, ``w = max(N.L, 0) diffuse_factor radiance``:
+    visible (``lam_sum``, and ``w_vis`` of ``|w|``) and, where the light's closed form is
+    exact, every sample's ``|w|`` (``w_all``: shadowed samples then run their light
+    function, though not the lobes); ``closures.lambert_estimate`` says what is made of
+    them.  A point whose samples are all in shadow skips the light, as without."""
+    samples = chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'
+    if not s.lambert:
+        return f"""    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
         int base = l * {record};
         int type = int(light_data[base]);
         int ns = int(light_data[base + 1]);
@@ -728,25 +790,57 @@ void main() {{
             if (vis_j == 0.0) continue;
             vec2 u = ls_sample_u(j, gi);
             LightSample ls;
-{chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'}
+{samples}
             ls.visibility = vis_j;
             acc += {s.shade}(s, ls);
         }}
         vrow += ns;
         rgb += acc / float(ns);
     }}
-    if (u_emission != 0) rgb += {s.emission}(s);
-    uint o = u_out_offset + i;
-    if (u_use_base != 0) {{
-        rgb = vec3(base_rgb[3u * o], base_rgb[3u * o + 1u], base_rgb[3u * o + 2u]) + u_scale * rgb;
-    }}
-    out_rgb[3u * o] = rgb.x;
-    out_rgb[3u * o + 1u] = rgb.y;
-    out_rgb[3u * o + 2u] = rgb.z;
-}}
 """
-    return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size,
-                      normals)
+    closed = [(k, m) for k, m in enumerate(lights) if m.irradiance]
+    irr = "".join(f"        {'if' if i == 0 else 'else if'} (type == {k}) "
+                  f"irr = {m.irradiance_function}(P, lam_n, base + 2);\n"
+                  for i, (k, m) in enumerate(closed))
+    return f"""    vec3 lam_w = lambert_{s.name}(s);
+    vec3 lam_n = lambert_normal_{s.name}(s);
+    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
+        int base = l * {record};
+        int type = int(light_data[base]);
+        int ns = int(light_data[base + 1]);
+        vec3 acc = vec3(0.0);
+        vec3 lam_sum = vec3(0.0);
+        float w_vis = 0.0;
+        float w_all = 0.0;
+        vec4 irr = vec4(0.0);
+{irr}        bool exact = irr.w > 0.5;
+        if (exact) {{
+            bool lit = false;
+            for (int j = 0; j < ns && !lit; ++j) lit = {vis} != 0.0;
+            if (!lit) {{ vrow += ns; continue; }}
+        }}
+        bool prepped = false;
+{preps}        for (int j = 0; j < ns; ++j) {{
+            float vis_j = {vis};
+            if (vis_j == 0.0 && !exact) continue;
+            vec2 u = ls_sample_u(j, gi);
+            LightSample ls;
+{samples}
+            vec3 w = (max(dot(lam_n, ls.L), 0.0) * ls.diffuse_factor) * ls.radiance;
+            float w_sum = w.x + w.y + w.z;
+            w_all += w_sum;
+            if (vis_j == 0.0) continue;
+            lam_sum += vis_j * w;
+            w_vis += vis_j * w_sum;
+            ls.visibility = vis_j;
+            acc += {s.shade}(s, ls);
+        }}
+        vrow += ns;
+        rgb += acc / float(ns);
+        vec3 lam_avg = exact && w_all > 0.0 ? irr.xyz * (w_vis / w_all) : lam_sum / float(ns);
+        rgb += lam_w * {float_literal(INV_PI)} * lam_avg;
+    }}
+"""
 
 
 # --------------------------------------------------------------------------- runner

@@ -27,6 +27,7 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, TUPLE, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY
+from ..closures import LAMBERT, LAMBERT_N, lambert_estimate
 
 #: numpy dtype of each IR type.
 DTYPES: dict[str, Any] = {
@@ -644,7 +645,7 @@ class LightSamples:
                                   f"about the shading normal: pass Ng")
         self.light, self.index, self.n = light, index, len(P)
         self._geom = geom
-        self._names = tuple(light.program.output_names)
+        self._names = tuple(ir.LIGHT_OUTPUTS)
         self._plan = plan = plan_for(light.program, self._names)
         self._per_sample = [i for i, d in enumerate(plan.sample_dep) if d]
         env = Env(n=self.n, geom=geom, params=light.params)
@@ -657,6 +658,41 @@ class LightSamples:
                   light_sample=light_sample_uv(j, self.index))
         values = run_plan(self._plan, self._per_sample, env, self._base.copy())
         return {k: full(values[r], self.n) for k, r in zip(self._names, self._plan.roots)}
+
+
+def has_irradiance(program: Program) -> bool:
+    """Whether a light program gives its Lambertian irradiance in closed form
+    (:data:`ir.IRRADIANCE_OUTPUTS`)."""
+    return all(program.has_output(k) for k in ir.IRRADIANCE_OUTPUTS)
+
+
+def light_irradiance(light: LightInstance, P: np.ndarray,
+                     N: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """A light's unshadowed irradiance ``(n, 3)`` at ``P`` on Lambertian receivers of
+    unit normals ``N`` (times its diffuse factor) and where it is exact ``(n,)`` bool;
+    None when the light has no closed form (the GLSL light module's
+    ``irradiance_function``)."""
+    if not has_irradiance(light.program):
+        return None
+    n = len(P)
+    names = tuple(ir.IRRADIANCE_OUTPUTS)
+    plan = plan_for(light.program, names)
+    env = Env(n=n, geom={"P": P, "N": np.asarray(N, np.float32)}, params=light.params)
+    values = run_plan(plan, plan.reached(list(plan.roots)), env, [_UNSET] * len(plan.nodes))
+    E, exact = (full(values[r], n) for r in plan.roots)
+    return E.astype(np.float32), exact > np.float32(0.5)
+
+
+def _lambert_weight(N: np.ndarray, lo: Mapping[str, np.ndarray]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """One light sample's ``w = max(N.L, 0) * diffuse_factor * radiance`` ``(n, 3)`` and
+    ``w.r + w.g + w.b`` (GLSL's order)."""
+    L = lo["L"]
+    with np.errstate(all="ignore"):
+        c = np.maximum(N[:, 0] * L[:, 0] + N[:, 1] * L[:, 1] + N[:, 2] * L[:, 2],
+                       np.float32(0.0)) * lo["diffuse_factor"]
+        w = (c[:, None] * lo["radiance"]).astype(np.float32)
+        return w, w[:, 0] + w[:, 1] + w[:, 2]
 
 
 def evaluate_light(light: LightInstance, P: np.ndarray, j: int,
@@ -685,7 +721,9 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
     total = np.zeros((n, 3), np.float32)
     lit = program.has_output("direct") and bool(lights)
     emits = include_emission and program.has_output("emission")
-    names = (("direct", "P") if lit else ()) + (("emission",) if emits else ())
+    lambert = lit and program.has_output(LAMBERT)
+    names = ((("direct", "P") if lit else ()) + ((LAMBERT, LAMBERT_N) if lambert else ())
+             + (("emission",) if emits else ()))
     if not names:
         return total
     plan = plan_for(program, names)
@@ -697,6 +735,12 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
         per_light = [i for i in order if plan.light_dep[i]]
         run_plan(plan, base, env, values)
         P = full(run_plan(plan, plan.reached([p_root]), env, values)[p_root], n)
+        if lambert:
+            lam_roots = list(plan.roots[2:4])
+            if any(plan.light_dep[r] for r in lam_roots):
+                raise EvaluationError(f"'{program.name}': its Lambert weight reads the light")
+            run_plan(plan, plan.reached(lam_roots), env, values)
+            lam_w, lam_n = (full(values[r], n).astype(np.float32) for r in lam_roots)
         index = np.arange(n) if env.sample_index is None else np.asarray(env.sample_index)
         if index.shape != (n,):
             raise EvaluationError(f"sample_index has shape {index.shape}, expected ({n},)")
@@ -706,6 +750,11 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
             v = None if vis is None else np.asarray(vis, np.float32)
             acc = np.zeros((n, 3), np.float32)
             samples = LightSamples(light, P, index, normals)
+            if lambert:
+                irr = light_irradiance(light, P, lam_n)
+                lam_sum = np.zeros((n, 3), np.float32)
+                w_vis = np.zeros(n, np.float32)
+                w_all = np.zeros(n, np.float32)
             for j in range(light.samples):
                 lo = samples.at(j)
                 lin = {k: lo[k] for k in ir.LIGHT_INPUTS if k in lo}
@@ -716,10 +765,22 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
                                  values.copy())
                 # A sample in full shadow adds exactly 0 (GLSL skips it), whatever its
                 # lobes are worth (an infinite radiance at a degenerate point).
-                shadowed = lin["visibility"] == 0.0
-                acc = acc + np.where(np.reshape(shadowed, (-1, 1)) if np.ndim(shadowed)
-                                     else shadowed, np.float32(0.0), full(local[direct], n))
+                shadowed = np.broadcast_to(lin["visibility"] == 0.0, (n,))
+                acc = acc + np.where(shadowed[:, None], np.float32(0.0),
+                                     full(local[direct], n))
+                if lambert:
+                    vis_j = np.broadcast_to(np.float32(lin["visibility"]), (n,))
+                    w, wsum = _lambert_weight(lam_n, lo)
+                    w_all = w_all + wsum
+                    with np.errstate(all="ignore"):
+                        lam_sum = lam_sum + np.where(shadowed[:, None], np.float32(0.0),
+                                                     vis_j[:, None] * w)
+                        w_vis = w_vis + np.where(shadowed, np.float32(0.0), vis_j * wsum)
             total = total + acc / np.float32(light.samples)
+            if lambert:
+                E, exact = irr if irr is not None else (None, None)
+                total = total + lambert_estimate(lam_w, E, exact, lam_sum, w_vis, w_all,
+                                                 light.samples)
     if emits:
         em = plan.roots[-1]
         run_plan(plan, plan.reached([em]), env, values)

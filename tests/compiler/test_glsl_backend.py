@@ -430,7 +430,9 @@ def test_light_modules_prepare_what_their_samples_share() -> None:
     sample = area.source.split(f"LightSample {area.sample_function}(")[1].split("\n}\n")[0]
     # The four corners' weights (a square root each) are shared by the samples; what is
     # left per sample is the two warps' roots and the direction's.
-    assert area.source.count("sqrt(") - sample.count("sqrt(") == 4
+    # (The irradiance function, after the sample functions, is not part of the split.)
+    light_fns = area.source.split(f"vec4 {area.irradiance_function}(")[0]
+    assert light_fns.count("sqrt(") - sample.count("sqrt(") == 4
     kernel = glsl.build_kernel(glsl.generate_glsl(compile_material(_principled_like()).dynamic,
                                                   compile_material(_principled_like()).layout,
                                                   "m"), [area])

@@ -32,7 +32,8 @@ def direct(closure: ir.Node, N, V, L, *, radiance=(1.0, 1.0, 1.0), visibility=1.
                         "diffuse_factor": np.full(n, diffuse_factor),
                         "specular_factor": np.full(n, specular_factor)},
                  params=params or {})
-    return nb.evaluate(low, env)["direct"]
+    sampled = low.with_outputs([("direct", closures.sampled_direct(low))])
+    return nb.evaluate(sampled, env)["direct"]
 
 
 def hemisphere(n_theta=256, n_phi=512):
@@ -279,8 +280,9 @@ def test_bump_shadowing_matches_cycles_and_only_bumped_lobes_pay() -> None:
         # The lobe alone, with the geometry normal replaced by the bumped one.
         env_plain = nb.Env(n=k, geom={"N": n, "I": V, "P": np.zeros((k, 3))},
                            light=env.light)
-        plain = nb.evaluate(closures.lower_surface(ir.surface_program("T", flat)),
-                            env_plain)["direct"][:, 0].astype(np.float64)
+        flat_low = closures.lower_surface(ir.surface_program("T", flat))
+        plain = nb.evaluate(flat_low.with_outputs([("direct", closures.sampled_direct(
+            flat_low))]), env_plain)["direct"][:, 0].astype(np.float64)
         want = plain * _cycles_bump_shadowing(ns, n, L, diffuse)
         assert np.allclose(got, want, rtol=2e-5, atol=1e-6), (op, np.abs(got - want).max())
         term = _cycles_bump_shadowing(ns, n, L, diffuse)

@@ -262,7 +262,8 @@ def test_light_programs_validate_and_fold() -> None:
     for build in lights.LIGHT_BUILDERS.values():
         lp = build()
         ir.validate(lp)
-        assert set(lp.output_names) == set(ir.LIGHT_OUTPUTS)
+        assert set(ir.LIGHT_OUTPUTS) <= set(lp.output_names) <= \
+            set(ir.LIGHT_OUTPUTS) | set(ir.IRRADIANCE_OUTPUTS)
         assert compile_light(lp).op_count() <= lp.op_count()
 
 
