@@ -243,6 +243,8 @@ def needed_light_types(scene: SceneSnapshot, background: tuple[float, ...]) -> l
 
 def _shader_variants(result: Any) -> dict[str, Any]:
     from ..backends import glsl
+    from ..backends.numpy_backend import has_irradiance
+    from ..closures import LAMBERT
     from ..lights import light_program_for
 
     out: dict[str, Any] = {}
@@ -255,16 +257,18 @@ def _shader_variants(result: Any) -> dict[str, Any]:
         out[f"kernel:{name}"] = entry(
             m.count > 0, f"shades {m.count} samples against light types "
             f"{', '.join(types) or 'none (emission only)'}" if m.count else "no pixel shows it",
-            glsl_lines=lines, ops=m.dynamic.op_count(), light_types=types)
+            glsl_lines=lines, ops=m.dynamic.op_count(), light_types=types,
+            lambert_per_light=m.dynamic.has_output(LAMBERT))
     for ltype in ("POINT", "SPOT", "AREA", "SUN", "WORLD"):
         present = ltype in types
         users = [lt.name for lt in result.scene.lights if lt.type == ltype]
         why = ("the world lights the scene" if ltype == "WORLD" else
                f"lights {_names(users)}") if present else \
             ("the world is black" if ltype == "WORLD" else f"no {ltype.lower()} light")
-        lines = glsl.generate_light_glsl(light_program_for(ltype)).source.count("\n") + 1 \
-            if present else None
-        out[f"light:{ltype}"] = entry(present, why, glsl_lines=lines)
+        prog = light_program_for(ltype)
+        lines = glsl.generate_light_glsl(prog).source.count("\n") + 1 if present else None
+        out[f"light:{ltype}"] = entry(present, why, glsl_lines=lines,
+                                      closed_form_diffuse=has_irradiance(prog))
     return out
 
 
