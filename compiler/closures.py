@@ -495,7 +495,7 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
             continue
         if lobe.op == "bsdf_diffuse" and not _reads_light(lobe, w):
             n = _arg(lobe, "N")
-            if not is_bumped(n, ns) and (lambert_n is None or n == lambert_n):
+            if lambert_n is None or n == lambert_n:
                 lambert_n = n
                 color = _arg(lobe, "color")
                 lambert.append(color if w is None else w * color)
@@ -528,11 +528,15 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
     if lambert:
         out[LAMBERT] = _sum(lambert)
         out[LAMBERT_N] = lambert_n
+        if is_bumped(lambert_n, ns):
+            out[LAMBERT_SHADOW] = bump_shadowing(lambert_n, ns, sh.L, True)
     return out
 
 
-#: The lowered outputs of the Lambertian lobes a backend integrates itself.
-LAMBERT, LAMBERT_N = "lambert", "lambert_N"
+#: The lowered outputs of the Lambertian lobes a backend integrates itself: their
+#: summed colour weight, their normal, and, for a bumped normal, the per-sample bump
+#: shadowing term (:func:`bump_shadowing`), which multiplies each sample's visibility.
+LAMBERT, LAMBERT_N, LAMBERT_SHADOW = "lambert", "lambert_N", "lambert_shadow"
 
 
 def sampled_direct(lowered: Program) -> Node:
@@ -544,8 +548,11 @@ def sampled_direct(lowered: Program) -> Node:
     if not lowered.has_output(LAMBERT):
         return direct
     cos = ir.maximum(ir.dot(lowered.output(LAMBERT_N), ir.light_input("L")), 0.0)
+    vis = ir.light_input("visibility")
+    if lowered.has_output(LAMBERT_SHADOW):
+        vis = vis * lowered.output(LAMBERT_SHADOW)
     term = lowered.output(LAMBERT) * (cos * INV_PI * ir.light_input("diffuse_factor")) \
-        * ir.light_input("radiance") * ir.light_input("visibility")
+        * ir.light_input("radiance") * vis
     return direct + term
 
 
@@ -574,8 +581,9 @@ def lambert_estimate(lambert: np.ndarray, E: np.ndarray | None, exact: np.ndarra
     (numpy; the GLSL kernel's lines are the same arithmetic in the same order).
 
     Per shading sample, over the light's ``samples``: ``sampled`` is the sum of
-    ``visibility * w_j`` and ``w_vis``/``w_all`` the sums of ``visibility * |w_j|`` and
-    of ``|w_j|`` over all samples, shadowed ones included, with
+    ``f_j * w_j`` and ``w_vis``/``w_all`` the sums of ``f_j * |w_j|`` and of ``|w_j|``
+    over all samples, shadowed ones included, with ``f_j`` the sample's visibility (times
+    the bump shadowing term :data:`LAMBERT_SHADOW` of a bumped normal) and
     ``w_j = max(N.L_j, 0) * diffuse_factor * radiance_j`` and ``|w| = w.r + w.g + w.b``.
     Where the light's irradiance ``E`` is ``exact``, the ratio estimator
     ``E * w_vis / w_all`` (the closed form times the sampled share that is visible:
@@ -615,7 +623,7 @@ def subsurface_terms(program: Program) -> Program | None:
 
 
 #: Outputs of a lowered surface the relighting evaluates (the rest are bake outputs).
-SHADING_OUTPUTS = ("direct", "emission", "P", "lambert", "lambert_N")
+SHADING_OUTPUTS = ("direct", "emission", "P", "lambert", "lambert_N", "lambert_shadow")
 
 
 #: An optional output of a surface program: the normal its nodes see as N when it is

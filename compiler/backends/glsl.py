@@ -47,7 +47,7 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
-from ..closures import INV_PI, LAMBERT, LAMBERT_N
+from ..closures import INV_PI, LAMBERT, LAMBERT_N, LAMBERT_SHADOW
 from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, has_irradiance,
                             light_dependent, light_reads_normal, sample_dependent)
 
@@ -377,6 +377,8 @@ class GlslModule:
     #: Whether the program has the ``lambert`` outputs (``lambert_<m>(s)`` and
     #: ``lambert_normal_<m>(s)``), which the kernel integrates per light itself.
     lambert: bool = False
+    #: Whether they are bumped: ``float lambert_shadow_<m>(s, ls)`` per light sample.
+    lambert_shadow: bool = False
 
     @property
     def lines(self) -> int:
@@ -486,26 +488,30 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
             raise GlslError(f"output '{k}' of '{dynamic.name}' depends on the light")
     prep = _Emitter(leaf, "p")
     prep.emit(n for n in dynamic.nodes if n not in dep)
-    per = _Emitter(leaf, "t")
-    direct = outputs.get("direct")
-    if direct is not None:
-        # Values computed in prepare reach the per-light code through the struct.
-        fields: dict[Node, str] = {}
-        for n in ir.topo_order([direct]):
+    # Per light sample: ``direct`` and, for bumped Lambertian lobes, their shadowing.
+    per_sample = [k for k in ("direct", LAMBERT_SHADOW) if dynamic.has_output(k)]
+    # Values computed in prepare reach the per-sample code through the struct.
+    fields: dict[Node, str] = {}
+    for k in per_sample:
+        root = dynamic.output(k)
+        for n in ir.topo_order([root]):
             if n in dep:
                 for a in n.args:
                     if a not in dep and a not in fields and a.op != "const" \
                             and not prep.expr[a].startswith("u_"):
                         fields[a] = f"f{len(fields)}"
-        if direct not in dep and direct.op != "const":
-            fields[direct] = f"f{len(fields)}"
+        if root not in dep and root.op != "const" and root not in fields:
+            fields[root] = f"f{len(fields)}"
+    per_libs: set[str] = set()
+    per_src: dict[str, tuple[list[str], str]] = {}
+    for k in per_sample:
+        root = dynamic.output(k)
+        per = _Emitter(leaf, "t")
         per.expr.update({a: f"s.{f}" for a, f in fields.items()})
-        per.emit(n for n in ir.topo_order([direct])
-                 if n in dep or n.op in ("const", "param"))
-        direct_expr = per.expr[direct]
-    else:
-        fields = {}
-        direct_expr = "vec3(0.0)"
+        per.emit(n for n in ir.topo_order([root]) if n in dep or n.op in ("const", "param"))
+        per_src[k] = (per.lines, per.expr[root])
+        per_libs |= per.libs
+    direct_lines, direct_expr = per_src.get("direct", ([], "vec3(0.0)"))
     members = [f"    {GLSL_TYPES[a.type]} {f};" for a, f in fields.items()]
     extra = {}
     for k in per_point:
@@ -522,8 +528,12 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
     src.append(f"struct {struct} {{\n" + "\n".join(members) + "\n};")
     src.append(f"{struct} prepare_{m}(uint i) {{\n" + "\n".join(prep.lines)
                + f"\n    {struct} s;\n" + "\n".join(assigns) + "\n    return s;\n}")
-    src.append(f"vec3 shade_{m}({struct} s, LightSample ls) {{\n" + "\n".join(per.lines)
+    src.append(f"vec3 shade_{m}({struct} s, LightSample ls) {{\n" + "\n".join(direct_lines)
                + f"\n    return {direct_expr};\n}}")
+    if LAMBERT_SHADOW in per_src:
+        lines, expr = per_src[LAMBERT_SHADOW]
+        src.append(f"float lambert_shadow_{m}({struct} s, LightSample ls) {{\n"
+                   + "\n".join(lines) + f"\n    return {expr};\n}}")
     em = "s.o_emission" if "emission" in extra else "vec3(0.0)"
     src.append(f"vec3 emission_{m}({struct} s) {{ return {em}; }}")
     pos = "s.o_P" if "P" in extra else "vec3(0.0)"
@@ -533,8 +543,8 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
         src.append(f"vec3 lambert_{m}({struct} s) {{ return s.o_{LAMBERT}; }}")
         src.append(f"vec3 lambert_normal_{m}({struct} s) {{ return s.o_{LAMBERT_N}; }}")
     return GlslModule(m, "\n".join(src) + "\n", tuple(uniforms.values()), layout,
-                      tuple(sorted(prep.libs | per.libs)), struct, f"prepare_{m}",
-                      f"shade_{m}", f"emission_{m}", lam)
+                      tuple(sorted(prep.libs | per_libs)), struct, f"prepare_{m}",
+                      f"shade_{m}", f"emission_{m}", lam, LAMBERT_SHADOW in per_src)
 
 
 @lru_cache(maxsize=256)
@@ -830,9 +840,10 @@ def _light_loop(s: GlslModule, lights: Sequence[GlslLightModule], dispatch: list
             float w_sum = w.x + w.y + w.z;
             w_all += w_sum;
             if (vis_j == 0.0) continue;
-            lam_sum += vis_j * w;
-            w_vis += vis_j * w_sum;
             ls.visibility = vis_j;
+            float f = {f"vis_j * lambert_shadow_{s.name}(s, ls)" if s.lambert_shadow else "vis_j"};
+            lam_sum += f * w;
+            w_vis += f * w_sum;
             acc += {s.shade}(s, ls);
         }}
         vrow += ns;

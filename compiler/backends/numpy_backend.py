@@ -27,7 +27,7 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, TUPLE, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY
-from ..closures import LAMBERT, LAMBERT_N, lambert_estimate
+from ..closures import LAMBERT, LAMBERT_N, LAMBERT_SHADOW, lambert_estimate
 
 #: numpy dtype of each IR type.
 DTYPES: dict[str, Any] = {
@@ -722,15 +722,17 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
     lit = program.has_output("direct") and bool(lights)
     emits = include_emission and program.has_output("emission")
     lambert = lit and program.has_output(LAMBERT)
+    bumped = lambert and program.has_output(LAMBERT_SHADOW)
     names = ((("direct", "P") if lit else ()) + ((LAMBERT, LAMBERT_N) if lambert else ())
-             + (("emission",) if emits else ()))
+             + ((LAMBERT_SHADOW,) if bumped else ()) + (("emission",) if emits else ()))
     if not names:
         return total
     plan = plan_for(program, names)
     values = [_UNSET] * len(plan.nodes)
     if lit:
         direct, p_root = plan.roots[0], plan.roots[1]
-        order = plan.reached([direct])
+        shadow_root = plan.roots[4] if bumped else None
+        order = plan.reached([direct] + ([shadow_root] if bumped else []))
         base = [i for i in order if not plan.light_dep[i]]
         per_light = [i for i in order if plan.light_dep[i]]
         run_plan(plan, base, env, values)
@@ -770,6 +772,8 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
                                      full(local[direct], n))
                 if lambert:
                     vis_j = np.broadcast_to(np.float32(lin["visibility"]), (n,))
+                    if bumped:
+                        vis_j = (vis_j * full(local[shadow_root], n)).astype(np.float32)
                     w, wsum = _lambert_weight(lam_n, lo)
                     w_all = w_all + wsum
                     with np.errstate(all="ignore"):

@@ -273,6 +273,7 @@ def test_bump_shadowing_matches_cycles_and_only_bumped_lobes_pay() -> None:
                 if diffuse else ir.bsdf_ggx(color=ir.const((1.0, 1.0, 1.0), ir.COLOR),
                                             N=N_GEOM, alpha_x=ir.const(0.3)))
         low = closures.lower_surface(ir.surface_program("T", lobe))
+        low = low.with_outputs([("direct", closures.sampled_direct(low))])
         env = nb.Env(n=k, geom={"N": ns, "I": V, "P": n - ns},
                      light={"L": L, "radiance": np.ones((k, 3)), "visibility": np.ones(k),
                             "diffuse_factor": np.ones(k), "specular_factor": np.ones(k)})

@@ -223,3 +223,38 @@ def test_a_material_without_lambertian_lobes_keeps_the_plain_kernel() -> None:
                                [glsl.generate_light_glsl(lights.area_light())])
     assert "lam_w" not in kernel.source and "irradiance(" not in kernel.source.split(
         "void main")[1]
+
+
+def _bumped_material() -> ir.Program:
+    with ir.origin_scope("Bumpy", "BSDF"):
+        # A bump-like normal: N tilted by a texture-like function of P.
+        tilt = ir.vec3(0.3 * ir.sin(7.0 * ir.component(ir.geom("P"), 0)),
+                       0.3 * ir.cos(5.0 * ir.component(ir.geom("P"), 1)), ir.const(0.0))
+        n = ir.normalize(ir.geom("N") + tilt)
+        base = ir.param("Bumpy.BSDF.Base Color", COLOR, (0.7, 0.6, 0.5))
+        surf = ir.closure_add(ir.bsdf_diffuse(base, n),
+                              ir.bsdf_ggx(ir.color(1, 1, 1), n, ir.const(0.3)))
+    return ir.surface_program("Bumpy", surf)
+
+
+def test_a_bumped_lambertian_keeps_its_shadowing_term_per_sample(gl_ctx) -> None:
+    """A bumped Lambertian lobe is integrated per light with the bump shadowing term as
+    part of each sample's visibility: numpy equals the per-sample definition where the
+    light has no closed form, and GL equals numpy everywhere."""
+    low = closures.lower_surface(_bumped_material())
+    assert low.has_output("lambert_shadow")
+    n = 500
+    geom = _floor(n, 8)
+    world = nb.LightInstance(lights.world_light(), {"color": (0.3, 0.3, 0.3)}, 8, "World")
+    got = nb.shade(low, nb.Env(n=n, geom=geom), [world], normals=geom["N"])
+    sampled = low.with_outputs([("direct", closures.sampled_direct(low)), ("P", ir.geom("P"))])
+    want = nb.shade(sampled, nb.Env(n=n, geom=geom), [world], normals=geom["N"])
+    np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-6)
+    cm = compile_material(_bumped_material(), ["Bumpy.BSDF.Base Color"])
+    lts = _instances()
+    rng = np.random.default_rng(9)
+    vis = [(rng.random((n, li.samples)) < 0.7).astype(np.float32) for li in lts]
+    ref = nb.shade(cm.lowered, nb.Env(n=n, geom=geom), lts, vis, normals=geom["N"])
+    gl = run_kernel(gl_ctx, cm.dynamic, cm.layout, cm.bake(nb.Env(n=n, geom=geom)), n, lts,
+                    visibility=vis, normals=geom["N"])
+    np.testing.assert_allclose(gl, ref, rtol=1e-4, atol=1e-4 * float(np.abs(ref).max()))
