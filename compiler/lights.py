@@ -220,7 +220,9 @@ def spot_light() -> Program:
     sin_b = ir.sqrt(ir.maximum(1.0 - c * c, 0.0))
     cos_a = ir.sqrt(ir.maximum(1.0 - sin2, 0.0))
     sin_a = ir.sqrt(ir.maximum(sin2, 0.0))
-    worst, best = c * cos_a - sin_b * sin_a, c * cos_a + sin_b * sin_a
+    worst = c * cos_a - sin_b * sin_a
+    # Within a of the spot's axis (b < a) some sample looks straight down it.
+    best = ir.select(ir.gt(c, cos_a), ir.const(1.0), c * cos_a + sin_b * sin_a)
     core = ir.gt(worst, cos_half + smooth + EXACT_MARGIN)
     dark = ir.lt(best, cos_half - EXACT_MARGIN)
     factors = _factors()

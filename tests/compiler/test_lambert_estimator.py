@@ -258,3 +258,22 @@ def test_a_bumped_lambertian_keeps_its_shadowing_term_per_sample(gl_ctx) -> None
     gl = run_kernel(gl_ctx, cm.dynamic, cm.layout, cm.bake(nb.Env(n=n, geom=geom)), n, lts,
                     visibility=vis, normals=geom["N"])
     np.testing.assert_allclose(gl, ref, rtol=1e-4, atol=1e-4 * float(np.abs(ref).max()))
+
+
+def test_a_spot_close_over_the_receiver_is_not_taken_for_dark() -> None:
+    """Under a big spot with a narrow cone, receivers whose view of the light contains
+    the spot's axis see part of its core: exact only where the samples agree."""
+    rng = np.random.default_rng(10)
+    n = 300
+    P = np.column_stack([rng.uniform(-0.6, 0.6, n), rng.uniform(-0.6, 0.6, n),
+                         np.zeros(n)]).astype(np.float32)
+    N = np.tile(np.float32([0, 0, 1]), (n, 1))
+    params = {"location": (0.0, 0.0, 0.8), "radius": 0.5, "direction": (0.0, 0.0, -1.0),
+              "spot_size": 0.25, "spot_blend": 0.2, "energy": 50.0}
+    k = 1024
+    li = nb.LightInstance(lights.spot_light(), params, k)
+    E, exact = nb.light_irradiance(li, P, N)
+    samples = nb.LightSamples(li, P, np.arange(n), N)
+    mean = sum(nb._lambert_weight(N, samples.at(j))[0] for j in range(k)) / k
+    assert exact.any()
+    np.testing.assert_allclose(E[exact], mean[exact], rtol=0.01, atol=1e-4 * mean.max())
