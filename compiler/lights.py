@@ -347,44 +347,65 @@ def area_light() -> Program:
                             irradiance=(E, _exact_flag(exact)))
 
 
+def _edge_term(a: Node, b: Node, cr: Node, N: Node) -> Node:
+    """One edge's ``theta n . N`` in Lambert's polygon formula, for the edge from ``a``
+    to ``b`` (relative to the shading point) with ``cr = cross(a, b)``; 0 for a
+    degenerate edge."""
+    s = ir.length(cr)
+    theta = ir.atan2(s, ir.dot(a, b))
+    return ir.select(ir.gt(s, 0.0), theta * (ir.dot(cr, N) / ir.maximum(s, 1e-30)),
+                     ir.const(0.0))
+
+
 def _rectangle_irradiance(P: Node, location: Node, half_u: Node, half_v: Node,
                           direction: Node, size: Node, size_y: Node,
                           ellipse: Node) -> tuple[Node, Node]:
     """The projected solid angle of a rectangle light about ``geom('N')`` at ``P``
-    (Lambert's polygon formula: ``1/2 sum_i theta_i n_i . N`` over its edges, ``theta_i``
-    the angle an edge subtends and ``n_i`` the unit normal of the plane through P and
-    the edge), so the irradiance is the light's radiance times it, and whether that
-    is exact: the whole rectangle above the receiver's horizon (a convex polygon is when
-    its corners are), the light not edge-on or too far (:data:`EXACT_MIN_SPAN`), not an
-    ellipse.  Behind the one-sided light it is 0, exactly.
+    (Lambert's polygon formula: ``1/2 sum_i theta_i n_i . N`` over the edges of the part
+    of the light above the receiver's horizon, ``theta_i`` the angle an edge subtends and
+    ``n_i`` the unit normal of the plane through P and the edge), so the irradiance is
+    the light's radiance times it, and whether that is exact: the light not edge-on or
+    too far (:data:`EXACT_MIN_SPAN`), not an ellipse.  Behind the one-sided light it is
+    0, exactly.
 
-    The edge planes' normals come from ``cross(corner - P, edge)`` and the angles from
-    ``atan2``, each accurate to float32 at small angles, where ``acos`` of a dot product
-    is not."""
+    The horizon clips the rectangle (Sutherland-Hodgman, branchless): each edge keeps
+    its part above the plane, and the segment of the horizon between the point where the
+    boundary leaves it and where it comes back closes the polygon.  The edge planes'
+    normals come from ``cross(corner - P, edge)`` and the angles from ``atan2``, each
+    accurate to float32 at small angles, where ``acos`` of a dot product is not."""
     N = ir.geom("N")
     corners = [location + half_u * su + half_v * sv
                for su, sv in ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))]
     edges = [half_u * 2.0, half_v * 2.0, half_u * -2.0, half_v * -2.0]
     ds = [c - P for c in corners]
+    hs = [ir.dot(d, N) for d in ds]
+    up = [ir.gt(h, 0.0) for h in hs]
+    zero = ir.const((0.0, 0.0, 0.0), VEC3)
     total = None
-    above = None
+    leave, enter = zero, zero
     for i in range(4):
-        d, e, nxt = ds[i], edges[i], ds[(i + 1) % 4]
-        cr = ir.cross(d, e)  # = cross(d, nxt), without the difference of large values
-        s = ir.length(cr)
-        theta = ir.atan2(s, ir.dot(d, nxt))
-        term = ir.select(ir.gt(s, 0.0), theta * (ir.dot(cr, N) / ir.maximum(s, 1e-30)),
+        k = (i + 1) % 4
+        d, e = ds[i], edges[i]
+        crosses = ir.or_(ir.and_(up[i], ir.not_(up[k])), ir.and_(ir.not_(up[i]), up[k]))
+        t = ir.select(crosses, hs[i] / ir.select(crosses, hs[i] - hs[k], ir.const(1.0)),
+                      ir.const(0.0))
+        t0 = ir.select(up[i], ir.const(0.0), t)
+        t1 = ir.select(up[k], ir.const(1.0), t)
+        a = d + e * t0
+        b = d + e * t1
+        # cross(a, b) = (t1 - t0) cross(a, e): no difference of large values.
+        term = ir.select(ir.or_(up[i], up[k]), _edge_term(a, b, ir.cross(a, e) * (t1 - t0), N),
                          ir.const(0.0))
         total = term if total is None else total + term
-        up = ir.gt(ir.dot(d, N), EXACT_MARGIN * ir.length(d))
-        above = up if above is None else ir.and_(above, up)
+        leave = ir.select(ir.and_(up[i], ir.not_(up[k])), a + e * (t - t0), leave)
+        enter = ir.select(ir.and_(ir.not_(up[i]), up[k]), a, enter)
+    total = total + _edge_term(leave, enter, ir.cross(leave, enter), N)
     to_p = P - location
     front = ir.gt(ir.dot(to_p, direction), 0.0)
     span = ir.minimum(size, size_y)
     near = ir.gt(span, EXACT_MIN_SPAN * ir.length(to_p))
     value = ir.select(front, 0.5 * ir.abs_(total), ir.const(0.0))
-    exact = ir.and_(ir.not_(ellipse),
-                    ir.or_(ir.not_(front), ir.and_(above, near)))
+    exact = ir.and_(ir.not_(ellipse), ir.or_(ir.not_(front), near))
     return value, exact
 
 

@@ -56,14 +56,14 @@ def test_rectangle_irradiance_is_lamberts_polygon_formula_where_it_says_exact() 
     li = nb.LightInstance(lights.area_light(), RECT, 16)
     E, exact = nb.light_irradiance(li, P, N)
     want = _rect_quadrature(RECT, P, N)
-    assert exact.sum() > n // 3 and (~exact).sum() > 3
-    np.testing.assert_allclose(E[exact, 0], want[exact], rtol=2e-4)
-    # Not exact exactly where part of the light is behind the receiver's horizon.
+    # Exact everywhere, the receivers that see part of the light behind their horizon
+    # (clipped) included.
     corners = [np.asarray(RECT["location"]) + su * 0.75 * np.array([1, 0, 0])
                + sv * 0.3 * np.array([0, 1, 0]) for su in (-1, 1) for sv in (-1, 1)]
     heights = np.array([((c - P) * N).sum(1) for c in corners])
-    assert np.all(exact[np.all(heights > 1e-3, axis=0)])
-    assert not np.any(exact[np.any(heights < -1e-3, axis=0)])
+    clipped = np.any(heights < 0, axis=0) & np.any(heights > 0, axis=0)
+    assert exact.all() and clipped.sum() > 5 and np.all(heights < 0, axis=0).sum() > 0
+    np.testing.assert_allclose(E[:, 0], want, rtol=2e-4, atol=1e-6 * want.max())
     # Behind the one-sided light: exactly 0, exactly known; an ellipse has no closed form.
     back = np.array([[0.0, 0.0, 3.0]], np.float32)
     E_b, ex_b = nb.light_irradiance(li, back, np.array([[0.0, 0.0, 1.0]], np.float32))
