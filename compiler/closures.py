@@ -15,10 +15,10 @@ outputs
 * ``holdout``: summed weight of holdout closures,
 * ``P``: the shading position, which the light programs read,
 * ``lambert`` and ``lambert_N`` (only where there are such lobes): the summed colour
-  weight of the unbumped Lambertian lobes that share the first one's normal, and that
-  normal; these lobes are left out of ``direct`` and the backends integrate them
-  against each light with :func:`lambert_estimate` (closed form where the light has
-  one),
+  weight of the Lambertian lobes that share the first one's normal, and that normal
+  (``lambert_shadow``, per light sample, when it is bumped); these lobes are left out
+  of ``direct`` and the backends integrate them against each light with
+  :func:`lambert_estimate` (closed form where the light has one),
 * and the material's other outputs (``alpha``, ``displacement``) unchanged.
 
 The models follow Cycles (Blender 4.x/5.x): Lambert ``albedo/pi * cos``; Oren-Nayar as

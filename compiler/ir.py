@@ -652,8 +652,8 @@ LIGHT_OUTPUTS: dict[str, str] = {
 #: Optional outputs of a light program whose Lambertian irradiance has a closed form:
 #: what the light gives a cosine-weighted receiver with normal ``geom("N")`` at
 #: ``geom("P")``, unshadowed and times its diffuse factor, and whether that value is
-#: exact there (1) or the light must be sampled (0: part of it behind the horizon,
-#: too small for float32).  Read by :func:`compiler.closures.lower_closure`'s
+#: exact there (1) or the light must be sampled (0: a sphere or cone partly behind
+#: the horizon, a spot's blend ring, a rectangle too small for float32).  Read by :func:`compiler.closures.lower_closure`'s
 #: ``lambert`` outputs through the backends' ratio estimator.
 IRRADIANCE_OUTPUTS: dict[str, str] = {
     "irradiance": COLOR,

@@ -397,8 +397,9 @@ def _rectangle_irradiance(P: Node, location: Node, half_u: Node, half_v: Node,
         term = ir.select(ir.or_(up[i], up[k]), _edge_term(a, b, ir.cross(a, e) * (t1 - t0), N),
                          ir.const(0.0))
         total = term if total is None else total + term
-        leave = ir.select(ir.and_(up[i], ir.not_(up[k])), a + e * (t - t0), leave)
-        enter = ir.select(ir.and_(ir.not_(up[i]), up[k]), a, enter)
+        x = d + e * t  # where the edge crosses the horizon (when it does)
+        leave = ir.select(ir.and_(up[i], ir.not_(up[k])), x, leave)
+        enter = ir.select(ir.and_(ir.not_(up[i]), up[k]), x, enter)
     total = total + _edge_term(leave, enter, ir.cross(leave, enter), N)
     to_p = P - location
     front = ir.gt(ir.dot(to_p, direction), 0.0)

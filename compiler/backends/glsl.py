@@ -779,78 +779,63 @@ def _light_loop(s: GlslModule, lights: Sequence[GlslLightModule], dispatch: list
                 preps: str, vis: str, record: int) -> str:
     """The kernel's loop over lights and their samples (``rgb +=`` each light's light).
 
-    With Lambertian outputs (``s.lambert``) the loop also sums, per light, what the
-    Lambertian lobes get from each sample, ``w = max(N.L, 0) diffuse_factor radiance``:
-    visible (``lam_sum``, and ``w_vis`` of ``|w|``) and, where the light's closed form is
-    exact, every sample's ``|w|`` (``w_all``: shadowed samples then run their light
-    function, though not the lobes); ``closures.lambert_estimate`` says what is made of
-    them.  A point whose samples are all in shadow skips the light, as without."""
-    samples = chr(10).join(dispatch) if dispatch else '                ls.L = vec3(0.0);'
-    if not s.lambert:
-        return f"""    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
-        int base = l * {record};
-        int type = int(light_data[base]);
-        int ns = int(light_data[base + 1]);
-        vec3 acc = vec3(0.0);
-        bool prepped = false;
-{preps}        for (int j = 0; j < ns; ++j) {{
-            float vis_j = {vis};
-            // A sample in full shadow adds 0 (numpy: 0 x a finite value): skip its light
-            // function and lobes (shadowed regions, light-linking non-receivers).
-            if (vis_j == 0.0) continue;
-            vec2 u = ls_sample_u(j, gi);
-            LightSample ls;
-{samples}
-            ls.visibility = vis_j;
-            acc += {s.shade}(s, ls);
-        }}
-        vrow += ns;
-        rgb += acc / float(ns);
-    }}
-"""
-    closed = [(k, m) for k, m in enumerate(lights) if m.irradiance]
+    A sample in full shadow adds 0 (numpy: 0 x a finite value): its light function and
+    lobes are skipped (shadowed regions, light-linking non-receivers).  With Lambertian
+    outputs (``s.lambert``) the loop also sums, per light, what the Lambertian lobes get
+    from each sample, ``w = max(N.L, 0) diffuse_factor radiance``: visible (``lam_sum``,
+    and ``w_vis`` of ``|w|``) and, where the light's closed form is exact, every
+    sample's ``|w|`` (``w_all``: shadowed samples then run their light function, though
+    not the lobes); ``closures.lambert_estimate`` says what is made of them.  A point
+    whose samples are all in shadow skips the light before its closed form."""
+    samples = "\n".join(dispatch) if dispatch else "                ls.L = vec3(0.0);"
+    lam = s.lambert
+    closed = [(k, m) for k, m in enumerate(lights) if m.irradiance] if lam else []
     irr = "".join(f"        {'if' if i == 0 else 'else if'} (type == {k}) "
                   f"irr = {m.irradiance_function}(P, lam_n, base + 2);\n"
                   for i, (k, m) in enumerate(closed))
-    return f"""    vec3 lam_w = lambert_{s.name}(s);
-    vec3 lam_n = lambert_normal_{s.name}(s);
-    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
+    f = f"vis_j * lambert_shadow_{s.name}(s, ls)" if s.lambert_shadow else "vis_j"
+    head = (f"    vec3 lam_w = lambert_{s.name}(s);\n"
+            f"    vec3 lam_n = lambert_normal_{s.name}(s);\n") if lam else ""
+    per_light = f"""        vec3 lam_sum = vec3(0.0);
+        float w_vis = 0.0;
+        float w_all = 0.0;
+        bool lit = false;
+        for (int j = 0; j < ns && !lit; ++j) lit = {vis} != 0.0;
+        if (!lit) {{ vrow += ns; continue; }}
+        vec4 irr = vec4(0.0);
+{irr}        bool exact = irr.w > 0.5;
+""" if lam else ""
+    skip = "vis_j == 0.0 && !exact" if lam else "vis_j == 0.0"
+    weigh = f"""            vec3 w = (max(dot(lam_n, ls.L), 0.0) * ls.diffuse_factor) * ls.radiance;
+            float w_sum = w.x + w.y + w.z;
+            w_all += w_sum;
+            if (vis_j == 0.0) continue;
+""" if lam else ""
+    gather = f"""            float f = {f};
+            lam_sum += f * w;
+            w_vis += f * w_sum;
+""" if lam else ""
+    close = f"""        vec3 lam_avg = exact && w_all > 0.0 ? irr.xyz * (w_vis / w_all) : lam_sum / float(ns);
+        rgb += lam_w * {float_literal(INV_PI)} * lam_avg;
+""" if lam else ""
+    return f"""{head}    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
         int base = l * {record};
         int type = int(light_data[base]);
         int ns = int(light_data[base + 1]);
         vec3 acc = vec3(0.0);
-        vec3 lam_sum = vec3(0.0);
-        float w_vis = 0.0;
-        float w_all = 0.0;
-        vec4 irr = vec4(0.0);
-{irr}        bool exact = irr.w > 0.5;
-        if (exact) {{
-            bool lit = false;
-            for (int j = 0; j < ns && !lit; ++j) lit = {vis} != 0.0;
-            if (!lit) {{ vrow += ns; continue; }}
-        }}
-        bool prepped = false;
+{per_light}        bool prepped = false;
 {preps}        for (int j = 0; j < ns; ++j) {{
             float vis_j = {vis};
-            if (vis_j == 0.0 && !exact) continue;
+            if ({skip}) continue;
             vec2 u = ls_sample_u(j, gi);
             LightSample ls;
 {samples}
-            vec3 w = (max(dot(lam_n, ls.L), 0.0) * ls.diffuse_factor) * ls.radiance;
-            float w_sum = w.x + w.y + w.z;
-            w_all += w_sum;
-            if (vis_j == 0.0) continue;
-            ls.visibility = vis_j;
-            float f = {f"vis_j * lambert_shadow_{s.name}(s, ls)" if s.lambert_shadow else "vis_j"};
-            lam_sum += f * w;
-            w_vis += f * w_sum;
-            acc += {s.shade}(s, ls);
+{weigh}            ls.visibility = vis_j;
+{gather}            acc += {s.shade}(s, ls);
         }}
         vrow += ns;
         rgb += acc / float(ns);
-        vec3 lam_avg = exact && w_all > 0.0 ? irr.xyz * (w_vis / w_all) : lam_sum / float(ns);
-        rgb += lam_w * {float_literal(INV_PI)} * lam_avg;
-    }}
+{close}    }}
 """
 
 
