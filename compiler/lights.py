@@ -342,7 +342,12 @@ def area_light() -> Program:
     factors = _factors()
     E, exact = _rectangle_irradiance(P, location, half_u, half_v, direction, size, size_y,
                                      ellipse)
-    E = strength * ((1.0 / PI) * scale / area) * E * factors["diffuse_factor"]
+    # Radiance is strength / (pi area) when normalized: a zero-area light has none to
+    # speak of, and where it is "exact" (behind it) the projected solid angle is 0.
+    per_area = ir.select(ir.gt(_p("normalize", FLOAT, 1.0), 0.5),
+                         1.0 / ir.maximum(area, 1e-30), ir.const(1.0))
+    E = ir.select(exact, strength * ((1.0 / PI) * per_area) * E * factors["diffuse_factor"],
+                  ir.const((0.0, 0.0, 0.0), COLOR))
     return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **factors,
                             irradiance=(E, _exact_flag(exact)))
 

@@ -277,3 +277,38 @@ def test_a_spot_close_over_the_receiver_is_not_taken_for_dark() -> None:
     mean = sum(nb._lambert_weight(N, samples.at(j))[0] for j in range(k)) / k
     assert exact.any()
     np.testing.assert_allclose(E[exact], mean[exact], rtol=0.01, atol=1e-4 * mean.max())
+
+
+DEGENERATE = [
+    ("area", {**RECT, "size": 0.0}), ("area", {**RECT, "size_y": 0.0}),
+    ("area", {**RECT, "size": 0.0, "size_y": 0.0, "normalize": 0.0}),
+    ("area", {**RECT, "size": 0.0, "ellipse": 1.0}),
+    ("point", {"location": (0.3, 0.2, 1.0), "radius": 0.0, "energy": 40.0}),
+    ("spot", {"location": (0.0, 0.0, 1.5), "radius": 0.0, "direction": (0.0, 0.0, -1.0),
+              "spot_size": 0.0, "spot_blend": 0.0, "energy": 60.0}),
+    ("sun", {"direction": (0.2, 0.3, -0.93), "angle": 0.0, "energy": 2.0}),
+]
+
+
+@pytest.mark.parametrize("kind,params", DEGENERATE,
+                         ids=["line_u", "line_v", "dot", "flat_ellipse", "point0", "spot0",
+                              "sun0"])
+def test_degenerate_lights_give_finite_closed_forms_in_both_backends(gl_ctx, kind, params):
+    """Zero-size lights (a stress run drew a 0 x 1 m rectangle: 1/area made the
+    closed form inf * 0 behind it) stay finite, in numpy and GL alike, above and
+    below the light."""
+    program = {"area": lights.area_light, "point": lights.point_light,
+               "spot": lights.spot_light, "sun": lights.sun_light}[kind]()
+    n = 200
+    geom = _floor(n, 11)
+    geom["P"][n // 2:, 2] = 3.0  # above the area light: behind it
+    li = nb.LightInstance(program, params, 8, "L")
+    E, exact = nb.light_irradiance(li, geom["P"], geom["N"])
+    assert np.isfinite(E).all()
+    cm = compile_material(_lambert_material(), ["Mat.BSDF.Base Color"])
+    ref = nb.shade(cm.lowered, nb.Env(n=n, geom=geom), [li], normals=geom["N"])
+    got = run_kernel(gl_ctx, cm.dynamic, cm.layout, cm.bake(nb.Env(n=n, geom=geom)), n, [li],
+                     normals=geom["N"])
+    assert np.isfinite(ref).all() and np.isfinite(got).all()
+    np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4 * max(float(np.abs(ref).max()),
+                                                                     1e-6))
