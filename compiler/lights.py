@@ -465,7 +465,9 @@ def world_light() -> Program:
     else cosine-distributed about ``geom('Ng')`` (the shading sample's geometric normal
     facing the viewer; the runtime, the reference and the shadow rays pass the same
     one); ``radiance`` is the colour over the mixture's pdf.  Directions below a
-    surface add nothing through the closures' cosine."""
+    surface add nothing through the closures' cosine.  Its Lambertian irradiance is
+    ``pi color`` about any normal, exact: the open sky of a receiver has no noise left,
+    only the visible share of its samples (ambient occlusion) does."""
     u = ir.light_sample()
     n = ir.normalize(ir.geom("Ng"))
     share = WORLD_UNIFORM_SHARE
@@ -487,9 +489,14 @@ def world_light() -> Program:
     Lc = ir.normalize(t * (rc * cphi) + b * (rc * sphi) + n * ir.sqrt(ir.maximum(1.0 - c, 0.0)))
     L = ir.select(uniform, Lu, Lc)
     pdf = (1.0 - share) / PI * ir.maximum(ir.dot(L, n), 0.0) + share / (4.0 * PI)
-    radiance = _p("color", COLOR, (0.0, 0.0, 0.0)) / pdf
+    color = _p("color", COLOR, (0.0, 0.0, 0.0))
+    radiance = color / pdf
+    factors = _factors()
+    # Unshadowed, a uniform world gives any normal pi * color: exact everywhere, so the
+    # Lambertian lobes keep only the sampled share of it that is visible.
+    E = color * (PI * factors["diffuse_factor"])
     return ir.light_program("WORLD", L=L, radiance=radiance, distance=ir.const(1e30),
-                            **_factors())
+                            **factors, irradiance=(E, ir.const(1.0)))
 
 
 LIGHT_BUILDERS = {"POINT": point_light, "SPOT": spot_light, "AREA": area_light,

@@ -107,6 +107,28 @@ def test_sphere_and_sun_irradiance_are_what_their_samples_average_to(case: str) 
         assert np.any(exact & (E[:, 0] == 0)) and np.any(exact & (E[:, 0] > 0))
 
 
+def test_the_world_gives_pi_times_its_colour_to_any_normal() -> None:
+    """What the world's samples average to, unshadowed, about normals facing every way
+    (the sampling is about the geometric normal; shading normals tilt from it)."""
+    rng = np.random.default_rng(12)
+    n = 300
+    P = rng.uniform(-2, 2, (n, 3)).astype(np.float32)
+    Ng = _unit(rng.normal(size=(n, 3))).astype(np.float32)
+    N = _unit(Ng + 0.3 * rng.normal(size=(n, 3))).astype(np.float32)
+    params = {"color": (0.2, 0.3, 0.4), "diffuse_factor": 0.5}
+    k = 2048
+    li = nb.LightInstance(lights.world_light(), params, k)
+    E, exact = nb.light_irradiance(li, P, N)
+    assert exact.all()
+    np.testing.assert_allclose(E, np.tile(np.float32([0.1, 0.15, 0.2]) * np.pi, (n, 1)),
+                               rtol=1e-6)
+    samples = nb.LightSamples(li, P, np.arange(n), Ng)
+    mean = sum(nb._lambert_weight(N, samples.at(j))[0] for j in range(k)) / k
+    # 2048 samples: a relative deviation of ~0.4% per point (16 samples: 0.09).
+    assert abs(float((mean / E).mean()) - 1.0) < 0.003
+    assert np.abs(mean / E - 1.0).max() < 0.03
+
+
 def _lambert_material(albedo=(0.6, 0.5, 0.4), gloss: bool = True) -> ir.Program:
     with ir.origin_scope("Mat", "BSDF"):
         base = ir.param("Mat.BSDF.Base Color", COLOR, albedo)
@@ -207,11 +229,17 @@ def test_the_kernel_makes_the_same_estimate_as_numpy(gl_ctx) -> None:
     scale = float(np.abs(ref).max())
     np.testing.assert_allclose(got, ref, rtol=1e-4, atol=1e-4 * scale)
     assert scale > 0.05
+    # A light program without a closed form keeps the plain average.
+    L = ir.normalize(ir.const((0.0, 0.0, 1.0), ir.VEC3))
+    bare = ir.light_program("BARE", L=L, radiance=ir.const((1.0, 1.0, 1.0), COLOR),
+                            distance=ir.const(1e30))
     kernel = glsl.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
                                [glsl.generate_light_glsl(p) for p in
-                                (lights.area_light(), lights.world_light())], shadows=True)
+                                (lights.area_light(), lights.world_light(), bare)],
+                               shadows=True)
     assert "light_area_irradiance(" in kernel.source
-    assert "light_world_irradiance(" not in kernel.source
+    assert "light_world_irradiance(" in kernel.source
+    assert "light_bare_irradiance(" not in kernel.source
 
 
 def test_a_material_without_lambertian_lobes_keeps_the_plain_kernel() -> None:
@@ -245,10 +273,11 @@ def test_a_bumped_lambertian_keeps_its_shadowing_term_per_sample(gl_ctx) -> None
     assert low.has_output("lambert_shadow")
     n = 500
     geom = _floor(n, 8)
-    world = nb.LightInstance(lights.world_light(), {"color": (0.3, 0.3, 0.3)}, 8, "World")
-    got = nb.shade(low, nb.Env(n=n, geom=geom), [world], normals=geom["N"])
+    disk = nb.LightInstance(lights.area_light(), {**RECT, "ellipse": 1.0}, 8, "Disk")
+    got = nb.shade(low, nb.Env(n=n, geom=geom), [disk], normals=geom["N"])
     sampled = low.with_outputs([("direct", closures.sampled_direct(low)), ("P", ir.geom("P"))])
-    want = nb.shade(sampled, nb.Env(n=n, geom=geom), [world], normals=geom["N"])
+    want = nb.shade(sampled, nb.Env(n=n, geom=geom), [disk], normals=geom["N"])
+    assert float(np.abs(want).max()) > 0.05
     np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-6)
     cm = compile_material(_bumped_material(), ["Bumpy.BSDF.Base Color"])
     lts = _instances()
