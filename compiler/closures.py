@@ -36,12 +36,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
 
 from . import ir
-from .ir import COLOR, FLOAT, Node, Program
+from .ir import COLOR, FLOAT, VEC3, Node, Program
 
 PI = math.pi
 INV_PI = 1.0 / math.pi
@@ -489,7 +490,11 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
                                                          TRANSPARENT, HOLDOUT)}
     lambert: list[Node] = []
     lambert_n: Node | None = None
+    glossy: tuple[Node, Node] | None = None
     for w, lobe in flatten(closure):
+        if lobe.op == "bsdf_ggx" and not lobe.attr("aniso", False) \
+                and not _reads_light(lobe, w):
+            glossy = _sharper(glossy, (_arg(lobe, "alpha_x"), _arg(lobe, "N")))
         cls, model = LOBES[lobe.op]
         if cls == SUBSURFACE:
             continue
@@ -530,7 +535,117 @@ def lower_closure(closure: Node, shading_normal: Node | None = None) -> dict[str
         out[LAMBERT_N] = lambert_n
         if is_bumped(lambert_n, ns):
             out[LAMBERT_SHADOW] = bump_shadowing(lambert_n, ns, sh.L, True)
+    if glossy is not None and light_terms:
+        out[GLOSSY_ALPHA], out[GLOSSY_N] = glossy
+        out[GLOSSY_V] = sh.V
     return out
+
+
+#: Glossy lobes at least this rough (GGX alpha, roughness^2) are left to the light's
+#: samples: their highlights are about as wide as the lights' reflections, and their
+#: own samples would mostly miss the light.  Measured on a receiver 2 m under a
+#: 1.5 x 0.6 m light, 16 light samples plus 4 of the lobe's against 16 light samples
+#: (standard deviation of one shading sample's estimate over 4,000 rotations, three
+#: receivers): alpha 0.002: 14.3 / 7.5 / 8.7 -> 0.09 / 0.13 / 0.15; 0.03: 0.48 / 0.31 /
+#: 0.19 -> 0.07 / 0.10 / 0.09; 0.045: 0.18 / 0.10 / 0.071 -> 0.068 / 0.076 / 0.069;
+#: 0.06: 0.078 / 0.053 / 0.052 -> 0.068 / 0.065 / 0.063; 0.09: 0.051 / 0.041 / 0.037
+#: -> 0.061 / 0.050 / 0.044 (the balance heuristic; the power heuristic was no better).
+MIS_ALPHA_MAX = 0.05
+
+
+def _sharper(a: tuple[Node, Node] | None, b: tuple[Node, Node]) -> tuple[Node, Node] | None:
+    """The lobe whose samples the backends combine with the lights': the sharpest of
+    constant roughness (a coat over a base), else the first; none that is known to
+    be too rough (:data:`MIS_ALPHA_MAX`)."""
+    if ir.is_const(b[0]) and float(ir.const_value(b[0])) >= MIS_ALPHA_MAX:
+        return a
+    if a is None:
+        return b
+    if ir.is_const(a[0]) and ir.is_const(b[0]) \
+            and float(ir.const_value(b[0])) < float(ir.const_value(a[0])):
+        return b
+    return a
+
+
+#: Lowered outputs naming the glossy lobe that samples directions itself, combined
+#: with the lights' samples by the balance heuristic where the light can be evaluated
+#: along any direction (``ir.MIS_OUTPUTS``): its GGX alpha and normal, and the view.
+GLOSSY_ALPHA, GLOSSY_N, GLOSSY_V = "glossy_alpha", "glossy_N", "glossy_V"
+GLOSSY_OUTPUTS = (GLOSSY_ALPHA, GLOSSY_N, GLOSSY_V)
+
+
+def mis_samples(light_samples: int) -> int:
+    """How many directions a glossy lobe samples itself per light of ``light_samples``
+    samples (a quarter; none for a light of fewer than 4, a point or a hard light)."""
+    return light_samples // 4
+
+
+def _vndf_frame(alpha: Node) -> tuple[Node, Node, Node, Node, Node]:
+    """The tangent frame about ``geom('N')`` and the view ``geom('I')`` in it."""
+    from .lights import orthonormal_basis
+
+    n, view = ir.geom("N"), ir.geom("I")
+    t, b = orthonormal_basis(n)
+    return n, t, b, view, ir.dot(view, n)
+
+
+def _vndf_pdf(alpha: Node, n: Node, view: Node, cos_v: Node, wi: Node) -> Node:
+    """The solid-angle pdf with which :func:`glossy_sampler` picks ``wi``:
+    ``G1(V) D(h) / (4 N.V)`` for ``V.h > 0``, ``N.h > 0`` (the visible normals' density over
+    ``4 V.h``)."""
+    a2 = alpha * alpha
+    h = safe_normalize(view + wi)
+    g1 = 1.0 / (1.0 + ggx_lambda(a2, cos_v, sin2_between(n, view)))
+    cos_h = ir.dot(n, h)
+    d = ggx_D(a2, cos_h, sin2_between(n, h))
+    # Microfacets face up: without N.h > 0 the formula counts mirrored ones too.
+    ok = ir.and_(ir.and_(ir.gt(cos_v, 0.0), ir.gt(ir.dot(view, h), 0.0)), ir.gt(cos_h, 0.0))
+    return ir.select(ok, g1 * d / (4.0 * ir.maximum(cos_v, 1e-30)), ir.const(0.0))
+
+
+@lru_cache(maxsize=None)
+def glossy_sampler() -> Program:
+    """Directions of an isotropic GGX lobe (alpha ``param('alpha')``, normal
+    ``geom('N')``, view ``geom('I')``) from the numbers ``light_sample()``: ``Wi``
+    reflects the view about a normal drawn from the distribution of visible normals
+    (Heitz 2018, "Sampling the GGX distribution of visible normals"), ``pdf`` is its
+    density (:func:`glossy_pdf`), ``active`` is 1 where the lobe samples at all (alpha
+    above Cycles' sharp threshold and below :data:`MIS_ALPHA_MAX`, the view above the
+    normal).  One IR program, so both backends make the same directions."""
+    alpha = ir.param("alpha", FLOAT, 0.1)
+    n, t, b, view, cos_v = _vndf_frame(alpha)
+    u = ir.light_sample()
+    vh = ir.normalize(ir.vec3(alpha * ir.dot(view, t), alpha * ir.dot(view, b),
+                              ir.maximum(cos_v, 1e-7)))
+    vx, vy, vz = ir.component(vh, 0), ir.component(vh, 1), ir.component(vh, 2)
+    len2 = vx * vx + vy * vy
+    t1 = ir.select(ir.gt(len2, 1e-14), ir.vec3(-vy, vx, ir.const(0.0)) /
+                   ir.sqrt(ir.maximum(len2, 1e-30)), ir.const((1.0, 0.0, 0.0), VEC3))
+    t2 = ir.cross(vh, t1)
+    r = ir.sqrt(ir.component(u, 0))
+    phi = (2.0 * PI) * ir.component(u, 1)
+    p1 = r * ir.cos(phi)
+    s = 0.5 * (1.0 + vz)
+    p2 = (1.0 - s) * ir.sqrt(ir.maximum(1.0 - p1 * p1, 0.0)) + s * (r * ir.sin(phi))
+    nh = t1 * p1 + t2 * p2 + vh * ir.sqrt(ir.maximum(1.0 - p1 * p1 - p2 * p2, 0.0))
+    m = ir.normalize(ir.vec3(alpha * ir.component(nh, 0), alpha * ir.component(nh, 1),
+                             ir.maximum(ir.component(nh, 2), 1e-7)))
+    h = t * ir.component(m, 0) + b * ir.component(m, 1) + n * ir.component(m, 2)
+    wi = ir.normalize(h * (2.0 * ir.dot(view, h)) - view)
+    active = ir.and_(ir.and_(ir.gt(alpha * alpha, ROUGHNESS_SQ_THRESH),
+                             ir.lt(alpha, MIS_ALPHA_MAX)), ir.gt(cos_v, 0.0))
+    return Program("glossy_sampler", (
+        ("Wi", wi), ("pdf", _vndf_pdf(alpha, n, view, cos_v, wi)),
+        ("active", ir.select(active, ir.const(1.0), ir.const(0.0)))))
+
+
+@lru_cache(maxsize=None)
+def glossy_pdf() -> Program:
+    """The density of :func:`glossy_sampler`'s directions at ``geom('Wi')``."""
+    alpha = ir.param("alpha", FLOAT, 0.1)
+    n, _, _, view, cos_v = _vndf_frame(alpha)
+    return Program("glossy_pdf", (("pdf", _vndf_pdf(alpha, n, view, cos_v,
+                                                    ir.geom("Wi"))),))
 
 
 #: The lowered outputs of the Lambertian lobes a backend integrates itself: their
@@ -623,7 +738,8 @@ def subsurface_terms(program: Program) -> Program | None:
 
 
 #: Outputs of a lowered surface the relighting evaluates (the rest are bake outputs).
-SHADING_OUTPUTS = ("direct", "emission", "P", "lambert", "lambert_N", "lambert_shadow")
+SHADING_OUTPUTS = ("direct", "emission", "P", "lambert", "lambert_N", "lambert_shadow",
+                   "glossy_alpha", "glossy_N", "glossy_V")
 
 
 #: An optional output of a surface program: the normal its nodes see as N when it is

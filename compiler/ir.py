@@ -624,6 +624,9 @@ GEOM_TYPES: dict[str, str] = {
     "object_info:pass_index": FLOAT,
     "object_info:object_index": FLOAT,
     "object_info:material_index": FLOAT,
+    # Not a shading sample's: the direction a light is evaluated toward, or a BSDF's
+    # pdf of (multiple importance sampling; read only by those programs).
+    "Wi": VEC3,
 }
 #: Prefixed geometry inputs, ``prefix:<name>`` (an empty name is the active map/layer).
 GEOM_PREFIXES: dict[str, str] = {
@@ -658,6 +661,21 @@ LIGHT_OUTPUTS: dict[str, str] = {
 IRRADIANCE_OUTPUTS: dict[str, str] = {
     "irradiance": COLOR,
     "irradiance_exact": FLOAT,
+}
+#: Optional outputs of a light program that can be evaluated along any direction, so
+#: that glossy lobes may sample directions themselves and combine them with the light's
+#: samples (multiple importance sampling, the balance heuristic): ``pdf``, the
+#: solid-angle pdf of each light sample (beside :data:`LIGHT_OUTPUTS`); and, toward the
+#: direction ``geom("Wi")`` from ``geom("P")``, ``eval_radiance`` (the emitted radiance
+#: seen, 0 where the direction misses the light) and ``eval_pdf`` (the pdf with which
+#: the light's sampling picks it); ``eval_mis`` (not reading ``Wi``) is 1 where the
+#: light's shape is one these outputs describe and 0 where they do not (then its samples
+#: are used alone).
+MIS_OUTPUTS: dict[str, str] = {
+    "pdf": FLOAT,
+    "eval_radiance": COLOR,
+    "eval_pdf": FLOAT,
+    "eval_mis": FLOAT,
 }
 
 
@@ -1254,9 +1272,11 @@ def surface_program(name: str, surface: Node, alpha: Node | None = None,
 def light_program(light_type: str, *, L: Node, radiance: Node, distance: Node,
                   diffuse_factor: Node | None = None,
                   specular_factor: Node | None = None,
-                  irradiance: tuple[Node, Node] | None = None) -> Program:
+                  irradiance: tuple[Node, Node] | None = None,
+                  mis: tuple[Node, Node, Node, Node] | None = None) -> Program:
     """A light shader: outputs :data:`LIGHT_OUTPUTS` for one light sample at ``geom('P')``,
-    and :data:`IRRADIANCE_OUTPUTS` when ``irradiance`` (value, exact) is given."""
+    :data:`IRRADIANCE_OUTPUTS` when ``irradiance`` (value, exact) is given and
+    :data:`MIS_OUTPUTS` when ``mis`` (pdf, eval_radiance, eval_pdf, eval_mis) is."""
     outs = {
         "L": L,
         "radiance": radiance,
@@ -1268,6 +1288,9 @@ def light_program(light_type: str, *, L: Node, radiance: Node, distance: Node,
     if irradiance is not None:
         outs["irradiance"], outs["irradiance_exact"] = irradiance
         expected.update(IRRADIANCE_OUTPUTS)
+    if mis is not None:
+        outs.update(zip(MIS_OUTPUTS, mis))
+        expected.update(MIS_OUTPUTS)
     for k, t in expected.items():
         if outs[k].type != t:
             raise IRTypeError(f"light '{light_type}': output {k} must be {t}, "

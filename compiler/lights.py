@@ -105,8 +105,10 @@ def _safe_offset(v: Node, fallback: Node) -> Node:
     return ir.select(short, fallback * MIN_LIGHT_DISTANCE, v)
 
 
-def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
-    """Direction, radiance/pdf and distance of a point/spot light sample, and d^2.
+def _sphere(P: Node, u: Node, strength: Node
+            ) -> tuple[Node, Node, Node, Node, tuple[Node, Node, Node, Node]]:
+    """Direction, radiance/pdf and distance of a point/spot light sample, d^2, and the
+    light's :data:`ir.MIS_OUTPUTS` (pdf, eval_radiance, eval_pdf, eval_mis).
 
     Blender's soft falloff (on by default) makes Cycles treat the light as a disk of the
     same radius facing the shading point instead of a sphere (measured: irradiance
@@ -140,7 +142,26 @@ def _sphere(P: Node, u: Node, strength: Node) -> tuple[Node, Node, Node, Node]:
     radiance = ir.select(has_radius, ir.select(soft, rad_disk, rad_sphere),
                          strength * (1.0 / (4.0 * PI * d2)))
     dist = ir.select(ir.and_(has_radius, soft), t, d)
-    return L, radiance, dist, d2
+    # Solid-angle pdfs (ir.MIS_OUTPUTS): the disk's area pdf 1 / (pi r^2) times
+    # t^2 / cos, the cone's 1 / (2 pi (1 - cos)); a point has none to combine.
+    area = PI * ir.maximum(r2, 1e-30)
+    pdf = ir.select(soft, t2 / ir.maximum(area * ir.dot(L_disk, axis), 1e-30),
+                    1.0 / (2.0 * PI * ir.maximum(omc, 1e-30)))
+    # Toward Wi: both shapes show the radiance strength / (4 pi^2 r^2).
+    Wi = ir.geom("Wi")
+    cos_w = ir.dot(Wi, axis)
+    t_disk = ir.dot(to_light, axis) / ir.maximum(cos_w, 1e-30)
+    off = Wi * t_disk - to_light
+    on_disk = ir.and_(ir.gt(cos_w, 0.0), ir.le(ir.dot(off, off), r2))
+    in_cone = ir.ge(cos_w, 1.0 - omc)
+    hit = ir.and_(has_radius, ir.select(soft, on_disk, in_cone))
+    eval_pdf = ir.select(soft, t_disk * t_disk / ir.maximum(area * cos_w, 1e-30),
+                         1.0 / (2.0 * PI * ir.maximum(omc, 1e-30)))
+    le = strength * (1.0 / (4.0 * PI * area))
+    zero = ir.const((0.0, 0.0, 0.0), COLOR)
+    mis = (ir.select(has_radius, pdf, ir.const(0.0)), ir.select(hit, le, zero),
+           ir.select(hit, eval_pdf, ir.const(0.0)), _exact_flag(has_radius))
+    return L, radiance, dist, d2, mis
 
 
 #: Margin, in cosine units, by which a light's extent must clear the horizon of a
@@ -193,11 +214,12 @@ def point_light() -> Program:
     """Blender's point light (a sphere of radius ``radius``; a point when it is zero)."""
     P, u = ir.geom("P"), ir.light_sample()
     strength = _strength()
-    L, radiance, d, _ = _sphere(P, u, strength)
+    L, radiance, d, _, mis = _sphere(P, u, strength)
     E, exact, _, _ = _sphere_irradiance(P, strength)
     factors = _factors()
     return ir.light_program("POINT", L=L, radiance=radiance, distance=d, **factors,
-                            irradiance=(E * factors["diffuse_factor"], _exact_flag(exact)))
+                            irradiance=(E * factors["diffuse_factor"], _exact_flag(exact)),
+                            mis=mis)
 
 
 @lru_cache(maxsize=None)
@@ -205,12 +227,16 @@ def spot_light() -> Program:
     """Blender's spot light: a point light with Cycles' smoothstep cone attenuation."""
     P, u = ir.geom("P"), ir.light_sample()
     strength = _strength()
-    L, radiance, d, _ = _sphere(P, u, strength)
+    L, radiance, d, _, (pdf, le, eval_pdf, mis) = _sphere(P, u, strength)
     direction = _p("direction", VEC3, (0.0, 0.0, -1.0))
     cos_half = ir.cos(0.5 * _p("spot_size", FLOAT, math.radians(45.0)))
     smooth = ir.maximum((1.0 - cos_half) * _p("spot_blend", FLOAT, 0.15), 1e-30)
-    t = ir.saturate((ir.dot(-L, direction) - cos_half) / smooth)
-    attenuation = t * t * (3.0 - 2.0 * t)
+
+    def cone(w: Node) -> Node:
+        t = ir.saturate((ir.dot(-w, direction) - cos_half) / smooth)
+        return t * t * (3.0 - 2.0 * t)
+
+    attenuation = cone(L)
     # Closed form where every sample's attenuation is the same: the light's cone of
     # directions from P wholly inside the spot's full-strength core (1) or outside its
     # cone (0); the blend ring is sampled.  The extremes over the cone of half angle a
@@ -229,7 +255,8 @@ def spot_light() -> Program:
     E_spot = ir.select(core, E, ir.const((0.0, 0.0, 0.0), COLOR)) * factors["diffuse_factor"]
     exact_spot = ir.and_(exact, ir.or_(core, dark))
     return ir.light_program("SPOT", L=L, radiance=radiance * attenuation, distance=d,
-                            **factors, irradiance=(E_spot, _exact_flag(exact_spot)))
+                            **factors, irradiance=(E_spot, _exact_flag(exact_spot)),
+                            mis=(pdf, le * cone(ir.geom("Wi")), eval_pdf, mis))
 
 
 #: Share of the bilinear warp's density kept uniform, relative to the largest corner
@@ -271,6 +298,14 @@ def bilinear_warp(w: tuple[Node, Node, Node, Node], u: Node) -> tuple[Node, Node
     y = sample_linear(c0, c1, ir.component(u, 1))
     density = c0 + (c1 - c0) * y
     return x, y, density * 4.0 / (w00 + w10 + w01 + w11)
+
+
+def bilinear_pdf(w: tuple[Node, Node, Node, Node], x: Node, y: Node) -> Node:
+    """The density :func:`bilinear_warp` samples ``(x, y)`` with."""
+    w00, w10, w01, w11 = w
+    c0 = w00 + (w10 - w00) * x
+    c1 = w01 + (w11 - w01) * x
+    return (c0 + (c1 - c0) * y) * 4.0 / (w00 + w10 + w01 + w11)
 
 
 @lru_cache(maxsize=None)
@@ -348,8 +383,27 @@ def area_light() -> Program:
                          1.0 / ir.maximum(area, 1e-30), ir.const(1.0))
     E = ir.select(exact, strength * ((1.0 / PI) * per_area) * E * factors["diffuse_factor"],
                   ir.const((0.0, 0.0, 0.0), COLOR))
+    # For glossy lobes' own samples (rectangles: the warp's density is known anywhere
+    # on the light; an ellipse's would need the concentric map inverted).
+    pdf_w = pdf * t2 / ir.maximum(cos_l * area, 1e-30)
+    mis = ir.and_(ir.not_(ellipse), ir.and_(ir.gt(size, 0.0), ir.gt(size_y, 0.0)))
+    Wi = ir.geom("Wi")
+    facing = ir.dot(Wi, direction)
+    t_hit = ir.dot(location - P, direction) / ir.minimum(facing, -1e-30)
+    rel = P + Wi * t_hit - location
+    hx = ir.dot(rel, axis_u) / ir.maximum(size, 1e-30) + 0.5
+    hy = ir.dot(rel, axis_v) / ir.maximum(size_y, 1e-30) + 0.5
+    inside = ir.and_(ir.and_(ir.ge(hx, 0.0), ir.le(hx, 1.0)),
+                     ir.and_(ir.ge(hy, 0.0), ir.le(hy, 1.0)))
+    hit = ir.and_(ir.and_(mis, ir.lt(facing, 0.0)), ir.and_(ir.gt(t_hit, 0.0), inside))
+    eval_pdf = bilinear_pdf(w, hx, hy) * (t_hit * t_hit) / ir.maximum(-facing * area, 1e-30)
+    zero = ir.const((0.0, 0.0, 0.0), COLOR)
+    eval_radiance = ir.select(hit, strength * ((1.0 / PI) * scale / ir.maximum(area, 1e-30)),
+                              zero)
     return ir.light_program("AREA", L=L, radiance=radiance, distance=t, **factors,
-                            irradiance=(E, _exact_flag(exact)))
+                            irradiance=(E, _exact_flag(exact)),
+                            mis=(pdf_w, eval_radiance,
+                                 ir.select(hit, eval_pdf, ir.const(0.0)), _exact_flag(mis)))
 
 
 def _edge_term(a: Node, b: Node, cr: Node, N: Node) -> Node:
@@ -495,6 +549,10 @@ def world_light() -> Program:
     # Unshadowed, a uniform world gives any normal pi * color: exact everywhere, so the
     # Lambertian lobes keep only the sampled share of it that is visible.
     E = color * (PI * factors["diffuse_factor"])
+    # No evaluation for glossy lobes' own samples (ir.MIS_OUTPUTS): their visibility is
+    # the light samples' mean, which for the world is an ambient occlusion, not what
+    # one direction sees (the demo's glazed vase mirrored the sky where a wall is:
+    # level 3 against Cycles 0.270 -> 0.284, at 256 samples too).
     return ir.light_program("WORLD", L=L, radiance=radiance, distance=ir.const(1e30),
                             **factors, irradiance=(E, ir.const(1.0)))
 

@@ -47,8 +47,9 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
-from ..closures import INV_PI, LAMBERT, LAMBERT_N, LAMBERT_SHADOW
-from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, has_irradiance,
+from ..closures import (GLOSSY_ALPHA, GLOSSY_N, GLOSSY_OUTPUTS, GLOSSY_V, INV_PI, LAMBERT,
+                        LAMBERT_N, LAMBERT_SHADOW, glossy_pdf, glossy_sampler, mis_samples)
+from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, has_irradiance, has_mis,
                             light_dependent, light_reads_normal, sample_dependent)
 
 if TYPE_CHECKING:
@@ -379,6 +380,9 @@ class GlslModule:
     lambert: bool = False
     #: Whether they are bumped: ``float lambert_shadow_<m>(s, ls)`` per light sample.
     lambert_shadow: bool = False
+    #: Whether a glossy lobe samples directions itself (``closures.GLOSSY_OUTPUTS``:
+    #: ``glossy_alpha_<m>(s)``, ``glossy_normal_<m>(s)``, ``glossy_view_<m>(s)``).
+    glossy: bool = False
 
     @property
     def lines(self) -> int:
@@ -413,6 +417,7 @@ class GlslLightModule:
     lib_funcs: tuple[str, ...]
     reads_normal: bool = False
     irradiance: bool = False  # has :attr:`irradiance_function` (ir.IRRADIANCE_OUTPUTS)
+    mis: bool = False  # has :attr:`eval_function` and :attr:`mis_function` (ir.MIS_OUTPUTS)
 
     @property
     def prep_struct(self) -> str:
@@ -435,6 +440,19 @@ class GlslLightModule:
         """``vec4 <name>(vec3 P, vec3 N, int base)``: the light's closed-form Lambertian
         irradiance about ``N`` (rgb) and whether it is exact there (w: 1 or 0)."""
         return f"{self.function}_irradiance"
+
+    @property
+    def eval_function(self) -> str:
+        """``vec4 <name>(vec3 P, vec3 Ng, vec3 Wi, int base)``: the radiance the light
+        sends toward ``P`` along ``-Wi`` (rgb, 0 where ``Wi`` misses it) and the pdf of
+        its sampling there (w)."""
+        return f"{self.function}_eval"
+
+    @property
+    def mis_function(self) -> str:
+        """``float <name>(vec3 P, vec3 Ng, int base)``: 1 where :attr:`eval_function`
+        describes the light, else 0 (its samples are then used alone)."""
+        return f"{self.function}_mis"
 
     def pack(self, values: Mapping[str, Any]) -> np.ndarray:
         """This light's parameter floats, defaults where ``values`` lacks a name."""
@@ -480,7 +498,7 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
         raise GlslError(f"unexpected leaf '{n.op}'{_where(n)}")
 
     dep = light_dependent(dynamic)
-    per_point = ("emission", "P", LAMBERT, LAMBERT_N)
+    per_point = ("emission", "P", LAMBERT, LAMBERT_N) + GLOSSY_OUTPUTS
     outputs = {k: dynamic.output(k) for k in ("direct",) + per_point
                if dynamic.has_output(k)}
     for k in per_point:
@@ -517,7 +535,7 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
     for k in per_point:
         if k in outputs:
             extra[k] = f"o_{k}"
-            members.append(f"    vec3 o_{k};")
+            members.append(f"    {GLSL_TYPES[outputs[k].type]} o_{k};")
     if not members:
         members.append("    float unused;")
     struct = f"S_{m}"
@@ -542,9 +560,14 @@ def generate_glsl(dynamic: Program, layout: "ChannelLayout",
     if lam:
         src.append(f"vec3 lambert_{m}({struct} s) {{ return s.o_{LAMBERT}; }}")
         src.append(f"vec3 lambert_normal_{m}({struct} s) {{ return s.o_{LAMBERT_N}; }}")
+    glossy = all(k in extra for k in GLOSSY_OUTPUTS)
+    if glossy:
+        for k, fn, t in ((GLOSSY_ALPHA, "glossy_alpha", "float"), (GLOSSY_N, "glossy_normal", "vec3"),
+                         (GLOSSY_V, "glossy_view", "vec3")):
+            src.append(f"{t} {fn}_{m}({struct} s) {{ return s.o_{k}; }}")
     return GlslModule(m, "\n".join(src) + "\n", tuple(uniforms.values()), layout,
                       tuple(sorted(prep.libs | per_libs)), struct, f"prepare_{m}",
-                      f"shade_{m}", f"emission_{m}", lam, LAMBERT_SHADOW in per_src)
+                      f"shade_{m}", f"emission_{m}", lam, LAMBERT_SHADOW in per_src, glossy)
 
 
 @lru_cache(maxsize=256)
@@ -582,15 +605,17 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
             return "u", False
         raise GlslError(f"unexpected leaf '{n.op}' in light '{light.name}'{_where(n)}")
 
+    mis = has_mis(light)
+    outputs = tuple(ir.LIGHT_OUTPUTS) + (("pdf",) if mis else ())
     per_sample = sample_dependent(light)
-    nodes = ir.topo_order([light.output(k) for k in ir.LIGHT_OUTPUTS])
+    nodes = ir.topo_order([light.output(k) for k in outputs])
     em = _Emitter(leaf, "l")
     em.emit(n for n in nodes if n not in per_sample)
     prep_lines, em.lines = em.lines, []
     em.emit(n for n in nodes if n in per_sample)
     # The prepared values the per-sample code and the outputs read, by their names.
     reads = [a for n in nodes if n in per_sample for a in n.args]
-    reads += [light.output(k) for k in ir.LIGHT_OUTPUTS]
+    reads += [light.output(k) for k in outputs]
     fields: dict[str, str] = {}
     for a in reads:
         e = em.expr[a]
@@ -600,7 +625,9 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
     members = "\n".join(f"    {t} {e};" for e, t in fields.items()) or "    float unused;"
     stores = "".join(f"\n    p.{e} = {e};" for e in fields)
     loads = "".join(f"    {t} {e} = p.{e};\n" for e, t in fields.items())
-    sets = "\n".join(f"    r.{k} = {em.expr[light.output(k)]};" for k in ir.LIGHT_OUTPUTS)
+    sets = "\n".join(f"    r.{k} = {em.expr[light.output(k)]};" for k in outputs)
+    if not mis:
+        sets += "\n    r.pdf = 0.0;"
     src = (f"struct {struct} {{\n{members}\n}};\n"
            f"{struct} {fn}_prep(vec3 P, vec3 Ng, int base) {{\n" + "\n".join(prep_lines)
            + f"\n    {struct} p;{stores}\n    return p;\n}}\n"
@@ -627,8 +654,26 @@ def generate_light_glsl(light: Program) -> GlslLightModule:
         src += (f"vec4 {fn}_irradiance(vec3 P, vec3 N, int base) {{\n"
                 + "\n".join(ie.lines) + f"\n    return vec4({value}, {exact});\n}}\n")
         libs |= ie.libs
+    if mis:
+        def eval_leaf(n: Node) -> tuple[str, bool]:
+            if n.op == "geom" and n.attr("name") == "Wi":
+                return "Wi", False
+            return leaf(n)
+
+        ee = _Emitter(eval_leaf, "e")
+        roots = [light.output(k) for k in ("eval_radiance", "eval_pdf")]
+        ee.emit(ir.topo_order(roots))
+        src += (f"vec4 {fn}_eval(vec3 P, vec3 Ng, vec3 Wi, int base) {{\n"
+                + "\n".join(ee.lines)
+                + f"\n    return vec4({ee.expr[roots[0]]}, {ee.expr[roots[1]]});\n}}\n")
+        me = _Emitter(leaf, "e")  # no Wi: the leaf refuses it
+        root = light.output("eval_mis")
+        me.emit(ir.topo_order([root]))
+        src += (f"float {fn}_mis(vec3 P, vec3 Ng, int base) {{\n" + "\n".join(me.lines)
+                + f"\n    return {me.expr[root]};\n}}\n")
+        libs |= ee.libs | me.libs
     return GlslLightModule(ltype, fn, src, tuple(params), offset, light,
-                           tuple(sorted(libs)), light_reads_normal(light), irradiance)
+                           tuple(sorted(libs)), light_reads_normal(light), irradiance, mis)
 
 
 # --------------------------------------------------------------------------- kernel
@@ -638,6 +683,7 @@ def light_struct() -> str:
     """The ``LightSample`` struct: what a light function returns (the kernel's and the
     runtime's shadow shaders share this one definition)."""
     fields = dict(ir.LIGHT_OUTPUTS)
+    fields["pdf"] = FLOAT  # 0 from lights without ir.MIS_OUTPUTS
     fields["visibility"] = FLOAT
     body = "\n".join(f"    {GLSL_TYPES[t]} {k};" for k, t in fields.items())
     return f"struct LightSample {{\n{body}\n}};\n"
@@ -751,6 +797,7 @@ float ls_ch(uint i, int k) {{ return ch_data[{ch_index}]; }}
 float ls_light(int k) {{ return light_data[k]; }}
 {light_struct()}{HELPERS}{glsl_source(libs) if libs else ''}
 {''.join(m.source for m in lights)}
+{glossy_sampler_glsl() if s.glossy and any(m.mis for m in lights) else ''}
 {s.source}
 void main() {{
     uint i = gl_GlobalInvocationID.x + u_first_row;
@@ -773,6 +820,41 @@ void main() {{
 """
     return GlslKernel(src, surface, tuple(lights), record, storage, shadows, local_size,
                       normals)
+
+
+@lru_cache(maxsize=None)
+def glossy_sampler_glsl() -> str:
+    """The GLSL of ``closures.glossy_sampler`` and ``glossy_pdf`` (the same IR as numpy's):
+    ``vec4 ls_glossy_sample(vec3 N, vec3 V, float alpha, vec2 u)`` (direction, pdf),
+    ``float ls_glossy_pdf(vec3 N, vec3 V, float alpha, vec3 Wi)`` and
+    ``float ls_glossy_active(vec3 N, vec3 V, float alpha)``."""
+    names = {"N": "N", "I": "V", "Wi": "Wi"}
+
+    def leaf(n: Node) -> tuple[str, bool]:
+        if n.op == "geom" and n.attr("name") in names:
+            return names[n.attr("name")], False
+        if n.op == "param" and n.attr("name") == "alpha":
+            return "alpha", False
+        if n.op == "light_sample":
+            return "u", False
+        raise GlslError(f"unexpected leaf '{n.op}' in the glossy sampler{_where(n)}")
+
+    out = []
+    sampler, pdf = glossy_sampler(), glossy_pdf()
+    for fn, args, prog, keys, ret in (
+            ("ls_glossy_sample", "vec2 u", sampler, ("Wi", "pdf"), "vec4({0}, {1})"),
+            ("ls_glossy_pdf", "vec3 Wi", pdf, ("pdf",), "{0}"),
+            ("ls_glossy_active", "", sampler, ("active",), "{0}")):
+        em = _Emitter(leaf, "g")
+        roots = [prog.output(k) for k in keys]
+        em.emit(ir.topo_order(roots))
+        if em.libs:
+            raise GlslError("the glossy sampler uses library functions")
+        head = "vec4" if fn == "ls_glossy_sample" else "float"
+        sig = "vec3 N, vec3 V, float alpha" + (f", {args}" if args else "")
+        out.append(f"{head} {fn}({sig}) {{\n" + "\n".join(em.lines)
+                   + f"\n    return {ret.format(*(em.expr[r] for r in roots))};\n}}\n")
+    return "".join(out)
 
 
 def _light_loop(s: GlslModule, lights: Sequence[GlslLightModule], dispatch: list[str],
@@ -818,23 +900,71 @@ def _light_loop(s: GlslModule, lights: Sequence[GlslLightModule], dispatch: list
     close = f"""        vec3 lam_avg = exact && w_all > 0.0 ? irr.xyz * (w_vis / w_all) : lam_sum / float(ns);
         rgb += lam_w * {float_literal(INV_PI)} * lam_avg;
 """ if lam else ""
+    mis = [(k, m) for k, m in enumerate(lights) if m.mis] if s.glossy else []
+    if mis:
+        head += (f"    float g_alpha = glossy_alpha_{s.name}(s);\n"
+                 f"    vec3 g_n = glossy_normal_{s.name}(s);\n"
+                 f"    vec3 g_v = glossy_view_{s.name}(s);\n"
+                 f"    bool g_active = ls_glossy_active(g_n, g_v, g_alpha) > 0.5;\n")
+        which = "".join(f"            {'if' if i == 0 else 'else if'} (type == {k}) "
+                        f"r_mis = {m.mis_function}(P, Ng, base + 2);\n"
+                        for i, (k, m) in enumerate(mis))
+        evals = "".join(f"                {'if' if i == 0 else 'else if'} (type == {k}) "
+                        f"le = {m.eval_function}(P, Ng, wi, base + 2);\n"
+                        for i, (k, m) in enumerate(mis))
+        mis_head = f"""        float r_mis = 0.0;
+        int nbm = ns / 4;
+        if (g_active && nbm > 0) {{
+{which}            r_mis = r_mis > 0.5 ? float(nbm) / float(ns) : 0.0;
+        }}
+        float v_sum = 0.0;
+        float df_mis = 0.0;
+        float sf_mis = 0.0;
+"""
+        mis_count = "            v_sum += vis_j;\n"
+        mis_weigh = """            if (r_mis > 0.0) ls.radiance *= ls.pdf / (ls.pdf + r_mis * ls_glossy_pdf(g_n, g_v, g_alpha, ls.L));
+            df_mis = ls.diffuse_factor;
+            sf_mis = ls.specular_factor;
+"""
+        # The lobe's own directions (numpy_backend._glossy_directions).
+        mis_tail = f"""        if (r_mis > 0.0 && v_sum > 0.0) {{
+            float v_bar = v_sum / float(ns);
+            for (int b = 0; b < nbm; ++b) {{
+                vec4 gs = ls_glossy_sample(g_n, g_v, g_alpha, ls_sample_u(ns + b, gi));
+                vec3 wi = gs.xyz;
+                vec4 le = vec4(0.0);
+{evals}                if (!(gs.w > 0.0 && le.w > 0.0)) continue;
+                LightSample lb;
+                lb.L = wi;
+                lb.radiance = le.xyz / (le.w + r_mis * gs.w);
+                lb.distance = 1e30;
+                lb.diffuse_factor = df_mis;
+                lb.specular_factor = sf_mis;
+                lb.pdf = le.w;
+                lb.visibility = v_bar;
+                acc += {s.shade}(s, lb);
+            }}
+        }}
+"""
+    else:
+        mis_head = mis_count = mis_weigh = mis_tail = ""
     return f"""{head}    for (int l = u_light_first; l < u_light_first + u_light_count; ++l) {{
         int base = l * {record};
         int type = int(light_data[base]);
         int ns = int(light_data[base + 1]);
         vec3 acc = vec3(0.0);
-{per_light}        bool prepped = false;
+{per_light}{mis_head}        bool prepped = false;
 {preps}        for (int j = 0; j < ns; ++j) {{
             float vis_j = {vis};
-            if ({skip}) continue;
+{mis_count}            if ({skip}) continue;
             vec2 u = ls_sample_u(j, gi);
             LightSample ls;
 {samples}
-{weigh}            ls.visibility = vis_j;
+{weigh}{mis_weigh}            ls.visibility = vis_j;
 {gather}            acc += {s.shade}(s, ls);
         }}
         vrow += ns;
-        rgb += acc / float(ns);
+{mis_tail}        rgb += acc / float(ns);
 {close}    }}
 """
 

@@ -27,7 +27,8 @@ import numpy as np
 from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, TUPLE, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY
-from ..closures import LAMBERT, LAMBERT_N, LAMBERT_SHADOW, lambert_estimate
+from ..closures import (GLOSSY_OUTPUTS, LAMBERT, LAMBERT_N, LAMBERT_SHADOW, glossy_pdf,
+                        glossy_sampler, lambert_estimate, mis_samples)
 
 #: numpy dtype of each IR type.
 DTYPES: dict[str, Any] = {
@@ -645,7 +646,7 @@ class LightSamples:
                                   f"about the shading normal: pass Ng")
         self.light, self.index, self.n = light, index, len(P)
         self._geom = geom
-        self._names = tuple(ir.LIGHT_OUTPUTS)
+        self._names = tuple(ir.LIGHT_OUTPUTS) + (("pdf",) if has_mis(light.program) else ())
         self._plan = plan = plan_for(light.program, self._names)
         self._per_sample = [i for i, d in enumerate(plan.sample_dep) if d]
         env = Env(n=self.n, geom=geom, params=light.params)
@@ -666,6 +667,49 @@ def has_irradiance(program: Program) -> bool:
     return all(program.has_output(k) for k in ir.IRRADIANCE_OUTPUTS)
 
 
+def has_mis(program: Program) -> bool:
+    """Whether a light program can be evaluated along any direction
+    (:data:`ir.MIS_OUTPUTS`), so that glossy lobes' own samples combine with its."""
+    return all(program.has_output(k) for k in ir.MIS_OUTPUTS)
+
+
+def light_mis(light: LightInstance, P: np.ndarray, Ng: np.ndarray) -> np.ndarray:
+    """Where ``(n,)`` bool a light's evaluation describes its shape (``eval_mis``)."""
+    n = len(P)
+    plan = plan_for(light.program, ("eval_mis",))
+    env = Env(n=n, geom={"P": P, "Ng": np.asarray(Ng, np.float32)}, params=light.params)
+    values = run_plan(plan, plan.reached(list(plan.roots)), env, [_UNSET] * len(plan.nodes))
+    return full(values[plan.roots[0]], n) > np.float32(0.5)
+
+
+class LightEval:
+    """A light's emitted radiance ``(n, 3)`` and sampling pdf ``(n,)`` toward directions
+    ``Wi`` from ``P`` (the GLSL light module's ``eval_function``): what does not depend on
+    the direction is evaluated once."""
+
+    def __init__(self, light: LightInstance, P: np.ndarray, Ng: np.ndarray):
+        self.light, self.n = light, len(P)
+        self._geom = {"P": P, "Ng": np.asarray(Ng, np.float32)}
+        self._plan = plan = plan_for(light.program, ("eval_radiance", "eval_pdf"))
+        dep: list[bool] = []
+        for node, step in zip(plan.nodes, plan.steps):
+            dep.append((node.op == "geom" and node.attr("name") == "Wi")
+                       or any(dep[j] for j in step[2]))
+        self._dep = [i for i in range(len(plan.nodes)) if dep[i]]
+        env = Env(n=self.n, geom={**self._geom, "Wi": np.zeros((self.n, 3), np.float32)},
+                  params=light.params)
+        self._base = run_plan(plan, [i for i in range(len(plan.nodes)) if not dep[i]], env,
+                              [_UNSET] * len(plan.nodes))
+
+    def at(self, Wi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(eval_radiance, eval_pdf)`` toward the unit directions ``Wi`` ``(n, 3)``."""
+        env = Env(n=self.n, geom={**self._geom, "Wi": np.asarray(Wi, np.float32)},
+                  params=self.light.params)
+        values = run_plan(self._plan, self._dep, env, self._base.copy())
+        le, pdf = (full(values[r], self.n) for r in self._plan.roots)
+        return le.astype(np.float32), pdf.astype(np.float32)
+
+
 def light_irradiance(light: LightInstance, P: np.ndarray,
                      N: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """A light's unshadowed irradiance ``(n, 3)`` at ``P`` on Lambertian receivers of
@@ -681,6 +725,81 @@ def light_irradiance(light: LightInstance, P: np.ndarray,
     values = run_plan(plan, plan.reached(list(plan.roots)), env, [_UNSET] * len(plan.nodes))
     E, exact = (full(values[r], n) for r in plan.roots)
     return E.astype(np.float32), exact > np.float32(0.5)
+
+
+def mis_weight(pdf_light: np.ndarray, r: np.ndarray, pdf_lobe: np.ndarray) -> np.ndarray:
+    """A light sample's balance-heuristic weight ``pl / (pl + r pb)`` against a glossy
+    lobe sampling ``r`` times as many directions (1 where ``r`` is 0)."""
+    with np.errstate(all="ignore"):
+        m = pdf_light / (pdf_light + r * pdf_lobe)
+    return np.where(r > 0.0, m, np.float32(1.0)).astype(np.float32)
+
+
+@dataclass
+class GlossyLobe:
+    """The glossy lobe that samples directions itself, per shading sample (GGX alpha
+    ``(n,)``, normal and view ``(n, 3)``; the lowered ``closures.GLOSSY_OUTPUTS``)."""
+
+    alpha: np.ndarray
+    N: np.ndarray
+    V: np.ndarray
+
+    def __post_init__(self) -> None:
+        n = len(self.alpha)
+        self.alpha, self.N, self.V = (np.broadcast_to(a, s).astype(np.float32) for a, s in
+                                      ((self.alpha, (n,)), (self.N, (n, 3)),
+                                       (self.V, (n, 3))))
+        self.active = self._run(glossy_sampler(), ("active",), None, None)[0] > 0.5
+
+    def _run(self, program: Program, names: tuple[str, ...], u: np.ndarray | None,
+             wi: np.ndarray | None) -> list[np.ndarray]:
+        n = len(self.alpha)
+        geom = {"N": self.N, "I": self.V}
+        if wi is not None:
+            geom["Wi"] = np.asarray(wi, np.float32)
+        plan = plan_for(program, names)
+        env = Env(n=n, geom=geom, params={"alpha": self.alpha}, light_sample=u)
+        values = run_plan(plan, plan.reached(list(plan.roots)), env, [_UNSET] * len(plan.nodes))
+        return [full(values[r], n) for r in plan.roots]
+
+    def pdf(self, wi: np.ndarray) -> np.ndarray:
+        """The lobe's sampling density ``(n,)`` at the unit directions ``wi``."""
+        return self._run(glossy_pdf(), ("pdf",), None, wi)[0].astype(np.float32)
+
+    def sample(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Directions ``(n, 3)`` from the numbers ``u`` ``(n, 2)`` and their density."""
+        wi, pdf = self._run(glossy_sampler(), ("Wi", "pdf"), u, None)
+        return wi.astype(np.float32), pdf.astype(np.float32)
+
+
+def _glossy_directions(plan: Plan, per_light: list[int], env: Env, values: list,
+                       light: LightInstance, lobe: GlossyLobe, P: np.ndarray,
+                       Ng: np.ndarray, index: np.ndarray, r: np.ndarray, v_sum: np.ndarray,
+                       count: int, direct: int, lo0: Mapping[str, np.ndarray]) -> np.ndarray:
+    """The glossy lobe's own ``count`` directions toward one light, summed as the light's
+    samples are (``direct`` at each, times ``light.samples`` over the balance
+    heuristic's denominator): sample ``light.samples + b`` of the rotated pattern,
+    the light's radiance and pdf that way (:class:`LightEval`), and for visibility the
+    light samples' mean (also below the geometric surface, as the light's own samples
+    there: a smooth normal's mirror direction may point below its facet, and leaving
+    those out darkened the demo's highlights).  The GLSL kernel's lines."""
+    n = len(P)
+    ev = LightEval(light, P, Ng)
+    v_bar = (v_sum / np.float32(light.samples)).astype(np.float32)
+    out = np.zeros((n, 3), np.float32)
+    for b in range(count):
+        wi, pdf_b = lobe.sample(light_sample_uv(light.samples + b, index))
+        le, pdf_l = ev.at(wi)
+        with np.errstate(all="ignore"):
+            radiance = le / (pdf_l + r * pdf_b)[:, None]
+        skip = ~((r > 0.0) & (pdf_b > 0.0) & (pdf_l > 0.0) & (v_bar > 0.0))
+        lin = {"L": wi, "radiance": np.where(skip[:, None], np.float32(0.0), radiance),
+               "visibility": v_bar, "diffuse_factor": lo0["diffuse_factor"],
+               "specular_factor": lo0["specular_factor"]}
+        local = run_plan(plan, per_light, Env(n, env.geom, env.params, env.channels, lin,
+                                              images=env.images), values.copy())
+        out = out + np.where(skip[:, None], np.float32(0.0), full(local[direct], n))
+    return out
 
 
 def _lambert_weight(N: np.ndarray, lo: Mapping[str, np.ndarray]
@@ -723,8 +842,10 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
     emits = include_emission and program.has_output("emission")
     lambert = lit and program.has_output(LAMBERT)
     bumped = lambert and program.has_output(LAMBERT_SHADOW)
+    glossy = lit and all(program.has_output(k) for k in GLOSSY_OUTPUTS)
     names = ((("direct", "P") if lit else ()) + ((LAMBERT, LAMBERT_N) if lambert else ())
-             + ((LAMBERT_SHADOW,) if bumped else ()) + (("emission",) if emits else ()))
+             + ((LAMBERT_SHADOW,) if bumped else ()) + (GLOSSY_OUTPUTS if glossy else ())
+             + (("emission",) if emits else ()))
     if not names:
         return total
     plan = plan_for(program, names)
@@ -746,12 +867,27 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
         index = np.arange(n) if env.sample_index is None else np.asarray(env.sample_index)
         if index.shape != (n,):
             raise EvaluationError(f"sample_index has shape {index.shape}, expected ({n},)")
+        lobe = None
+        if glossy:
+            at = len(names) - len(GLOSSY_OUTPUTS) - (1 if emits else 0)
+            g_roots = list(plan.roots[at:at + len(GLOSSY_OUTPUTS)])
+            if any(plan.light_dep[r] for r in g_roots):
+                raise EvaluationError(f"'{program.name}': its glossy lobe reads the light")
+            run_plan(plan, plan.reached(g_roots), env, values)
+            lobe = GlossyLobe(*(full(values[r], n).astype(np.float32) for r in g_roots))
         for i, light in enumerate(lights):
             vis = None if visibility is None else visibility[i]
             # Visibility is per shading sample, or per shading and light sample.
             v = None if vis is None else np.asarray(vis, np.float32)
             acc = np.zeros((n, 3), np.float32)
             samples = LightSamples(light, P, index, normals)
+            nb_mis = mis_samples(light.samples) if lobe is not None and has_mis(
+                light.program) else 0
+            if nb_mis:
+                r_mis = np.where(light_mis(light, P, normals) & lobe.active,
+                                 np.float32(nb_mis) / np.float32(light.samples),
+                                 np.float32(0.0)).astype(np.float32)
+                v_sum = np.zeros(n, np.float32)
             if lambert:
                 irr = light_irradiance(light, P, lam_n)
                 lam_sum = np.zeros((n, 3), np.float32)
@@ -762,6 +898,10 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
                 lin = {k: lo[k] for k in ir.LIGHT_INPUTS if k in lo}
                 lin["visibility"] = (np.ones(n, np.float32) if v is None
                                      else (v[:, j] if v.ndim == 2 else v))
+                if nb_mis:
+                    v_sum = v_sum + np.broadcast_to(np.float32(lin["visibility"]), (n,))
+                    lin["radiance"] = lo["radiance"] * mis_weight(
+                        lo["pdf"], r_mis, lobe.pdf(lo["L"]))[:, None]
                 local = run_plan(plan, per_light, Env(n, env.geom, env.params, env.channels,
                                                       lin, images=env.images),
                                  values.copy())
@@ -780,6 +920,10 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
                         lam_sum = lam_sum + np.where(shadowed[:, None], np.float32(0.0),
                                                      vis_j[:, None] * w)
                         w_vis = w_vis + np.where(shadowed, np.float32(0.0), vis_j * wsum)
+            if nb_mis:
+                acc = acc + _glossy_directions(plan, per_light, env, values, light, lobe, P,
+                                               normals, index, r_mis, v_sum, nb_mis, direct,
+                                               samples.at(0))
             total = total + acc / np.float32(light.samples)
             if lambert:
                 E, exact = irr if irr is not None else (None, None)

@@ -243,8 +243,8 @@ def needed_light_types(scene: SceneSnapshot, background: tuple[float, ...]) -> l
 
 def _shader_variants(result: Any) -> dict[str, Any]:
     from ..backends import glsl
-    from ..backends.numpy_backend import has_irradiance
-    from ..closures import LAMBERT
+    from ..backends.numpy_backend import has_irradiance, has_mis
+    from ..closures import GLOSSY_ALPHA, LAMBERT
     from ..lights import light_program_for
 
     out: dict[str, Any] = {}
@@ -258,7 +258,8 @@ def _shader_variants(result: Any) -> dict[str, Any]:
             m.count > 0, f"shades {m.count} samples against light types "
             f"{', '.join(types) or 'none (emission only)'}" if m.count else "no pixel shows it",
             glsl_lines=lines, ops=m.dynamic.op_count(), light_types=types,
-            lambert_per_light=m.dynamic.has_output(LAMBERT))
+            lambert_per_light=m.dynamic.has_output(LAMBERT),
+            glossy_samples_itself=m.dynamic.has_output(GLOSSY_ALPHA))
     for ltype in ("POINT", "SPOT", "AREA", "SUN", "WORLD"):
         present = ltype in types
         users = [lt.name for lt in result.scene.lights if lt.type == ltype]
@@ -268,7 +269,8 @@ def _shader_variants(result: Any) -> dict[str, Any]:
         prog = light_program_for(ltype)
         lines = glsl.generate_light_glsl(prog).source.count("\n") + 1 if present else None
         out[f"light:{ltype}"] = entry(present, why, glsl_lines=lines,
-                                      closed_form_diffuse=has_irradiance(prog))
+                                      closed_form_diffuse=has_irradiance(prog),
+                                      combines_glossy_samples=has_mis(prog))
     return out
 
 

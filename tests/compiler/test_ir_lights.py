@@ -333,7 +333,8 @@ def test_a_lights_shared_part_evaluated_once_gives_every_sample_exactly() -> Non
         for j in (0, 3, 7):
             env = nb.Env(n=len(P), geom={"P": P, "Ng": Ng}, params=params,
                          light_sample=nb.light_sample_uv(j, index))
-            whole = nb.evaluate(prog, env, outputs=tuple(ir.LIGHT_OUTPUTS))
+            names = tuple(ir.LIGHT_OUTPUTS) + (("pdf",) if nb.has_mis(prog) else ())
+            whole = nb.evaluate(prog, env, outputs=names)
             got = samples.at(j)
             assert got.keys() == whole.keys()
             for k in whole:

@@ -263,7 +263,7 @@ def test_light_programs_validate_and_fold() -> None:
         lp = build()
         ir.validate(lp)
         assert set(ir.LIGHT_OUTPUTS) <= set(lp.output_names) <= \
-            set(ir.LIGHT_OUTPUTS) | set(ir.IRRADIANCE_OUTPUTS)
+            set(ir.LIGHT_OUTPUTS) | set(ir.IRRADIANCE_OUTPUTS) | set(ir.MIS_OUTPUTS)
         assert compile_light(lp).op_count() <= lp.op_count()
 
 
