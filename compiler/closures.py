@@ -574,13 +574,17 @@ GLOSSY_ALPHA, GLOSSY_N, GLOSSY_V = "glossy_alpha", "glossy_N", "glossy_V"
 GLOSSY_OUTPUTS = (GLOSSY_ALPHA, GLOSSY_N, GLOSSY_V)
 
 
+#: A glossy lobe samples one direction itself per this many light samples.
+MIS_LIGHT_SAMPLES_PER_DIRECTION = 4
+
+
 def mis_samples(light_samples: int) -> int:
     """How many directions a glossy lobe samples itself per light of ``light_samples``
     samples (a quarter; none for a light of fewer than 4, a point or a hard light)."""
-    return light_samples // 4
+    return light_samples // MIS_LIGHT_SAMPLES_PER_DIRECTION
 
 
-def _vndf_frame(alpha: Node) -> tuple[Node, Node, Node, Node, Node]:
+def _vndf_frame() -> tuple[Node, Node, Node, Node, Node]:
     """The tangent frame about ``geom('N')`` and the view ``geom('I')`` in it."""
     from .lights import orthonormal_basis
 
@@ -613,7 +617,7 @@ def glossy_sampler() -> Program:
     above Cycles' sharp threshold and below :data:`MIS_ALPHA_MAX`, the view above the
     normal).  One IR program, so both backends make the same directions."""
     alpha = ir.param("alpha", FLOAT, 0.1)
-    n, t, b, view, cos_v = _vndf_frame(alpha)
+    n, t, b, view, cos_v = _vndf_frame()
     u = ir.light_sample()
     vh = ir.normalize(ir.vec3(alpha * ir.dot(view, t), alpha * ir.dot(view, b),
                               ir.maximum(cos_v, 1e-7)))
@@ -643,7 +647,7 @@ def glossy_sampler() -> Program:
 def glossy_pdf() -> Program:
     """The density of :func:`glossy_sampler`'s directions at ``geom('Wi')``."""
     alpha = ir.param("alpha", FLOAT, 0.1)
-    n, _, _, view, cos_v = _vndf_frame(alpha)
+    n, _, _, view, cos_v = _vndf_frame()
     return Program("glossy_pdf", (("pdf", _vndf_pdf(alpha, n, view, cos_v,
                                                     ir.geom("Wi"))),))
 

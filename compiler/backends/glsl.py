@@ -48,7 +48,8 @@ from .. import ir
 from ..ir import BOOL, COLOR, FLOAT, INT, STRING, VEC2, VEC3, VEC4, Node, Program
 from ..nodelib import LIBRARY, glsl_source
 from ..closures import (GLOSSY_ALPHA, GLOSSY_N, GLOSSY_OUTPUTS, GLOSSY_V, INV_PI, LAMBERT,
-                        LAMBERT_N, LAMBERT_SHADOW, glossy_pdf, glossy_sampler, mis_samples)
+                        LAMBERT_N, LAMBERT_SHADOW, MIS_LIGHT_SAMPLES_PER_DIRECTION,
+                        glossy_pdf, glossy_sampler)
 from .numpy_backend import (R2_STEP, ROTATION_SALT, LightInstance, has_irradiance, has_mis,
                             light_dependent, light_reads_normal, sample_dependent)
 
@@ -913,7 +914,7 @@ def _light_loop(s: GlslModule, lights: Sequence[GlslLightModule], dispatch: list
                         f"le = {m.eval_function}(P, Ng, wi, base + 2);\n"
                         for i, (k, m) in enumerate(mis))
         mis_head = f"""        float r_mis = 0.0;
-        int nbm = ns / 4;
+        int nbm = ns / {MIS_LIGHT_SAMPLES_PER_DIRECTION};  // closures.mis_samples
         if (g_active && nbm > 0) {{
 {which}            r_mis = r_mis > 0.5 ? float(nbm) / float(ns) : 0.0;
         }}

@@ -775,14 +775,15 @@ class GlossyLobe:
 def _glossy_directions(plan: Plan, per_light: list[int], env: Env, values: list,
                        light: LightInstance, lobe: GlossyLobe, P: np.ndarray,
                        Ng: np.ndarray, index: np.ndarray, r: np.ndarray, v_sum: np.ndarray,
-                       count: int, direct: int, lo0: Mapping[str, np.ndarray]) -> np.ndarray:
+                       count: int, direct: int, lo: Mapping[str, np.ndarray]) -> np.ndarray:
     """The glossy lobe's own ``count`` directions toward one light, summed as the light's
     samples are (``direct`` at each, times ``light.samples`` over the balance
     heuristic's denominator): sample ``light.samples + b`` of the rotated pattern,
     the light's radiance and pdf that way (:class:`LightEval`), and for visibility the
     light samples' mean (also below the geometric surface, as the light's own samples
     there: a smooth normal's mirror direction may point below its facet, and leaving
-    those out darkened the demo's highlights).  The GLSL kernel's lines."""
+    those out darkened the demo's highlights); the light's factors from its sample
+    ``lo``.  The GLSL kernel's lines."""
     n = len(P)
     ev = LightEval(light, P, Ng)
     v_bar = (v_sum / np.float32(light.samples)).astype(np.float32)
@@ -794,8 +795,8 @@ def _glossy_directions(plan: Plan, per_light: list[int], env: Env, values: list,
             radiance = le / (pdf_l + r * pdf_b)[:, None]
         skip = ~((r > 0.0) & (pdf_b > 0.0) & (pdf_l > 0.0) & (v_bar > 0.0))
         lin = {"L": wi, "radiance": np.where(skip[:, None], np.float32(0.0), radiance),
-               "visibility": v_bar, "diffuse_factor": lo0["diffuse_factor"],
-               "specular_factor": lo0["specular_factor"]}
+               "visibility": v_bar, "diffuse_factor": lo["diffuse_factor"],
+               "specular_factor": lo["specular_factor"]}
         local = run_plan(plan, per_light, Env(n, env.geom, env.params, env.channels, lin,
                                               images=env.images), values.copy())
         out = out + np.where(skip[:, None], np.float32(0.0), full(local[direct], n))
@@ -923,7 +924,7 @@ def shade(program: Program, env: Env, lights: Sequence[LightInstance],
             if nb_mis:
                 acc = acc + _glossy_directions(plan, per_light, env, values, light, lobe, P,
                                                normals, index, r_mis, v_sum, nb_mis, direct,
-                                               samples.at(0))
+                                               lo)
             total = total + acc / np.float32(light.samples)
             if lambert:
                 E, exact = irr if irr is not None else (None, None)

@@ -76,6 +76,23 @@ def test_the_lobes_directions_have_the_density_it_states(alpha: float, cos_v: fl
     assert not nb.GlossyLobe(np.full(2, alpha, np.float32), N[:2], -V[:2]).active.any()
 
 
+def _evaluates_to_its_samples(li: nb.LightInstance, P: np.ndarray, Ng: np.ndarray,
+                              rtol: float) -> nb.LightEval:
+    """Asserts the light is described at every point and that toward four of its samples
+    it gives their pdf and, where a sample is lit (a spot's cone), their radiance/pdf."""
+    samples = nb.LightSamples(li, P, np.arange(len(P)), Ng)
+    ev = nb.LightEval(li, P, Ng)
+    assert nb.light_mis(li, P, Ng).all()
+    for j in range(4):
+        lo = samples.at(j)
+        le, pdf = ev.at(lo["L"])
+        np.testing.assert_allclose(pdf, lo["pdf"], rtol=rtol)
+        lit = lo["radiance"][:, 0] > 0
+        assert lit.sum() > 10
+        np.testing.assert_allclose((le / pdf[:, None])[lit], lo["radiance"][lit], rtol=rtol)
+    return ev
+
+
 def test_a_rectangle_evaluates_to_what_its_samples_say() -> None:
     """Toward its own samples a rectangle gives their pdf and radiance (radiance over pdf
     is the sample's value), nothing behind or beside it; its pdf integrates to 1."""
@@ -85,14 +102,7 @@ def test_a_rectangle_evaluates_to_what_its_samples_say() -> None:
                          rng.uniform(-0.5, 1.5, n)]).astype(np.float32)
     Ng = _unit(rng.normal(size=(n, 3)) * [0.3, 0.3, 1.0] + [0, 0, 1.0])
     li = nb.LightInstance(lights.area_light(), RECT, 16)
-    samples = nb.LightSamples(li, P, np.arange(n), Ng)
-    ev = nb.LightEval(li, P, Ng)
-    assert nb.light_mis(li, P, Ng).all()
-    for j in range(4):
-        lo = samples.at(j)
-        le, pdf = ev.at(lo["L"])
-        np.testing.assert_allclose(pdf, lo["pdf"], rtol=2e-5)
-        np.testing.assert_allclose(le / pdf[:, None], lo["radiance"], rtol=2e-5)
+    ev = _evaluates_to_its_samples(li, P, Ng, 2e-5)
     le, pdf = ev.at(np.tile(np.float32([0, 0, -1]), (n, 1)))
     assert np.all(pdf == 0) and np.all(le == 0)
     m = 2_000_000
@@ -127,16 +137,7 @@ def test_a_sphere_light_evaluates_to_what_its_samples_say(case: str) -> None:
                          rng.uniform(-0.5, 0.8, n)]).astype(np.float32)
     Ng = np.tile(np.float32([0, 0, 1]), (n, 1))
     li = nb.LightInstance(build(), params, 16)
-    samples = nb.LightSamples(li, P, np.arange(n), Ng)
-    ev = nb.LightEval(li, P, Ng)
-    assert nb.light_mis(li, P, Ng).all()
-    for j in range(4):
-        lo = samples.at(j)
-        le, pdf = ev.at(lo["L"])
-        np.testing.assert_allclose(pdf, lo["pdf"], rtol=1e-4)
-        lit = lo["radiance"][:, 0] > 0
-        assert lit.sum() > 10
-        np.testing.assert_allclose((le / pdf[:, None])[lit], lo["radiance"][lit], rtol=1e-4)
+    _evaluates_to_its_samples(li, P, Ng, 1e-4)
     m = 2_000_000
     one = nb.LightEval(li, np.tile(P[:1], (m, 1)), np.tile(Ng[:1], (m, 1)))
     assert abs(float(one.at(_sphere_grid(m))[1].astype(np.float64).mean()) * 4 * np.pi
