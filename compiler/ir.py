@@ -67,7 +67,7 @@ Compiling, baking, relighting (what the baker and the runtime do)
 ::
 
     from lightspeed.compiler import lights
-    from lightspeed.compiler.backends import glsl, numpy_backend as nb
+    from lightspeed.compiler.backends import glsl, glsl_kernel, glsl_runner, numpy_backend as nb
     from lightspeed.compiler.program import compile_material
 
     cm = compile_material(program, dynamic=["Mat.Principled BSDF.Roughness"])
@@ -79,8 +79,8 @@ Compiling, baking, relighting (what the baker and the runtime do)
     key = lights.light_instance(scene_light)    # or nb.LightInstance(program, params, samples)
     rgb = cm.shade(cm.layout.unpack(cache), N, [key], {"Mat...Roughness": 0.2})  # CPU
     surface = glsl.generate_glsl(cm.dynamic, cm.layout, "Mat")      # GlslModule
-    kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(lights.point_light())])
-    with glsl.GlslRunner(ctx, kernel) as run:                       # moderngl context
+    kernel = glsl_kernel.build_kernel(surface, [glsl.generate_light_glsl(lights.point_light())])
+    with glsl_runner.GlslRunner(ctx, kernel) as run:                       # moderngl context
         rgb = run.run(cache, N, [key], {"Mat...Roughness": 0.2})
 
 The reference (unspecialized) shader is ``cm.lowered``: ``nb.shade(cm.lowered, env,

@@ -25,7 +25,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Iterator, Sequence
 
-from .backends import glsl
+from .backends import glsl, glsl_kernel
 from .ir import Program
 from .program import CompiledMaterial
 
@@ -63,13 +63,13 @@ class MaterialStats:
 
 
 def material_stats(compiled: CompiledMaterial, light_programs: Sequence[Program],
-                   kernel: glsl.GlslKernel | None = None) -> MaterialStats:
+                   kernel: glsl_kernel.GlslKernel | None = None) -> MaterialStats:
     """Statistics of ``compiled`` combined with ``light_programs`` (the kernel is built
     when not given)."""
     if kernel is None:
         surface = glsl.generate_glsl(compiled.dynamic, compiled.layout, compiled.name)
-        kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(p)
-                                             for p in light_programs])
+        kernel = glsl_kernel.build_kernel(surface, [glsl.generate_light_glsl(p)
+                                                    for p in light_programs])
     return MaterialStats(
         material=compiled.name,
         lights=tuple(str(p.get_meta("light_type", p.name)) for p in light_programs),
@@ -86,15 +86,15 @@ def material_stats(compiled: CompiledMaterial, light_programs: Sequence[Program]
 
 
 def baked_material_stats(baked: "MaterialBake", light_programs: Sequence[Program],
-                         kernel: glsl.GlslKernel | None = None) -> MaterialStats:
+                         kernel: glsl_kernel.GlslKernel | None = None) -> MaterialStats:
     """Statistics of a baked material combined with ``light_programs``: a bake keeps
     the lowered shader (not the optimized one), so ``ops_total`` counts that; the
     channel scalars are the analysis's before compression and ``varying`` / ``unique``
     what compression left.  The kernel (with shadows) is built when not given."""
     if kernel is None:
         surface = glsl.generate_glsl(baked.dynamic, baked.layout, baked.name or "m")
-        kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(p)
-                                             for p in light_programs], shadows=True)
+        kernel = glsl_kernel.build_kernel(surface, [glsl.generate_light_glsl(p)
+                                                    for p in light_programs], shadows=True)
     comp = baked.compression
     return MaterialStats(
         material=baked.name or "(default)",

@@ -1,9 +1,9 @@
 """The GL backend of a session: dynamic programs and the gather as compute shaders.
 
 Per material, the cached channels live in one SSBO for the session; a kernel per
-material and set of light types (``compiler.backends.glsl.build_kernel``: the surface
-code and the light code generated separately and combined here) shades the samples a
-level needs, writing into one colour buffer at the material's offset.  The gather
+material and set of light types (``compiler.backends.glsl_kernel.build_kernel``: the
+surface code and the light code generated separately and combined here) shades the
+samples a level needs, writing into one colour buffer at the material's offset.  The gather
 (``runtime.gather.GpuGather``) then walks the indirect framebuffer.  Shadows come from
 the backend's *shadow device* (``runtime.gl_device.resolve_shadow_device``): the GPU
 ray tracer (``runtime.shadow_rays``) or the CPU tracer behind
@@ -30,7 +30,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends import glsl, glsl_kernel, glsl_runner
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.bake import shade as bshade
 from lightspeed.compiler.bake.ifb import LEVELS
@@ -130,26 +130,26 @@ class GLBackendBase:
 
     # ------------------------------------------------------------------ kernels
 
-    def _kernel(self, k: int, programs: tuple) -> tuple[Any, glsl.GlslKernel]:
+    def _kernel(self, k: int, programs: tuple) -> tuple[Any, glsl_kernel.GlslKernel]:
         key = (k, programs)
         if key not in self._kernels:
             mods = [glsl.generate_light_glsl(p) for p in programs]
-            kern = glsl.build_kernel(self._modules[k], mods, shadows=True)
+            kern = glsl_kernel.build_kernel(self._modules[k], mods, shadows=True)
             self._kernels[key] = self.ctx.compute_shader(kern.source)
             self._kernels[key]._ls_kernel = kern  # description kept with its program
         prog = self._kernels[key]
         return prog, prog._ls_kernel
 
-    _set = staticmethod(glsl.set_uniform)
+    _set = staticmethod(glsl_runner.set_uniform)
 
-    def _set_params(self, prog, kern: glsl.GlslKernel, params: dict) -> None:
+    def _set_params(self, prog, kern: glsl_kernel.GlslKernel, params: dict) -> None:
         """The material's editable inputs (their baked defaults where not edited)."""
         for u in kern.surface.uniforms:
             v = params.get(u.param, u.default)
             self._set(prog, u.glsl, tuple(float(x) for x in v)
                       if isinstance(v, (tuple, list)) else v)
 
-    def _dispatch(self, prog, kern: glsl.GlslKernel, count: int, out_offset: int,
+    def _dispatch(self, prog, kern: glsl_kernel.GlslKernel, count: int, out_offset: int,
                   light_count: int, vis_stride: int, emission: bool,
                   first_index: int | None = None, use_index: bool = False,
                   first_row: int = 0, vis_row: tuple[int, int] = (0, 0)) -> None:
@@ -423,9 +423,9 @@ class GLBackend(GLBackendBase):
                     vis_row = (lights[0].samples, first_vis[k])
                     stride = 0
                 else:
-                    rows = glsl.visibility_rows(
-                        lights, [None if v is None else v[mb.start:mb.start + count]
-                                 for v in vis], count)
+                    rows = glsl_kernel.visibility_rows(
+                               lights, [None if v is None else v[mb.start:mb.start + count]
+                                        for v in vis], count)
                     sbuf = self.ctx.buffer(rows.tobytes())
                     temps.append(sbuf)
                     sbuf.bind_to_storage_buffer(3)

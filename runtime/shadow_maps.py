@@ -102,7 +102,8 @@ from typing import Any
 import numpy as np
 
 from lightspeed.compiler.backends.glsl import (GlslLightModule, float_literal,
-                                               generate_light_glsl, set_uniform)
+                                               generate_light_glsl)
+from lightspeed.compiler.backends.glsl_runner import set_uniform
 from lightspeed.compiler.backends.numpy_backend import R2_STEP
 
 from . import shader_files

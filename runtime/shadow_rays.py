@@ -39,7 +39,8 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from lightspeed.compiler.backends.glsl import GlslLightModule, float_literal, set_uniform
+from lightspeed.compiler.backends.glsl import GlslLightModule, float_literal
+from lightspeed.compiler.backends.glsl_runner import set_uniform
 from lightspeed.compiler.bake.shade import RAY_SHORTEN, RAY_TNEAR
 
 from . import shader_files

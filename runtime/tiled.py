@@ -43,7 +43,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends import glsl_kernel
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.bake.cache import CacheError
 from lightspeed.compiler.bake.ifb import LEVEL_BLOCKS, LEVELS
@@ -370,7 +370,8 @@ class TiledGLBackend(GLBackendBase):
         m = (part.stop - part.start) if contiguous else len(part)
         chans = np.ascontiguousarray(mb.channels[part], dtype=np.float32)
         if shadowed:
-            vrows = glsl.visibility_rows(lights, [None if v is None else v[g] for v in vis], m)
+            vrows = glsl_kernel.visibility_rows(
+                lights, [None if v is None else v[g] for v in vis], m)
         else:
             vrows = np.ones(m, np.float32)  # read with a row stride of 0
         # The samples' bake indices (their light-sample rotation) when not contiguous.

@@ -372,12 +372,12 @@ class GLIrradiance:
         self._kernels: dict[int, tuple[Any, Any]] = {}
 
     def _kernel(self, program: Any) -> tuple[Any, Any]:
-        from lightspeed.compiler.backends import glsl
+        from lightspeed.compiler.backends import glsl, glsl_kernel
 
         got = self._kernels.get(id(program))
         if got is None:
-            kernel = glsl.build_kernel(self._surface, [glsl.generate_light_glsl(program)],
-                                       shadows=True)
+            kernel = glsl_kernel.build_kernel(self._surface, [glsl.generate_light_glsl(program)],
+                                              shadows=True)
             got = (kernel, self.ctx.compute_shader(kernel.source))
             self._kernels[id(program)] = got
         return got
@@ -385,7 +385,8 @@ class GLIrradiance:
     def __call__(self, li: Any, vis: np.ndarray | None, index: np.ndarray) -> np.ndarray:
         """``E / pi`` (n, 3) at the points ``index`` for light ``li`` with visibility
         ``vis`` ((n, samples), None: all visible)."""
-        from lightspeed.compiler.backends.glsl import set_uniform, visibility_rows
+        from lightspeed.compiler.backends.glsl_kernel import visibility_rows
+        from lightspeed.compiler.backends.glsl_runner import set_uniform
 
         kernel, prog = self._kernel(li.program)
         index = np.asarray(index, np.int64)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lightspeed.compiler import closures, ir, lights
-from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends import glsl, glsl_kernel
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.ir import COLOR
 from lightspeed.compiler.program import compile_material
@@ -232,13 +232,14 @@ def test_the_kernel_makes_the_same_combination_as_numpy(gl_ctx) -> None:
                                          if k not in closures.GLOSSY_OUTPUTS])
         alone = nb.shade(alone, nb.Env(n=n, geom=geom, params=params), lts, vis, normals=N)
         assert float(np.abs(alone - ref).max()) > 0.05 * scale  # it did combine
-    kernel = glsl.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
-                               [glsl.generate_light_glsl(p) for p in
-                                (lights.area_light(), lights.world_light())], shadows=True)
+    kernel = glsl_kernel.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
+                                      [glsl.generate_light_glsl(p) for p in
+                                       (lights.area_light(), lights.world_light())], shadows=True)
     assert "ls_glossy_sample(" in kernel.source and "light_area_eval(" in kernel.source
     assert "light_world_eval(" not in kernel.source
     rough = compile_material(_material(0.3), ["Mat.BSDF.Base Color"])
-    kernel = glsl.build_kernel(glsl.generate_glsl(rough.dynamic, rough.layout, "m"),
-                               [glsl.generate_light_glsl(lights.area_light())], shadows=True)
+    kernel = glsl_kernel.build_kernel(glsl.generate_glsl(rough.dynamic, rough.layout, "m"),
+                                      [glsl.generate_light_glsl(lights.area_light())],
+                                      shadows=True)
     assert "ls_glossy_sample(" not in kernel.source
 

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from lightspeed.compiler import ir, lights
-from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends import glsl, glsl_kernel, glsl_runner
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.ir import BOOL, COLOR, FLOAT, INT, STRING, VEC3, Node
 from lightspeed.compiler.nodelib import LIBRARY, LibFunc
@@ -31,15 +31,15 @@ ALL_LIGHTS = [lights.point_light(), lights.spot_light(), lights.sun_light(),
 
 
 def run_kernel(ctx, dynamic: ir.Program, layout: ChannelLayout, values: dict[str, Any], n: int,
-               light_list=(), params=None, storage=glsl.DEFAULT_STORAGE, visibility=None,
+               light_list=(), params=None, storage=glsl_kernel.DEFAULT_STORAGE, visibility=None,
                light_programs=None, normals=None) -> np.ndarray:
     """Generate, compile and run the kernel for a dynamic program; RGB (n, 3)."""
     surface = glsl.generate_glsl(dynamic, layout, "t")
     progs = light_programs or sorted({id(l.program): l.program for l in light_list}.values(),
                                      key=lambda p: p.name)
-    kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(p) for p in progs],
-                               storage=storage, shadows=visibility is not None)
-    with glsl.GlslRunner(ctx, kernel) as runner:
+    kernel = glsl_kernel.build_kernel(surface, [glsl.generate_light_glsl(p) for p in progs],
+                                      storage=storage, shadows=visibility is not None)
+    with glsl_runner.GlslRunner(ctx, kernel) as runner:
         return runner.run(kernel.pack_channels(values, n), n, list(light_list), params,
                           visibility, normals=normals)
 
@@ -341,7 +341,7 @@ def _all_light_instances() -> list[nb.LightInstance]:
     ]
 
 
-@pytest.mark.parametrize("storage", glsl.STORAGES)
+@pytest.mark.parametrize("storage", glsl_kernel.STORAGES)
 def test_material_with_every_light_type(gl_ctx, storage: str) -> None:
     cm = compile_material(_principled_like(), ["Mat.BSDF.Roughness", "Mat.BSDF.Base Color"])
     n = 700  # not a multiple of the local size
@@ -412,7 +412,7 @@ def test_module_interface_and_uniforms() -> None:
     packed = lm.pack({"energy": 7.0})
     energy = next(p for p in lm.params if p.name == "energy")
     assert packed[energy.offset] == 7.0
-    kernel = glsl.build_kernel(mod, [lm])
+    kernel = glsl_kernel.build_kernel(mod, [lm])
     assert "local_size_x = 256" in kernel.source and kernel.record_size % 4 == 0
 
 
@@ -433,9 +433,8 @@ def test_light_modules_prepare_what_their_samples_share() -> None:
     # (The irradiance function, after the sample functions, is not part of the split.)
     light_fns = area.source.split(f"vec4 {area.irradiance_function}(")[0]
     assert light_fns.count("sqrt(") - sample.count("sqrt(") == 4
-    kernel = glsl.build_kernel(glsl.generate_glsl(compile_material(_principled_like()).dynamic,
-                                                  compile_material(_principled_like()).layout,
-                                                  "m"), [area])
+    cm = compile_material(_principled_like())
+    kernel = glsl_kernel.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"), [area])
     loop = kernel.source.split("for (int j = 0; j < ns; ++j)")[1]
     assert loop.count(f"{area.prep_function}(") == 1 and "if (!prepped)" in loop
     assert f"{area.function}(" not in loop.replace(area.prep_function, "").replace(
@@ -450,10 +449,10 @@ def test_light_subsets_sum_to_the_whole(gl_ctx) -> None:
     lts = _all_light_instances()
     chans = cm.bake(nb.Env(n=n, geom=geom))
     surface = glsl.generate_glsl(cm.dynamic, cm.layout, "m")
-    kernel = glsl.build_kernel(surface, [glsl.generate_light_glsl(p) for p in ALL_LIGHTS])
+    kernel = glsl_kernel.build_kernel(surface, [glsl.generate_light_glsl(p) for p in ALL_LIGHTS])
     packed = kernel.pack_channels(chans, n)
     ng = geom["N"]
-    with glsl.GlslRunner(gl_ctx, kernel) as runner:
+    with glsl_runner.GlslRunner(gl_ctx, kernel) as runner:
         whole = runner.run(packed, n, lts, normals=ng)
         parts = runner.run(packed, n, lts, light_range=(0, 1), normals=ng)
         parts += runner.run(packed, n, lts, light_range=(1, len(lts) - 1),

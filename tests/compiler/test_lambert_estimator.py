@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from lightspeed.compiler import closures, ir, lights
-from lightspeed.compiler.backends import glsl
+from lightspeed.compiler.backends import glsl, glsl_kernel
 from lightspeed.compiler.backends import numpy_backend as nb
 from lightspeed.compiler.ir import COLOR
 from lightspeed.compiler.program import compile_material
@@ -233,10 +233,10 @@ def test_the_kernel_makes_the_same_estimate_as_numpy(gl_ctx) -> None:
     L = ir.normalize(ir.const((0.0, 0.0, 1.0), ir.VEC3))
     bare = ir.light_program("BARE", L=L, radiance=ir.const((1.0, 1.0, 1.0), COLOR),
                             distance=ir.const(1e30))
-    kernel = glsl.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
-                               [glsl.generate_light_glsl(p) for p in
-                                (lights.area_light(), lights.world_light(), bare)],
-                               shadows=True)
+    kernel = glsl_kernel.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
+                                      [glsl.generate_light_glsl(p) for p in
+                                       (lights.area_light(), lights.world_light(), bare)],
+                                      shadows=True)
     assert "light_area_irradiance(" in kernel.source
     assert "light_world_irradiance(" in kernel.source
     assert "light_bare_irradiance(" not in kernel.source
@@ -247,8 +247,8 @@ def test_a_material_without_lambertian_lobes_keeps_the_plain_kernel() -> None:
                                                  ir.const(0.3)))
     cm = compile_material(glossy)
     assert not cm.lowered.has_output("lambert")
-    kernel = glsl.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
-                               [glsl.generate_light_glsl(lights.area_light())])
+    kernel = glsl_kernel.build_kernel(glsl.generate_glsl(cm.dynamic, cm.layout, "m"),
+                                      [glsl.generate_light_glsl(lights.area_light())])
     assert "lam_w" not in kernel.source and "irradiance(" not in kernel.source.split(
         "void main")[1]
 
