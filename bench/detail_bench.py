@@ -1,12 +1,15 @@
-"""Content-adaptive dicing (issue #14): cost and error against a fixed shading rate.
+"""Content-adaptive dicing and antialiasing (issue #14): cost and error against a fixed
+shading rate and a fixed subpixel count.
 
 ``python bench/detail_bench.py SCENE... [--res 160x90] [--tolerances 0,0.02]
-[--light-edges off | on | off,on] [--cycles-dir DIR] [--cycles-spp 2048] [--repeats 5]``:
+[--light-edges off | on | off,on] [--adaptive-spp 64] [--cycles-dir DIR]
+[--cycles-spp 2048] [--repeats 5]``:
 each bundled scene is built (``blender_scenes``), rendered once by Cycles (direct light,
 matched settings) into ``--cycles-dir`` (kept: a later run reuses it), then baked at
 every tolerance (0 is the fixed rate), each with the light criterion off and/or on
-(``--light-edges``, ``BakeOptions.light_edges``), the other options at their defaults,
-in one process.  For each bake it prints one JSON line: shading samples, bake seconds,
+(``--light-edges``, ``BakeOptions.light_edges``) and at every edge-sample count
+(``--adaptive-spp``, ``BakeOptions.adaptive_spp``; 0 is every pixel at ``spp``), the
+other options at their defaults, in one process.  For each bake it prints one JSON line: shading samples, bake seconds,
 the full level's seconds (every light shaded and gathered, ``Session.render_lights``;
 the bakes take turns, the median of ``--repeats``), error against Cycles (mean / p99
 8-bit %), and the refinement shares per material.  The ratios (``samples_x``,
@@ -30,6 +33,8 @@ def main() -> None:
     ap.add_argument("--res", default="160x90")
     ap.add_argument("--tolerances", default="0,0.02")
     ap.add_argument("--light-edges", default="off", help="off, on or off,on")
+    ap.add_argument("--adaptive-spp", default=None,
+                    help="edge samples, comma-separated (default: the bake's default)")
     ap.add_argument("--cycles-dir", default=os.path.join(tempfile.gettempdir(),
                                                          "lightspeed_detail_bench"))
     ap.add_argument("--cycles-spp", type=int, default=2048)
@@ -51,7 +56,9 @@ def main() -> None:
     res = tuple(int(x) for x in args.res.split("x"))
     tols = [float(t) for t in args.tolerances.split(",")]
     edges = [{"off": False, "on": True}[v] for v in args.light_edges.split(",")]
-    runs = [(t, e) for t in tols for e in edges]
+    adaptive = ([int(a) for a in args.adaptive_spp.split(",")] if args.adaptive_spp
+                else [BakeOptions().adaptive_spp])
+    runs = [(t, e, a) for t in tols for e in edges for a in adaptive]
     os.makedirs(args.cycles_dir, exist_ok=True)
     ctx = create_context()
     try:
@@ -68,12 +75,13 @@ def main() -> None:
             rows, sessions = [], []
             with tempfile.TemporaryDirectory() as tmp:
                 try:
-                    for tol, light_edges in runs:
+                    for tol, light_edges, spp_edges in runs:
                         t0 = time.perf_counter()
                         result = bake(snap, BakeOptions(resolution=res, detail_tolerance=tol,
-                                                        light_edges=light_edges), ctx=ctx)
+                                                        light_edges=light_edges,
+                                                        adaptive_spp=spp_edges), ctx=ctx)
                         bake_s = time.perf_counter() - t0
-                        cache = os.path.join(tmp, f"{tol:g}_{int(light_edges)}")
+                        cache = os.path.join(tmp, f"{tol:g}_{int(light_edges)}_{spp_edges}")
                         write_bake(result, cache)
                         s = Session(cache, backend="gl", ctx=ctx)
                         sessions.append(s)
@@ -81,8 +89,12 @@ def main() -> None:
                         st = result.stats()
                         rows.append({"scene": name, "tolerance": tol,
                                      "light_edges": light_edges,
+                                     "adaptive_spp": spp_edges,
+                                     "adaptive": st.get("adaptive"),
                                      "samples": st["shading_samples_kept"],
                                      "bake_s": round(bake_s, 2),
+                                     "visibility_s": round(
+                                         result.timings.get("visibility_s", 0.0), 2),
                                      "mean_8bit_pct": round(m["mean_8bit_pct"], 3),
                                      "p99_8bit_pct": round(m["p99_8bit_pct"], 2),
                                      "detail": st.get("detail", {}).get("materials"),

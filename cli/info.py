@@ -45,6 +45,11 @@ def cmd_info(args: argparse.Namespace) -> int:
             lines.append("  micro-polygons refined: " + ", ".join(
                 f"{n} {r}" for r, n in detail["refined"].items())
                 + f" ({detail.get('probe_rays', 0)} contact probe rays)")
+    adaptive = st.get("adaptive")  # adaptive antialiasing (caches before it: none)
+    if adaptive:
+        lines.append(f"  edge samples {adaptive['spp']}: {adaptive['pixels']} pixels "
+                     f"({100 * adaptive['share']:.1f}%; {adaptive['edges']} silhouettes, "
+                     f"{adaptive['detail']} texture edges or highlights)")
     needs = m.get("needs", {})
     lines.append("  needs: " + ", ".join(f"{k}={v}" for k, v in needs.items() if k != "report"))
     if "report" in needs:  # what the scene needed, pass by pass, and what it cost

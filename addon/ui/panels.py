@@ -70,6 +70,7 @@ class LIGHTSPEED_PT_render(LightspeedPanel, bpy.types.Panel):
         col = layout.column(align=True)
         col.prop(p, "resolution_scale")
         col.prop(p, "samples")
+        col.prop(p, "adaptive_spp")
         col.prop(p, "shading_rate")
         col.prop(p, "detail_tolerance")
         col = layout.column(align=True, heading="Transparency")

@@ -142,6 +142,8 @@ class BakeResult:
         }
         if vs.get("detail"):  # content-adaptive dicing: what it refined, per material
             out["detail"] = vs["detail"]
+        if vs.get("adaptive"):  # adaptive antialiasing: the pixels that took more
+            out["adaptive"] = vs["adaptive"]
         if self.profile:
             out["profile"] = self.profile
         return out
@@ -443,7 +445,8 @@ def _bake(scene: SceneSnapshot, options: BakeOptions, ctx, progress: Progress,
             vis: Visibility = run_hider(ctx, scene, HiderOptions(
                 spp=options.spp, shading_rate=options.shading_rate,
                 max_layers=options.max_layers, opacity_threshold=options.opacity_threshold,
-                seed=options.seed, detail_tolerance=options.detail_tolerance),
+                seed=options.seed, detail_tolerance=options.detail_tolerance,
+                adaptive_spp=options.adaptive_spp),
                 opacity=opacity, meter=meter, detail=detail, detail_groups=names,
                 contact=contact)
         finally:

@@ -299,7 +299,7 @@ class DetailRefiner:
 
     def refine(self, ii: np.ndarray, tt: np.ndarray, bb: np.ndarray, corner_keys: np.ndarray,
                iw: np.ndarray, centre_keys: np.ndarray, finer_keys: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """New (keys, weights), both (h, 3), for hits with micro-triangle corners
         ``corner_keys`` (h, 3) weighted ``iw`` (``centre_keys``: their centres,
         ``finer_keys``: their nearest micro-vertex at :data:`STATIC_SPLIT` times the
@@ -308,12 +308,14 @@ class DetailRefiner:
         all three slots, weight 1 on the first); glossy ones keep their keys here: the
         hider dices them ``split`` times finer and gives each its nearest finer
         micro-vertex, and so are contact ones (``split`` :data:`CONTACT_SPLIT`) and
-        light ones (:data:`LIGHT_SPLIT`)."""
+        light ones (:data:`LIGHT_SPLIT`).  Last, per hit, why its micro-triangle is
+        refined (0 not, then :data:`REASONS`' order: 1 static, 2 glossy, 3 contact,
+        4 light)."""
         h = len(ii)
         self.hits_seen += h
         ones = np.ones(h, np.int64)
         if not h or self.tolerance <= 0:
-            return corner_keys, iw, ones
+            return corner_keys, iw, ones, np.zeros(h, np.int64)
         tol = self.tolerance
         # Micro-triangles not seen before, and those of their corners not seen before
         # (a corner is only ever read for a micro-triangle that was new once): one
@@ -376,7 +378,7 @@ class DetailRefiner:
         ref = np.flatnonzero(centre["why"] == 1)
         self.hits_refined += int((centre["why"] > 0).sum())
         if not len(ref):
-            return corner_keys, iw, split
+            return corner_keys, iw, split, centre["why"]
         keys, wts = corner_keys.copy(), iw.copy()
         # Each hit judged by its own static values: judging it by those of the finer
         # vertex it would take instead (one evaluation per vertex, fewer than hits)
@@ -397,7 +399,7 @@ class DetailRefiner:
         self.hits_finer += int((~has & ~at_centre).sum())
         keys[ref] = pick[:, None]
         wts[ref] = np.array([1.0, 0.0, 0.0])
-        return keys, wts, split
+        return keys, wts, split, centre["why"]
 
     def _near(self, centre: np.ndarray, normal: np.ndarray, corners: np.ndarray
               ) -> np.ndarray:

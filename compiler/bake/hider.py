@@ -37,7 +37,7 @@ from ..scene import SceneSnapshot
 from ..stats import StageMeter
 from .camera import projection_matrix
 from .filters import pixel_filter
-from .detail import STATIC_SPLIT, ContactFn, DetailRefiner, ValuesFn
+from .detail import REASONS, STATIC_SPLIT, ContactFn, DetailRefiner, ValuesFn
 from .raster import PassSample, Rasterizer
 
 # opacity(instance_index, triangle, bary) -> (N,) or (N, 3) opacity in [0, 1]
@@ -66,6 +66,9 @@ class HiderOptions:
     seed: int = 0
     # Content-adaptive dicing (``detail``): display-space tolerance; 0 = fixed rate.
     detail_tolerance: float = 0.0
+    # Adaptive antialiasing: subpixel samples of the pixels whose first ``spp`` disagree
+    # (:func:`adaptive_pixels`); 0 (or at most ``spp``) = every pixel ``spp``.
+    adaptive_spp: int = 0
 
 
 @dataclass
@@ -186,6 +189,13 @@ SPLAT_CANDIDATES = 1 << 21
 #: program has a fixed cost (~30 ms for the detail_textures materials), and a batch of
 #: this many hits holds ~100 MB.
 DETAIL_BATCH_HITS = 1 << 19
+#: The refinement reasons (``detail.REASONS``) whose pixels adaptive antialiasing samples
+#: further: a texture edge inside a pixel is as much an edge as a silhouette is.  Glossy
+#: refinement is left out: on the demo at 160x90 it flagged 3,293 more pixels (37 % in
+#: all instead of 28 %) for a level 3 no closer to Cycles (0.300 against 0.289 mean).
+ADAPTIVE_REASONS = ("static",)
+#: A pixel's passes are seeded apart from the first ones' (``seed + ADAPTIVE_SEED``).
+ADAPTIVE_SEED = 7919
 
 
 class _Entries:
@@ -414,6 +424,105 @@ def _splat_layer(flt, offs: np.ndarray, margin: int, sx: np.ndarray, sy: np.ndar
     return np.concatenate(out_comb), np.concatenate(out_w), raw
 
 
+class _Agreement:
+    """What the first passes saw in the subpixel samples of each raster cell (adaptive
+    antialiasing): the instances hit at the first two depth layers, whether a sample
+    missed every surface, and whether a hit's micro-triangle was refined for one of
+    :data:`ADAPTIVE_REASONS`.  A hit of cell ``(gy, gx)`` lies in pixel ``(gy - margin,
+    gx - margin)``; the guard band's cells count too, as border pixels' filters reach
+    them."""
+
+    LAYERS = 2
+    NONE = np.iinfo(np.int64).max
+
+    def __init__(self, gw: int, gh: int, w: int, h: int, margin: int) -> None:
+        self.w, self.h, self.margin = w, h, margin
+        self.lo = np.full((self.LAYERS, gh, gw), self.NONE, dtype=np.int64)
+        self.hi = np.full((self.LAYERS, gh, gw), -1, dtype=np.int64)
+        self.miss = np.zeros((gh, gw), dtype=bool)
+        self.detail = np.zeros((gh, gw), dtype=bool)
+
+    def hits(self, depth: int, yy: np.ndarray, xx: np.ndarray, inst: np.ndarray) -> None:
+        """One layer's hits (at most one per cell)."""
+        if depth >= self.LAYERS:
+            return
+        at = (depth, yy, xx)
+        self.lo[at] = np.minimum(self.lo[at], inst)
+        self.hi[at] = np.maximum(self.hi[at], inst)
+
+    def misses(self, hit0: np.ndarray) -> None:
+        """A pass's cells without a first-layer hit (``hit0``: (gh, gw) bool)."""
+        self.miss |= ~hit0
+
+    def refined(self, yy: np.ndarray, xx: np.ndarray) -> None:
+        """Cells of hits refined for one of :data:`ADAPTIVE_REASONS`."""
+        self.detail[yy, xx] = True
+
+    def pixels(self, reach: int) -> tuple[np.ndarray, dict[str, int]]:
+        """(h, w) flags: the pixels whose filter footprint (their own pixel and
+        ``reach`` around it) holds two instances at one depth layer, a hit and a miss,
+        or a refined hit; and how many are flagged for what (edges first)."""
+        lo = _window(self.lo, reach, np.minimum, self.NONE)
+        hi = _window(self.hi, reach, np.maximum, -1)
+        mixed = ((hi >= 0) & (lo < hi)).any(axis=0)
+        hit = self.hi[0] >= 0
+        partial = _window(self.miss, reach, np.logical_or, False) & \
+            _window(hit, reach, np.logical_or, False)
+        detail = _window(self.detail, reach, np.logical_or, False)
+        m = self.margin
+        crop = (slice(m, m + self.h), slice(m, m + self.w))
+        edges = (mixed | partial)[crop]
+        detail = detail[crop] & ~edges
+        return edges | detail, {"edges": int(edges.sum()), "detail": int(detail.sum())}
+
+
+def _window(a: np.ndarray, r: int, op, fill) -> np.ndarray:
+    """``op`` over each element's ``(2r + 1)^2`` window of the last two axes."""
+    if r <= 0:
+        return a.copy()
+    pad = [(0, 0)] * (a.ndim - 2) + [(r, r), (r, r)]
+    p = np.pad(a, pad, constant_values=fill)
+    h, w = a.shape[-2:]
+    out = a.copy()
+    for dy in range(2 * r + 1):
+        for dx in range(2 * r + 1):
+            out = op(out, p[..., dy:dy + h, dx:dx + w])
+    return out
+
+
+def adaptive_passes(scene: SceneSnapshot, options: HiderOptions) -> list[PassSample]:
+    """The passes adaptive antialiasing adds to the first ``options.spp``: up to
+    ``options.adaptive_spp`` in all, stratified on their own (seed apart)."""
+    from .sampling import pass_samples, plan_for
+
+    extra = int(options.adaptive_spp) - int(options.spp)
+    if extra <= 0:
+        return []
+    return pass_samples(scene, plan_for(scene, extra, options.seed + ADAPTIVE_SEED))
+
+
+def _splat_hits(flt, offs: np.ndarray, hx: np.ndarray, hy: np.ndarray, w: int, h: int,
+                ids: np.ndarray, iw: np.ndarray, lw: np.ndarray, id_span: int,
+                target: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """:func:`_splat_layer`'s run for sparse hits (an added pass of adaptive
+    antialiasing), hit by hit: the entries of the pixels in ``target`` (flat bool) that
+    hits at ``(hx, hy)`` reach, ``ids``/``iw`` (n, K) and ``lw`` (n, C) per hit; sorted
+    and summed per (pixel, id)."""
+    combs, ws = [], []
+    for sel, pid, f in _splat(flt, offs, hx, hy, w, h):
+        keep = target[pid]
+        sel, pid, f = sel[keep], pid[keep], f[keep]
+        for c in range(ids.shape[1]):
+            combs.append(pid * id_span + ids[sel, c])
+            ws.append(lw[sel] * (f * iw[sel, c])[:, None])
+    if not combs:
+        return np.zeros(0, np.int64), np.zeros((0, lw.shape[1])), 0
+    comb, wts = np.concatenate(combs), np.concatenate(ws)
+    order = np.argsort(comb, kind="stable")
+    run, run_w = _sum_equal(comb[order], wts[order])
+    return run, run_w, len(comb)
+
+
 def _splat(flt, offs: np.ndarray, hx: np.ndarray, hy: np.ndarray, w: int, h: int):
     """For each filter tap: (hit index, target pixel, filter weight) of reachable pixels."""
     bx = np.floor(hx).astype(np.int64)
@@ -454,14 +563,18 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
     npix = w * h
     if passes is None:
         passes = pass_samples(scene, plan_for(scene, options.spp, options.seed))
-    uses_time = any(p.time != 0.0 for p in passes)
-    uses_lens = any(p.lens != (0.0, 0.0) for p in passes)
+    extra = adaptive_passes(scene, options)
+    uses_time = any(p.time != 0.0 for p in passes + extra)
+    uses_lens = any(p.lens != (0.0, 0.0) for p in passes + extra)
     layers_wanted = options.max_layers if opacity is not None else 1
     diced = options.shading_rate > 0
     rast = Rasterizer(ctx, scene, margin=margin)
     # Pixel p gets sample s when |p + 0.5 - x_s| <= radius in x and y.
     reach = int(math.ceil(flt.radius + 0.5))
     offs = np.arange(-reach, reach + 1)
+    # A pixel's filter takes samples from the pixels this far around it (the taps'
+    # outer ring meets the filter's edge at most: weight 0).
+    foot = int(math.ceil(flt.radius + 0.5)) - 1
     meter = meter or StageMeter()
     entries = _Entries(npix, keyed=diced, meter=meter)
     background = np.zeros((npix, 3))
@@ -481,10 +594,23 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                                 len(detail_groups or ()) or 1, contact=contact)
     pending: list[tuple] = []  # layers waiting for the refiner (detail on)
     n_pending = 0
+    # Adaptive antialiasing: what the first passes saw; then, for the passes it adds,
+    # the pixels that take them (``target``, flat) and the cells that reach those.
+    agree = _Agreement(rast.width, rast.height, w, h, margin) if extra else None
+    target: np.ndarray | None = None
+    cells: np.ndarray | None = None
+    norm_extra = 0.0
+    adaptive: dict = {}
+    detail_codes = [1 + REASONS.index(r) for r in ADAPTIVE_REASONS]
 
     def splat(sx, sy, yy, xx, ids, iw, lw) -> None:
         """One layer's entries, splatted pixel by pixel and queued for merging."""
         gw, gh = rast.width, rast.height
+        if target is not None:  # an added pass: few hits, only the pixels that take it
+            with meter.stage("splat"):
+                entries.add(*_splat_hits(flt, offs, sx[xx], sy[yy], w, h, ids, iw, lw,
+                                         entries.id_span, target))
+            return
         with meter.stage("splat"):
             cell_ids = np.full((gh, gw, ids.shape[1]), -1, dtype=np.int64)
             cell_ids[yy, xx] = ids
@@ -506,7 +632,7 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
         cat = [np.concatenate([layer[k] for layer in batch]) for k in (4, 5, 6, *range(8, 14))]
         ii, tt, bb, n, dense, gi, gj, keys, iw = cat
         with meter.stage("detail"):
-            keys, iw, split = refiner.refine(
+            keys, iw, split, why = refiner.refine(
                 ii, tt, bb, keys, iw,
                 _pack_key(dense, gi.sum(axis=1) // 3, gj.sum(axis=1) // 3),
                 _nearest_finer(bb, n, dense, STATIC_SPLIT))
@@ -518,6 +644,10 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 keys[fine] = _nearest_finer(bb[fine], n[fine], dense[fine],
                                             split[fine])[:, None]
                 iw[fine] = np.array([1.0, 0.0, 0.0])
+            if agree is not None and target is None:
+                got = np.flatnonzero(np.isin(why, detail_codes))
+                agree.refined(np.concatenate([layer[2] for layer in batch])[got],
+                              np.concatenate([layer[3] for layer in batch])[got])
         del cat
         at = 0
         for sx, sy, yy, xx, li, _, _, lw, *_ in batch:
@@ -528,15 +658,32 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
             at += k
 
     try:
-        for ps in passes:
+        for k_pass, ps in enumerate(passes + extra):
             gw, gh = rast.width, rast.height
+            if agree is not None and k_pass == len(passes):
+                # The first passes are in: the pixels they disagree in take the rest.
+                flush_detail()
+                flags, adaptive = agree.pixels(foot)
+                adaptive = {"spp": len(passes) + len(extra), "pixels": int(flags.sum()),
+                            "share": round(float(flags.mean()), 4), **adaptive}
+                agree = None
+                if not flags.any():
+                    break
+                target = flags.reshape(-1)
+                grid = np.zeros((gh, gw), dtype=bool)
+                grid[margin:margin + h, margin:margin + w] = flags
+                cells = _window(grid, foot, np.logical_or, False)
             sx = np.arange(gw) - margin + ps.jitter[0]
             sy = np.arange(gh) - margin + ps.jitter[1]
             # Filter mass of one pass for any pixel (the jitter is shared by the pass).
             fx = flt.weight_1d(offs + 0.5 - ps.jitter[0])
             fy = flt.weight_1d(offs + 0.5 - ps.jitter[1])
-            norm += float(fx.sum() * fy.sum())
+            if target is None:
+                norm += float(fx.sum() * fy.sum())
+            else:
+                norm_extra += float(fx.sum() * fy.sum())
             trans = np.ones((gh, gw, 3))
+            hit0 = np.zeros((gh, gw), dtype=bool)
             layers = rast.iter_layers(ps, layers=layers_wanted)
             for depth in range(layers_wanted):
                 with meter.stage("raster"):
@@ -547,10 +694,16 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 # A subpixel sample whose opacity reached the threshold is opaque: its
                 # transmittance was zeroed, so later layers add nothing there.
                 hit = (lay.instance > 0) & (trans.max(axis=2) > 0)
+                if cells is not None:
+                    hit &= cells
                 if not hit.any():
                     break
                 yy, xx = np.nonzero(hit)
                 ii = lay.instance[yy, xx].astype(np.int64) - 1
+                if agree is not None:
+                    agree.hits(depth, yy, xx, ii)
+                    if depth == 0:
+                        hit0 = hit
                 tt = lay.triangle[yy, xx].astype(np.int64)
                 bb = lay.bary[yy, xx].astype(np.float64)
                 if opacity is not None:
@@ -609,11 +762,17 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 trans[done] = 0.0
                 if opacity is None or done[lay.instance > 0].all():
                     break
+            if agree is not None:
+                agree.misses(hit0)
             # What no surface covers sees the background.
             with meter.stage("splat"):
-                yy, xx = np.nonzero(trans.max(axis=2) > 0)
+                seen = trans.max(axis=2) > 0
+                yy, xx = np.nonzero(seen if cells is None else seen & cells)
                 bw = trans[yy, xx]
                 for sel, pid, f in _splat(flt, offs, sx[xx], sy[yy], w, h):
+                    if target is not None:
+                        keep = target[pid]
+                        sel, pid, f = sel[keep], pid[keep], f[keep]
                     for c in range(3):
                         background[:, c] += np.bincount(pid, weights=bw[sel, c] * f,
                                                         minlength=npix)
@@ -636,8 +795,12 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
                 all_bary = np.concatenate(hit_bary) if hit_bary else np.zeros((0, 2))
                 s_inst, s_tri, s_bary = all_inst[ukey], all_tri[ukey], all_bary[ukey]
                 diced_count = n_hits
-            wgt = _columns(wgt, 3) / norm if colored else wgt[:, 0] / norm
-            background /= norm
+            # Each pixel's own filter mass: the added passes count where they were taken.
+            norm_pix = np.full(npix, norm)
+            if target is not None:
+                norm_pix[target] += norm_extra
+            wgt = _columns(wgt, 3) / norm_pix[pix, None] if colored else wgt[:, 0] / norm_pix[pix]
+            background /= norm_pix[:, None]
     finally:
         rast.release()
     if not colored:
@@ -649,13 +812,15 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
         sample_bary=np.asarray(s_bary, dtype=np.float64),
         entry_pixel=pix, entry_sample=smp.astype(np.int64), entry_weight=wgt,
         background_weight=background, alpha=alpha.reshape(h, w),
-        stats={"passes": len(passes), "subpixel_samples": len(passes) * npix,
+        stats={"passes": len(passes), "subpixel_samples": len(passes) * npix
+               + (len(extra) * int(target.sum()) if target is not None else 0),
                "hits": n_hits, "layers": layers_used, "diced_samples": diced_count,
                "shading_samples": int(len(ukey)), "raw_entries": int(entries.raw),
                "coalesce_flushes": entries.flushes,
                "filter": [flt.type, flt.width], "colored_weights": colored,
                "uses_time": uses_time, "uses_lens": uses_lens,
-               **({"detail": refiner.stats(detail_groups)} if refiner is not None else {})})
+               **({"detail": refiner.stats(detail_groups)} if refiner is not None else {}),
+               **({"adaptive": adaptive} if adaptive else {})})
 
 
 _KEY_I = DICE_GRID + 1

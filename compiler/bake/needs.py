@@ -125,6 +125,7 @@ def _passes(result: Any) -> dict[str, Any]:
                           else f"no light uses {kind.replace('_', ' ')}",
                           masks=len(linked), mask_bytes=len(linked) * n)
     out["detail_refinement"] = _detail(result)
+    out["adaptive_antialiasing"] = _adaptive(result)
     out["translucency"] = _translucency(result)
     colored = bool(result.ifb.colored)
     out["colored_ifb_weights"] = entry(
@@ -170,6 +171,24 @@ def _detail(result: Any) -> dict[str, Any]:
     return entry(True, f"micro-polygons refined to their hits: {text}",
                  hits_refined=d["hits_refined"], hits_finer=d["hits_finer"],
                  points_evaluated=d["evaluated_points"], tolerance=d["tolerance"])
+
+
+def _adaptive(result: Any) -> dict[str, Any]:
+    """Adaptive antialiasing (``hider.HiderOptions.adaptive_spp``, issue #14): which
+    pixels took more subpixel samples than the others, and why."""
+    a = result.visibility_stats.get("adaptive")
+    spp = result.options.spp
+    if not a:
+        return entry(False, f"edge samples {result.options.adaptive_spp} <= samples {spp}: "
+                            f"every pixel takes {spp}")
+    if not a["pixels"]:
+        return entry(False, f"no pixel's {spp} samples disagree (no silhouette, texture "
+                            f"edge or small highlight): every pixel takes {spp}",
+                     spp=a["spp"])
+    return entry(True, f"{a['pixels']} pixels ({100 * a['share']:.1f}%) take {a['spp']} "
+                       f"samples instead of {spp}: {a['edges']} on silhouettes, "
+                       f"{a['detail']} on texture edges or highlights",
+                 pixels=a["pixels"], spp=a["spp"], edges=a["edges"], detail=a["detail"])
 
 
 # --------------------------------------------------------------------------- channels

@@ -195,6 +195,14 @@ class BakeOptions:
         "int", 16, "subpixel samples per pixel (visibility passes: antialiasing, motion "
         "blur, depth of field, transparency)", "--spp", "Samples",
         range=_ints(1, 4096), artist=True, soft=(1, 1024), metavar="N")
+    # Adaptive antialiasing (hider, issue #14): where the first spp samples of a pixel's
+    # filter footprint disagree (two surfaces, a surface and the background, a texture
+    # edge or a highlight the dicing refined), the pixel takes this many in all.
+    adaptive_spp: int = option(
+        "int", 64, "subpixel samples of the pixels whose first samples disagree "
+        "(silhouettes, texture edges, small highlights); at most Samples: off",
+        "--adaptive-spp", "Edge Samples", range=_ints(0, 4096), artist=True,
+        soft=(0, 1024), metavar="N")
     shading_rate: float = option(
         "float", 1.0, "pixels per micro-polygon edge of the diced shading samples "
         "(smaller: finer shading, bigger cache); 0: one shading sample per hit",

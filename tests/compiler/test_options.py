@@ -26,9 +26,10 @@ from tests.support.synthetic import scene as synthetic_scene
 OLD_DEFAULTS = {"spp": 16, "shading_rate": 1.0, "max_layers": 8, "opacity_threshold": 0.996,
                 "seed": 0, "dynamic": [], "resolution": None, "half_channels": False,
                 "compress": True, "memory_budget_mb": 1024.0, "ifb_min_weight": 1e-4,
-                # Issue #14: content-adaptive dicing changes the bake, so caches baked
-                # before it must not match the default (their hash differs).
-                "detail_tolerance": 0.1}
+                # Issue #14: content-adaptive dicing and adaptive antialiasing change
+                # the bake, so caches baked before them must not match the default
+                # (their hash differs).
+                "detail_tolerance": 0.1, "adaptive_spp": 64}
 NUMERIC = [s for s in SCHEMA if s.kind in ("int", "float", "resolution")]
 
 
