@@ -197,7 +197,10 @@ class BakeOptions:
         range=_ints(1, 4096), artist=True, soft=(1, 1024), metavar="N")
     # Adaptive antialiasing (hider, issue #14): where the first spp samples of a pixel's
     # filter footprint disagree (two surfaces, a surface and the background, a texture
-    # edge or a highlight the dicing refined), the pixel takes this many in all.
+    # edge the dicing refined), the pixel takes this many in all.  64 measured at
+    # 160x90 against 2048-spp Cycles (docs/performance.md): what 64 samples in every
+    # pixel give, within 0.05 mean, on 14-80 % of the pixels (fine_geometry 1.07 / 5.88
+    # -> 0.66 / 3.53 at 1.81x the shading samples, the most).
     adaptive_spp: int = option(
         "int", 64, "subpixel samples of the pixels whose first samples disagree "
         "(silhouettes, texture edges, small highlights); at most Samples: off",

@@ -43,8 +43,10 @@ RES = (160, 90)
 MEAN_PCT, P99_PCT = 0.1, 1.0  # issue #15's bound on adaptive vs full
 #: The share of shading samples found uncertain must stay under this (the rule saves
 #: rays); fine_geometry's strands shadow almost everything at 160x90 (its point and spot
-#: lights have 16 samples since 2026-12-21: Key 0.83, Rim 0.91 uncertain).
-MAX_UNCERTAIN = {"fine_geometry": 0.97}
+#: lights have 16 samples since 2026-12-21: Key 0.83, Rim 0.91 uncertain; with adaptive
+#: antialiasing since 2026-12-22 more of its shading samples lie on the strands, where
+#: every sample is uncertain: Key 0.957, Rim 0.981).
+MAX_UNCERTAIN = {"fine_geometry": 0.99}
 
 
 @pytest.mark.parametrize("name", blender_scenes.SCENES)

@@ -1,7 +1,8 @@
 """The default bake against converged Cycles (DESIGN.md section 5, issue #14).
 
 What an artist gets without touching a knob: each scene is baked with the default
-:class:`BakeOptions` (16 subpixel samples, shading rate 1, detail tolerance 0.1) at
+:class:`BakeOptions` (16 subpixel samples, 64 where they disagree, shading rate 1,
+detail tolerance 0.1) at
 160x90 -- where a micro-polygon covers a few pixels, so detail finer than one is
 visible (64x36 hides it) -- relit through a GL :class:`Session` with its default light
 samples (16 per light with an extent, 1 for one without, 16 for the world) and its full
@@ -16,6 +17,48 @@ test's tmp directory.
 Cycles renders in child processes on one worker thread, started for every selected
 scene when the first case asks (the session fixture :func:`cycles_references`), so it
 runs while the bakes do; a reference is rendered once per session and never committed.
+
+Measured at 160x90 (2026-12-22, adaptive antialiasing on: ``BakeOptions.adaptive_spp``
+64, the hider's pixels whose first 16 samples disagree take 64; ``python
+bench/detail_bench.py SCENE... --tolerances 0,0.1 --adaptive-spp 0,64 --repeats 2``, one
+process for all scenes, against one 2048-spp Cycles render each).  "fixed" is the fixed
+shading rate 1 with 16 samples everywhere (``--detail-tolerance 0 --adaptive-spp 0``);
+"default" content-adaptive dicing at 0.1 and adaptive antialiasing at 64; "x" the
+default's shading samples and full-level time as multiples of the fixed bake's; "share"
+the pixels that took 64; "rate 0" and "Cycles noise" are the 2026-12-21 figures below
+(rate 0 at 16 spp; Cycles seed 0 against seed 1 at 1024 spp).
+
+===============  ============  =======  ============  ======  ==========  =====  ===========  ===========
+scene            fixed         samples  default       samples full level  share  rate 0       Cycles
+                 mean / p99             mean / p99    x       x                  mean / p99   noise
+===============  ============  =======  ============  ======  ==========  =====  ===========  ===========
+basic            0.41 / 5.88    17,892  0.27 / 2.75   1.69    1.50        0.138  0.30 / 2.75  0.21 / 1.96
+textured         1.84 / 15.7    18,133  0.80 / 5.10   2.91    2.78        0.464  0.43 / 3.92  0.25 / 1.57
+transparency     1.14 / 13.3    27,352  0.23 / 1.57   1.47    1.57        0.472  0.30 / 2.75  0.13 / 0.78
+motion_dof       0.55 / 7.45    18,827  0.31 / 3.14   1.84    1.68        0.219  0.38 / 3.53  0.22 / 2.35
+many_lights      0.51 / 9.02    22,346  0.30 / 2.35   1.74    1.62        0.197  0.32 / 2.75  0.45 / 4.71
+fine_geometry    1.15 / 6.27    83,936  0.66 / 3.53   1.62    1.60        0.574  1.12 / 5.88  0.30 / 1.18
+demo             0.59 / 5.88    22,764  0.29 / 2.35   2.10    1.65        0.283  0.36 / 2.75  0.19 / 1.57
+detail_textures  3.98 / 24.7    21,802  0.56 / 3.92   1.89    1.89        0.797  0.60 / 3.92  0.41 / 2.35
+small_lights     1.05 / 27.1    22,616  0.47 / 7.84   2.54    2.71        0.140  0.46 / 7.45  0.59 / 8.24
+subsurface       0.31 / 2.75    18,232  0.28 / 2.35   1.21    1.16        0.087  --           --
+===============  ============  =======  ============  ======  ==========  =====  ===========  ===========
+
+The same run without adaptive antialiasing (tolerance 0.1, 16 samples everywhere):
+basic 0.31 / 2.75 at 1.46x the fixed samples, textured 0.88 / 5.49 at 2.14x,
+transparency 0.30 / 2.75 at 1.38x, motion_dof 0.39 / 3.53 at 1.54x, many_lights 0.32 /
+2.75 at 1.48x, fine_geometry 1.07 / 5.88 at 0.90x, demo 0.33 / 2.75 at 1.77x,
+detail_textures 0.74 / 4.71 at 1.46x, small_lights 0.49 / 7.85 at 1.98x, subsurface 0.29
+/ 2.35 at 1.11x.  So adaptive antialiasing lowers every scene's error and takes
+fine_geometry (its strands are edges in 57 % of the pixels), transparency and
+motion_dof's means well under the bar, for 1.06-1.81x the samples of 16 everywhere;
+it puts the default over issue #14's 2x-samples bound on demo (2.10x), small_lights
+(2.54x; its extra samples land on glossy-refined highlights) and textured (2.91x, over
+before it: 2.14x).  Small_lights' p99 is its reference's: Cycles at 2048 spp against
+8192 spp is 0.397 / 6.67, the preview against 8192 spp 0.403 / 6.27 at 16 spp.
+
+The 2026-12-21 measurements, before adaptive antialiasing and the soft lights below:
+
 
 Measured at 160x90 (the tree of 2026-12-21, with the contact criterion of the dicing
 and Cycles' bump shadowing term: ``python bench/detail_bench.py SCENE... --tolerances
@@ -89,7 +132,7 @@ soft shadow but an area light's was one random light point per shading sample.  
 transparency 0.37 / 2.75 -> 0.33 / 2.75, subsurface 0.34 / 2.75 -> 0.31 / 2.35,
 small_lights 0.51 / 7.84 -> 0.49 / 7.84 (its lights are 2-5 cm: Cycles' noise).
 
-Which scenes run here: :data:`TESTED`, the two of issue #14, so that the file stays
+Which scenes run here: :data:`TESTED`, basic and the two of issue #14, so that the file stays
 under 3 minutes (each further scene costs 35-80 s of Cycles at 2048 spp; transparency,
 which meets the bar now, is a candidate once the budget allows).  The other scenes are
 in the table and are compared at their own settings by ``test_reference_vs_cycles.py``.
@@ -127,21 +170,23 @@ BAR_MEAN_PCT = 0.5  # DESIGN.md section 5: the bound of every case
 BAR_P99_PCT = 3.0
 TEST_NAME = "test_default_bake_matches_cycles"
 
-#: The scenes compared here, in the order their Cycles references are rendered: the two
-#: of issue #14 (each further scene costs 35-65 s of Cycles at 2048 spp on 2 idle cores).
-TESTED: tuple[str, ...] = ("detail_textures", "small_lights")
+#: The scenes compared here, in the order their Cycles references are rendered: basic
+#: (18 s of Cycles at 2048 spp; it meets the bar since adaptive antialiasing) and the two
+#: of issue #14 (each further scene costs 35-65 s of Cycles on 2 idle cores).
+TESTED: tuple[str, ...] = ("basic", "detail_textures", "small_lights")
 
 #: Why each tested scene misses the bar today (measured mean / p99 8-bit %, see the
 #: table); a scene absent from here meets it.
 MISSES: dict[str, str] = {
-    "detail_textures": "default 0.73 / 4.71 (0.80 / 5.10 with one sample per point "
-                       "and spot light; tolerance 0.02: 0.76 / 5.10; fixed rate 1: "
-                       "4.04 / 25.1; shading rate 0: 0.60 / 3.92; rate 0 at 64 spp: "
-                       "0.34 / 1.96): the 16-spp visibility "
-                       "and spot/shadow edges interpolated at rate 1 are left",
-    "small_lights": "default 0.49 / 7.84, 0.55 / 9.02 against another 2048-spp render "
-                    "(fixed rate 1: 1.05 / 27.1; shading rate 0: "
-                    "0.46 / 7.45): Cycles' own noise at 2048 spp is 0.59 / 8.24",
+    "detail_textures": "default 0.56 / 3.92 (2026-12-22, adaptive antialiasing to 64 "
+                       "on 80 % of its pixels; 16 everywhere: 0.74 / 4.71; fixed rate 1: "
+                       "3.98 / 24.7; shading rate 0: 0.60 / 3.92; rate 0 at 64 spp: "
+                       "0.34 / 1.96): texture detail shaded at the dicing's rate, and "
+                       "spot/shadow edges interpolated at rate 1, are left",
+    "small_lights": "default 0.47 / 7.84 (2026-12-22; 0.49 / 7.85 before adaptive "
+                    "antialiasing; fixed rate 1: 1.05 / 27.1; shading rate 0: 0.46 / "
+                    "7.45): Cycles' own noise at 2048 spp is 0.59 / 8.24, and 2048 "
+                    "against 8192 spp 0.40 / 6.67",
 }
 
 
@@ -206,7 +251,8 @@ def _case(name: str) -> object:
 def test_defaults_are_the_measured_ones() -> None:
     """The table above was measured at these defaults; re-measure when they change."""
     opts = BakeOptions()
-    assert (opts.spp, opts.shading_rate, opts.detail_tolerance) == (16, 1.0, 0.1)
+    assert (opts.spp, opts.adaptive_spp, opts.shading_rate, opts.detail_tolerance) == \
+        (16, 64, 1.0, 0.1)
 
 
 def test_every_tested_scene_is_bundled() -> None:

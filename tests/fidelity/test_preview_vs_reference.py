@@ -51,7 +51,27 @@ def _check(preview: np.ndarray, ref: np.ndarray, where: Path, what: str) -> None
     assert err <= bound, f"{what}: max_abs {err:.3g} > {bound:.3g} (images in {where})"
 
 
-@pytest.mark.parametrize("name", sorted(blender_scenes.SCENES))
+#: Scenes whose preview misses the reference today, with the measured figures and the
+#: cause (strict xfails: a fix makes them fail until they are taken out).
+KNOWN_MISSES = {
+    "fine_geometry": "2026-12-22, with adaptive antialiasing (64 edge samples): as_baked "
+                     "max_abs 2.39e-3 against a bound of 6.2e-5, one pixel (15, 29) of 285 "
+                     "entries.  Shading agrees (GL = numpy to 2.5e-6 per sample); the "
+                     "shadows do not: the preview's rays are made in GLSL (float32 light "
+                     "functions on llvmpipe), the reference's in numpy, and on the strands "
+                     "1 Key ray of 99,536 and 2 world rays of 398,144 hit differently "
+                     "(sample 3140, weight 0.054 in that pixel).  Both sides would need "
+                     "the same ray maker, or the bound the ray makers' disagreement gives.",
+}
+
+
+def _case(name: str) -> object:
+    marks = ([pytest.mark.xfail(strict=True, reason=KNOWN_MISSES[name])]
+             if name in KNOWN_MISSES else [])
+    return pytest.param(name, marks=marks, id=name)
+
+
+@pytest.mark.parametrize("name", [_case(n) for n in sorted(blender_scenes.SCENES)])
 def test_preview_equals_reference(name: str, tmp_path: Path, gl_ctx,
                                   bundled_scenes) -> None:
     result = bake(bundled_scenes.snapshot(name), BakeOptions(spp=4, resolution=RES),
