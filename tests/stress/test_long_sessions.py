@@ -50,7 +50,11 @@ def tiny_cache(tmp_path_factory, gl_ctx):
                     size=0.3, size_y=0.2, radius=0.05) for i in range(LIGHTS)]
     scene = sl.stress_scene(lights=lights, world=None, resolution=(8, 6))
     path = str(tmp_path_factory.mktemp("long") / "cache")
-    result = sl.bake_cache(scene, path, gl_ctx, spp=1, dynamic=(ROUGHNESS,))
+    # One subpixel sample and no edge samples: at 8x6 two pixels in three are edges,
+    # and 64 there made 373 shading samples and 1,714 IFB entries of 63 and 331 (the
+    # 100,000 GL edits took 508 s in CI with them; 231 s alone without).
+    result = sl.bake_cache(scene, path, gl_ctx, spp=1, adaptive_spp=0,
+                           dynamic=(ROUGHNESS,))
     return path, result.scene.content_hash()
 
 
