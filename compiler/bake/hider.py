@@ -67,7 +67,7 @@ class HiderOptions:
     # Content-adaptive dicing (``detail``): display-space tolerance; 0 = fixed rate.
     detail_tolerance: float = 0.0
     # Adaptive antialiasing: subpixel samples of the pixels whose first ``spp`` disagree
-    # (:func:`adaptive_pixels`); 0 (or at most ``spp``) = every pixel ``spp``.
+    # (:class:`_Agreement`); 0 (or at most ``spp``) = every pixel ``spp``.
     adaptive_spp: int = 0
 
 
@@ -194,7 +194,7 @@ DETAIL_BATCH_HITS = 1 << 19
 #: refinement is left out: on the demo at 160x90 it flagged 3,293 more pixels (37 % in
 #: all instead of 28 %) for a level 3 no closer to Cycles (0.300 against 0.289 mean).
 ADAPTIVE_REASONS = ("static",)
-#: A pixel's passes are seeded apart from the first ones' (``seed + ADAPTIVE_SEED``).
+#: The added passes are seeded apart from the first ones (``seed + ADAPTIVE_SEED``).
 ADAPTIVE_SEED = 7919
 
 
