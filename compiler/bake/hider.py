@@ -605,12 +605,12 @@ def run_hider(ctx, scene: SceneSnapshot, options: HiderOptions,
 
     def splat(sx, sy, yy, xx, ids, iw, lw) -> None:
         """One layer's entries, splatted pixel by pixel and queued for merging."""
-        gw, gh = rast.width, rast.height
         if target is not None:  # an added pass: few hits, only the pixels that take it
             with meter.stage("splat"):
                 entries.add(*_splat_hits(flt, offs, sx[xx], sy[yy], w, h, ids, iw, lw,
                                          entries.id_span, target))
             return
+        gw, gh = rast.width, rast.height
         with meter.stage("splat"):
             cell_ids = np.full((gh, gw, ids.shape[1]), -1, dtype=np.int64)
             cell_ids[yy, xx] = ids

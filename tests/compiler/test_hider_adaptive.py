@@ -14,10 +14,9 @@ import pytest
 
 from lightspeed.compiler.bake.hider import HiderOptions, run_hider
 from lightspeed.compiler.scene import Camera, Instance, Mesh, RenderSettings, SceneSnapshot
+from tests.compiler.test_hider import POS, TRIS
+from tests.compiler.test_hider import _pixel_sums as _sums
 from tests.compiler.test_hider_detail import _field, _image
-
-POS = np.array([[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]], np.float32)
-TRIS = np.array([[0, 1, 2], [0, 2, 3]], np.int32)
 
 
 def _scene(filter_type: str = "BLACKMAN_HARRIS", back: bool = True,
@@ -39,12 +38,6 @@ def _scene(filter_type: str = "BLACKMAN_HARRIS", back: bool = True,
     return SceneSnapshot(render=RenderSettings(resolution_x=40, resolution_y=30,
                                                filter_type=filter_type),
                          camera=cam, meshes={"q": quad}, instances=inst)
-
-
-def _sums(v) -> np.ndarray:
-    bg = v.background_weight if v.background_weight.ndim == 1 else v.background_weight[:, 0]
-    return np.bincount(v.entry_pixel, weights=v.entry_weight,
-                       minlength=v.width * v.height) + bg
 
 
 def _coverage(v, name: str) -> np.ndarray:
